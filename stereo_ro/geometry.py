@@ -1,0 +1,163 @@
+"""Two-view geometry shared by the solver, the front end and the benchmarks.
+
+Conventions
+-----------
+A relative pose is ``R_right_from_left, t_right_from_left`` with
+``X_right = R @ X_left + t`` (the convention of ``cv2.stereoCalibrate`` and
+``cv2.recoverPose``). Horn's baseline ``b`` runs from the left projection centre to
+the right one, expressed in right-camera coordinates, so ``b = -t / |t|``.
+Horn's ``(q, d)`` parametrisation (eq. 8-10: ``d = b q``, ``b = d q*``) is
+converted to and from ``(R, t)`` only by :func:`pose_from_horn` and
+:func:`horn_from_pose`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import quaternion as quat
+
+__all__ = [
+    "pose_from_horn",
+    "horn_from_pose",
+    "skew",
+    "essential_matrix",
+    "rotation_angle",
+    "direction_angle",
+    "exp_so3",
+    "triangulate_midpoint",
+    "tangent_basis",
+]
+
+
+def pose_from_horn(q, d):
+    """Horn's ``(q, d)`` to ``(R_right_from_left, t_right_from_left)`` with unit ``t``.
+
+    Parameters
+    ----------
+    q : (..., 4) array_like
+        Unit quaternion of the rotation, left ray to right frame (``l' = q l q*``, eq. 2).
+    d : (..., 4) array_like
+        Unit quaternion ``d = b q`` orthogonal to ``q`` (eq. 9).
+
+    Returns
+    -------
+    R : (..., 3, 3) ndarray
+    t : (..., 3) ndarray
+        ``t = -b`` with ``b`` the vector part of ``d q*`` (eq. 10).
+    """
+    q = np.asarray(q, dtype=np.float64)
+    b = quat.multiply(d, quat.conjugate(q))[..., 1:]
+    return quat.to_matrix(q), -b
+
+
+def horn_from_pose(R, t):
+    """``(R_right_from_left, t_right_from_left)`` to Horn's ``(q, d)`` (``w >= 0``).
+
+    ``t`` is normalised: Horn's baseline is a unit vector.
+
+    Returns
+    -------
+    q, d : (..., 4) ndarray
+    """
+    q = quat.from_matrix(R)
+    t = np.asarray(t, dtype=np.float64)
+    b = -t / np.linalg.norm(t, axis=-1, keepdims=True)
+    return q, quat.multiply(quat.pure(b), q)
+
+
+def skew(v):
+    """Cross-product matrix ``[v]x`` with ``skew(v) @ u == cross(v, u)``; ``v`` is (..., 3)."""
+    v = np.asarray(v, dtype=np.float64)
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack(
+        [np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], axis=-2
+    )
+
+
+def essential_matrix(R, t):
+    """``E = [t]x R``, so that ``x_right^T E x_left = 0`` (OpenCV's convention)."""
+    return skew(t) @ np.asarray(R, dtype=np.float64)
+
+
+def rotation_angle(R_a, R_b):
+    """Angle in radians of the rotation ``R_a @ R_b^T`` (..., 3, 3)."""
+    R = np.asarray(R_a) @ np.swapaxes(np.asarray(R_b), -1, -2)
+    c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    # arccos is ill-conditioned near 0; use the skew part for the sine.
+    s = 0.5 * np.linalg.norm(
+        np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1),
+        axis=-1,
+    )
+    return np.arctan2(s, c)
+
+
+def direction_angle(a, b):
+    """Angle in radians between vectors ``a`` and ``b`` (..., 3), in ``[0, pi]``."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1))
+
+
+def exp_so3(omega):
+    """Rotation matrix of the rotation vector ``omega`` (..., 3), radians."""
+    return quat.to_matrix(quat.from_rotation_vector(omega))
+
+
+def tangent_basis(v):
+    """Two unit vectors (3, 2) spanning the plane orthogonal to the unit vector ``v`` (3,)."""
+    v = np.asarray(v, dtype=np.float64)
+    helper = np.eye(3)[np.argmin(np.abs(v))]
+    e1 = np.cross(v, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(v, e1)
+    return np.stack([e1, e2], axis=1)
+
+
+def triangulate_midpoint(rays_left, rays_right, R, t):
+    """Midpoint triangulation and per-ray depths along each ray.
+
+    Solves ``lambda_r r = lambda_l R l + t`` in the least-squares sense.
+
+    Parameters
+    ----------
+    rays_left, rays_right : (N, 3) array_like
+        Unit rays in each camera's frame.
+    R, t : (3, 3), (3,) array_like
+        ``X_right = R @ X_left + t``.
+
+    Returns
+    -------
+    points_left : (N, 3) ndarray
+        Midpoints of the closest approach, in left-camera coordinates (units of ``|t|``).
+    depth_left, depth_right : (N,) ndarray
+        Distances along the left and right rays; negative means behind that camera.
+        Rays parallel to each other (no parallax) get ``inf`` with the sign of the
+        far-field cheirality, ``+inf`` when consistent with a point in front.
+    """
+    l_rot = np.asarray(rays_left, dtype=np.float64) @ np.asarray(R, dtype=np.float64).T
+    r = np.asarray(rays_right, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    # Normal equations of [l', -r] [lam_l, lam_r]^T = -t, solved in closed form per ray.
+    ll = np.sum(l_rot * l_rot, -1)
+    rr = np.sum(r * r, -1)
+    lr = np.sum(l_rot * r, -1)
+    lt = np.sum(l_rot * t, -1)
+    rt = np.sum(r * t, -1)
+    det = ll * rr - lr * lr
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam_l = (-lt * rr + rt * lr) / det
+        lam_r = (ll * rt - lr * lt) / det
+    parallel = det <= 1e-14 * ll * rr
+    if np.any(parallel):
+        # A point at infinity is in front of both cameras when the rays agree in direction.
+        sign = np.where(lr[parallel] > 0, np.inf, -np.inf)
+        lam_l[parallel] = sign
+        lam_r[parallel] = sign
+    x_right_left = lam_l[:, None] * l_rot  # the left ray's point, in right coordinates
+    x_right_right = lam_r[:, None] * r
+    with np.errstate(invalid="ignore"):
+        mid_right = 0.5 * (x_right_left + x_right_right)
+        points_left = (mid_right - t) @ np.asarray(R, dtype=np.float64)
+    return points_left, lam_l, lam_r

@@ -1,0 +1,505 @@
+"""Horn (1991), "Relative orientation revisited", sections 1-2: the paper's mathematics.
+
+Everything here is pure NumPy and batched: quaternions ``q, d`` may carry a leading
+axis of starts, shape ``(S, 4)``, and are iterated together.
+
+Notation (the paper's): ``l_i, r_i`` are the left and right rays, ``q`` the unit
+quaternion of the rotation that takes left rays into the right frame
+(``l' = q l q*``, eq. 2), ``b`` the unit baseline in right coordinates and
+``d = b q`` (eq. 8). The coplanarity error of ray pair ``i`` is
+
+    e_i = (r_i d) . (q l_i) = [b l'_i r_i]            (eq. 8, eq. 1)
+
+It is bilinear: ``e_i = d^T M_i q`` with the symmetric 4x4 matrix ``M_i`` of
+:func:`coplanarity_matrices`. With weights ``w_i`` held fixed,
+``sum_i w_i e_i^2 = (d (x) q)^T Phi (d (x) q)`` for the 16x16 moment matrix
+``Phi = sum_i w_i vec(M_i) vec(M_i)^T``, so an iteration step costs the same for
+any number of rays (:func:`moment_matrix`).
+
+Corrections to the scanned text, each checked numerically in ``tests/test_horn.py``:
+
+* eq. 28: the column of the multiplier ``nu`` is ``(d, q)``, mirroring its row
+  ``(d^T, q^T)``; the scan prints ``(q, d)``.
+* eq. 31: the gradient of ``e`` with respect to ``d`` is ``-(r q l)``, not
+  ``+(r q l)``; with ``M_i`` both gradients are ``M_i q`` and ``M_i d``.
+* §1B, symmetry (3): the twisted pair is ``{d, q}`` (``q`` and ``d`` exchanged).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import quaternion as quat
+
+__all__ = [
+    "coplanarity_matrices",
+    "coplanarity_errors",
+    "moment_matrix",
+    "moment_cost",
+    "normal_blocks",
+    "bordered_system",
+    "orthogonalize",
+    "iterate",
+    "IterationResult",
+    "rotation_group",
+    "hemisphere_quaternions",
+    "random_quaternions",
+    "best_fit_d",
+    "random_d",
+    "horn_weights_eq17",
+]
+
+
+def coplanarity_matrices(rays_left, rays_right):
+    """Symmetric matrices ``M_i`` with ``e_i = d^T M_i q`` (eq. 8).
+
+    ``M_i = L(r_i)^T Rbar(l_i)``, where ``L`` and ``Rbar`` are the left and right
+    quaternion product matrices; for pure quaternions this is
+
+        [[ r.l,        -(r x l)^T             ],
+         [ -(r x l),   r l^T + l r^T - (r.l) I ]]
+
+    Parameters
+    ----------
+    rays_left, rays_right : (N, 3) array_like
+        Rays of any length in each camera's frame.
+
+    Returns
+    -------
+    (N, 4, 4) ndarray
+    """
+    l = np.asarray(rays_left, dtype=np.float64)
+    r = np.asarray(rays_right, dtype=np.float64)
+    n = l.shape[0]
+    rl = np.sum(r * l, axis=1)
+    rxl = np.cross(r, l)
+    M = np.empty((n, 4, 4))
+    M[:, 0, 0] = rl
+    M[:, 0, 1:] = -rxl
+    M[:, 1:, 0] = -rxl
+    M[:, 1:, 1:] = r[:, :, None] * l[:, None, :] + l[:, :, None] * r[:, None, :]
+    M[:, 1:, 1:] -= rl[:, None, None] * np.eye(3)
+    return M
+
+
+def coplanarity_errors(q, d, rays_left, rays_right):
+    """Coplanarity errors ``e_i = (r_i d) . (q l_i)`` from quaternion products (eq. 8).
+
+    Written from the paper's definition rather than from ``M_i``, so that tests can
+    compare the two.
+
+    Parameters
+    ----------
+    q, d : (4,) or (S, 4) array_like
+    rays_left, rays_right : (N, 3) array_like
+
+    Returns
+    -------
+    (N,) or (S, N) ndarray
+    """
+    q = np.asarray(q, dtype=np.float64)
+    d = np.asarray(d, dtype=np.float64)
+    lq = quat.pure(rays_left)
+    rq = quat.pure(rays_right)
+    rd = quat.multiply(rq, d[..., None, :])
+    ql = quat.multiply(q[..., None, :], lq)
+    return np.sum(rd * ql, axis=-1)
+
+
+def moment_matrix(M, weights=None):
+    """``P[a, b, c, e] = sum_i w_i M_i[a, b] M_i[c, e]`` (the 16x16 moment matrix, as 4x4x4x4).
+
+    Parameters
+    ----------
+    M : (N, 4, 4) ndarray
+        From :func:`coplanarity_matrices`.
+    weights : (N,) array_like, optional
+        ``w_i`` of eq. 15; unit weights when omitted.
+
+    Returns
+    -------
+    (4, 4, 4, 4) ndarray
+    """
+    flat = M.reshape(M.shape[0], 16)
+    if weights is None:
+        phi = flat.T @ flat
+    else:
+        phi = (flat * np.asarray(weights, dtype=np.float64)[:, None]).T @ flat
+    return phi.reshape(4, 4, 4, 4)
+
+
+def moment_cost(P, q, d):
+    """``sum_i w_i e_i^2`` (eq. 15) for quaternions ``q, d`` of shape (..., 4)."""
+    z = (d[..., :, None] * q[..., None, :]).reshape(d.shape[:-1] + (16,))
+    return np.sum((z @ P.reshape(16, 16)) * z, axis=-1)
+
+
+def _contract(P, x):
+    """``T[s, a, c, e] = sum_b P[a, b, c, e] x[s, b]`` as one matrix product."""
+    Pb = np.ascontiguousarray(np.swapaxes(P, 0, 1)).reshape(4, 64)
+    return (x @ Pb).reshape(x.shape[0], 4, 4, 4)
+
+
+def normal_blocks(P, q, d):
+    """Blocks of eq. 24-26 from the moment matrix, batched over starts.
+
+    ``P`` has the symmetries of ``M_i`` (``P[a,b,c,e] = P[b,a,c,e] = P[c,e,a,b]``), so
+    ``A`` and ``C`` are the same contraction of ``P`` with ``d`` and with ``q``.
+
+    Returns
+    -------
+    A, B, C : (S, 4, 4) ndarray
+        ``A = sum w (M d)(M d)^T``, ``B = sum w (M d)(M q)^T``, ``C = sum w (M q)(M q)^T``
+        (eq. 25, with ``M d`` the gradient of ``e`` in ``q`` and ``M q`` in ``d``).
+    s, t : (S, 4) ndarray
+        ``s = sum w e M d = A q`` and ``t = sum w e M q = C d`` (eq. 26).
+    """
+    Tq = _contract(P, q)
+    Td = _contract(P, d)
+    A = (Td @ d[:, None, :, None])[..., 0]
+    B = (Td @ q[:, None, :, None])[..., 0]
+    C = (Tq @ q[:, None, :, None])[..., 0]
+    s = (A @ q[..., None])[..., 0]
+    t = (C @ d[..., None])[..., 0]
+    return A, B, C, s, t
+
+
+def bordered_system(A, B, C, s, t, q, d):
+    """The 11x11 bordered system of eq. 28 and its right-hand side.
+
+    Unknowns ``(dq, dd, lambda, mu, nu)``; the ``nu`` column is ``(d, q)`` so that
+    the matrix is symmetric (the scan prints ``(q, d)``).
+
+    Returns
+    -------
+    K : (S, 11, 11) ndarray
+    rhs : (S, 11) ndarray
+    """
+    S = q.shape[0]
+    K = np.zeros((S, 11, 11))
+    K[:, :4, :4] = A
+    K[:, :4, 4:8] = B
+    K[:, 4:8, :4] = np.swapaxes(B, 1, 2)
+    K[:, 4:8, 4:8] = C
+    K[:, :4, 8] = q
+    K[:, 8, :4] = q
+    K[:, 4:8, 9] = d
+    K[:, 9, 4:8] = d
+    K[:, :4, 10] = d
+    K[:, 4:8, 10] = q
+    K[:, 10, :4] = d
+    K[:, 10, 4:8] = q
+    rhs = np.zeros((S, 11))
+    rhs[:, :4] = -s
+    rhs[:, 4:8] = -t
+    return K, rhs
+
+
+def orthogonalize(q, d):
+    """Make ``q`` and ``d`` orthogonal unit quaternions (eq. 35-36).
+
+    ``q'' = q' + k d'`` and ``d'' = d' + k q'`` with ``k`` the exact root of
+    ``(q'.d') k^2 + (|q'|^2 + |d'|^2) k + q'.d' = 0`` of smaller magnitude. The
+    paper's closed form divides by ``q'.d'`` and is unstable when the two are
+    nearly orthogonal; the equivalent form ``k = -2p / (S + sqrt(S^2 - 4p^2))``
+    (``p = q'.d'``, ``S = |q'|^2 + |d'|^2 >= 2|p|``) has no cancellation, is always
+    real, and tends to eq. 36's ``-p / S`` as ``p -> 0``. Both are then normalised.
+    """
+    p = np.einsum("...i,...i->...", q, d)[..., None]
+    S = np.einsum("...i,...i->...", q, q)[..., None] + np.einsum("...i,...i->...", d, d)[..., None]
+    k = -2.0 * p / (S + np.sqrt(np.maximum(S * S - 4.0 * p * p, 0.0)))
+    q2 = q + k * d
+    d2 = d + k * q
+    q2 /= np.sqrt(np.einsum("...i,...i->...", q2, q2))[..., None]
+    d2 /= np.sqrt(np.einsum("...i,...i->...", d2, d2))[..., None]
+    return q2, d2
+
+
+@dataclass
+class IterationResult:
+    """Outcome of :func:`iterate` for a batch of S starts.
+
+    Attributes
+    ----------
+    q, d : (S, 4) ndarray
+        Final quaternions (orthogonal, unit).
+    cost : (S,) ndarray
+        ``sum w e^2`` at the final quaternions, with the weights of the last step.
+    iterations : (S,) ndarray of int
+    status : (S,) ndarray of str
+        ``"converged"``: the step fell below tolerance or no halved step lowered the
+        error (the limit of the arithmetic, §2B); ``"abandoned"``: progress stayed
+        below ``min_progress`` of the error while the step was still large (a
+        saddle, §2B); ``"max_iterations"``.
+    """
+
+    q: np.ndarray
+    d: np.ndarray
+    cost: np.ndarray
+    iterations: np.ndarray
+    status: np.ndarray
+
+
+HALVINGS = 8
+
+
+def _step(P, q, d, cost):
+    """One Gauss-Newton step of eq. 28 with step halving (§2B), for a batch of starts.
+
+    The full step is tried for every start; the starts where it raises the error
+    then try 1/2, 1/4, ... at once, keeping the first that lowers it.
+
+    Returns
+    -------
+    q, d, cost : the accepted values (unchanged where nothing helped)
+    found : (S,) bool, whether some step lowered the error
+    step : (S,) float, the length of the accepted step
+    """
+    A, B, C, s, t = normal_blocks(P, q, d)
+    K, rhs = bordered_system(A, B, C, s, t, q, d)
+    try:
+        sol = np.linalg.solve(K, rhs[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        sol = np.stack([np.linalg.lstsq(k, r, rcond=None)[0] for k, r in zip(K, rhs)])
+    dq, dd = sol[:, :4], sol[:, 4:8]
+    length = np.sqrt(np.einsum("ij,ij->i", dq, dq) + np.einsum("ij,ij->i", dd, dd))
+    qn, dn = orthogonalize(q + dq, d + dd)
+    cn = moment_cost(P, qn, dn)
+    found = cn < cost
+    step = length.copy()
+    retry = np.flatnonzero(~found)
+    if retry.size:
+        alpha = 0.5 ** np.arange(1, HALVINGS)
+        qc, dc = orthogonalize(q[retry, None] + alpha[:, None] * dq[retry, None],
+                               d[retry, None] + alpha[:, None] * dd[retry, None])
+        cc = moment_cost(P, qc, dc)
+        better = cc < cost[retry, None]
+        ok = better.any(axis=1)
+        k = np.argmax(better, axis=1)
+        rows = np.arange(retry.size)
+        qn[retry] = np.where(ok[:, None], qc[rows, k], q[retry])
+        dn[retry] = np.where(ok[:, None], dc[rows, k], d[retry])
+        cn[retry] = np.where(ok, cc[rows, k], cost[retry])
+        step[retry] = np.where(ok, alpha[k] * length[retry], 0.0)
+        found[retry] = ok
+    return qn, dn, cn, found, step
+
+
+def iterate(
+    P,
+    q0,
+    d0,
+    *,
+    max_iterations=50,
+    step_tolerance=1e-10,
+    min_progress=0.01,
+    patience=3,
+    abandon_step=1e-3,
+    weights_update=None,
+):
+    """Horn's iteration (§2A-B) from a batch of starts.
+
+    Parameters
+    ----------
+    P : (4, 4, 4, 4) ndarray
+        Moment matrix of the (fixed) weights, :func:`moment_matrix`.
+    q0, d0 : (S, 4) array_like
+        Starting quaternions; made orthogonal and unit first.
+    max_iterations : int
+    step_tolerance : float
+        Converged when the accepted step (in quaternion components) is below this.
+    min_progress : float
+        §2B: an iteration that lowers the error by less than this fraction, while
+        the step is still longer than ``abandon_step``, counts against the start;
+        after ``patience`` such iterations in a row the start is abandoned (it is
+        crawling past a saddle; another start will reach its minimum).
+    weights_update : callable, optional
+        ``weights_update(q, d) -> P``: recompute the moment matrix from the current
+        estimate before each step (the paper's scheme of weights held constant
+        within a step).
+
+    Returns
+    -------
+    IterationResult
+    """
+    q, d = orthogonalize(np.atleast_2d(np.asarray(q0, float)), np.atleast_2d(np.asarray(d0, float)))
+    S = q.shape[0]
+    if weights_update is not None:
+        P = weights_update(q, d)
+    cost = moment_cost(P, q, d)
+    active = np.ones(S, bool)
+    slow = np.zeros(S, int)
+    iterations = np.zeros(S, int)
+    status = np.full(S, "max_iterations", dtype=object)
+    ia = np.arange(S)
+    for _ in range(max_iterations):
+        if weights_update is not None:
+            P = weights_update(q[ia], d[ia])
+            cost[ia] = moment_cost(P, q[ia], d[ia])
+        qn, dn, cn, found, step = _step(P, q[ia], d[ia], cost[ia])
+        iterations[ia] += 1
+        progress = (cost[ia] - cn) / np.maximum(cost[ia], np.finfo(float).tiny)
+        q[ia], d[ia], cost[ia] = qn, dn, cn
+        # No halved step helps (the limit of the arithmetic, §2B) or the step is negligible.
+        done = ~found | (step < step_tolerance)
+        slow[ia] = np.where((progress < min_progress) & (step > abandon_step), slow[ia] + 1, 0)
+        given_up = ~done & (slow[ia] >= patience)
+        status[ia[done]] = "converged"
+        status[ia[given_up]] = "abandoned"
+        keep = ~(done | given_up)
+        if not keep.all():
+            active[ia[~keep]] = False
+            ia = ia[keep]
+        if ia.size == 0:
+            break
+    return IterationResult(q=q, d=d, cost=cost, iterations=iterations, status=status)
+
+
+# ---------------------------------------------------------------------------
+# Starting values (§2C, §2D)
+
+
+def rotation_group(name="icosahedral"):
+    """Unit quaternions (``w >= 0`` half) of a finite rotation group (§2C, strategy 1).
+
+    Parameters
+    ----------
+    name : {"tetrahedral", "octahedral", "icosahedral"}
+        12, 24 or 60 rotations.
+
+    Returns
+    -------
+    (G, 4) ndarray
+    """
+    elems = [np.eye(4)[i] * s for i in range(4) for s in (1, -1)]
+    elems += [np.array(signs) / 2.0 for signs in itertools.product((1, -1), repeat=4)]
+    if name == "octahedral":
+        for i, j in itertools.combinations(range(4), 2):
+            for si, sj in itertools.product((1, -1), repeat=2):
+                v = np.zeros(4)
+                v[i], v[j] = si, sj
+                elems.append(v / np.sqrt(2.0))
+    elif name == "icosahedral":
+        phi = (1 + np.sqrt(5.0)) / 2
+        base = np.array([0.0, 1.0, phi, 1 / phi]) / 2
+        even = [p for p in itertools.permutations(range(4)) if _parity(p) == 0]
+        for p in even:
+            for signs in itertools.product((1, -1), repeat=3):
+                v = base.copy()
+                v[1:] *= signs
+                elems.append(v[list(p)])
+    elif name != "tetrahedral":
+        raise ValueError(f"unknown rotation group {name!r}")
+    g = quat.canonical(np.array(elems))
+    return np.unique(np.round(g, 12), axis=0)
+
+
+def _parity(perm):
+    perm = list(perm)
+    parity = 0
+    for i in range(len(perm)):
+        while perm[i] != i:
+            j = perm[i]
+            perm[i], perm[j] = perm[j], perm[i]
+            parity ^= 1
+    return parity
+
+
+def hemisphere_quaternions(count):
+    """Roughly even systematic samples of the unit hemisphere in 4-D (§2C, strategy 2).
+
+    ``q = (cos a cos b cos g, cos a cos b sin g, cos a sin b, sin a)`` with ``a``
+    sampled evenly in ``[0, pi/2]``, ``b`` at a rate proportional to ``cos a`` in
+    ``[-pi/2, pi/2]``, and ``g`` at a rate proportional to ``cos a cos b`` in
+    ``[-pi, pi)``, so that the samples have about equal spacing ``h`` (the
+    metric is ``da^2 + cos^2 a db^2 + cos^2 a cos^2 b dg^2``). ``h`` is chosen so that
+    about ``count`` samples result.
+
+    Returns
+    -------
+    (M, 4) ndarray
+        ``M`` is close to ``count`` (not exactly: the lattice is discrete).
+    """
+    def sample(h):
+        out = []
+        na = max(1, int(round((np.pi / 2) / h)))
+        for a in (np.arange(na) + 0.5) * (np.pi / 2) / na:
+            nb = max(1, int(round(np.pi * np.cos(a) / h)))
+            for b in (np.arange(nb) + 0.5) * np.pi / nb - np.pi / 2:
+                ng = max(1, int(round(2 * np.pi * np.cos(a) * np.cos(b) / h)))
+                g = (np.arange(ng) + 0.5) * 2 * np.pi / ng - np.pi
+                ca, cb = np.cos(a), np.cos(b)
+                out.append(np.stack([ca * cb * np.cos(g), ca * cb * np.sin(g),
+                                     np.full_like(g, ca * np.sin(b)), np.full_like(g, np.sin(a))], 1))
+        return np.concatenate(out)
+
+    # The hemisphere of S^3 has volume pi^2, so spacing h gives about pi^2 / h^3 samples.
+    h = (np.pi**2 / max(count, 1)) ** (1 / 3)
+    best = sample(h)
+    for _ in range(20):
+        if abs(len(best) - count) <= max(1, count // 20):
+            break
+        h *= (len(best) / count) ** (1 / 3)
+        best = sample(h)
+    return best
+
+
+def random_quaternions(count, rng):
+    """Uniformly distributed random unit quaternions with ``w >= 0`` (§2C, strategy 3)."""
+    q = quat.normalize(rng.standard_normal((count, 4)))
+    return q * np.where(q[:, :1] < 0, -1.0, 1.0)
+
+
+def best_fit_d(P, q):
+    """The ``d`` that minimises ``sum w e^2`` for given ``q`` (§2D).
+
+    The minimiser of ``d^T C(q) d`` subject to ``|d| = 1`` and ``q . d = 0``, with
+    ``C(q) = sum w (M q)(M q)^T``: the eigenvector of the smallest eigenvalue of
+    ``C`` on the complement of ``q``. The paper phrases it with the 3x3 matrix
+    ``sum w c_i c_i^T`` of eq. 43 for ``b``; the two are the same problem under
+    ``d = b q``.
+
+    Parameters
+    ----------
+    P : (4, 4, 4, 4) ndarray
+    q : (S, 4) ndarray
+
+    Returns
+    -------
+    (S, 4) ndarray
+    """
+    C = np.einsum("abce,sb,se->sac", P, q, q)
+    shift = np.trace(C, axis1=1, axis2=2)[:, None, None] + 1.0
+    # Push q's own direction to the top of the spectrum, then take the smallest.
+    C = C + shift * q[:, :, None] * q[:, None, :]
+    _, vecs = np.linalg.eigh(C)
+    d = vecs[:, :, 0]
+    d -= np.sum(d * q, 1, keepdims=True) * q
+    return quat.normalize(d)
+
+
+def random_d(q, rng):
+    """A random unit quaternion orthogonal to each ``q`` (S, 4) (§2D, last paragraph)."""
+    d = rng.standard_normal(q.shape)
+    d -= np.sum(d * q, 1, keepdims=True) * q
+    return quat.normalize(d)
+
+
+def horn_weights_eq17(rays_left_rotated, rays_right, b, sigma_left, sigma_right, sigma0=1.0):
+    """Weights of eq. 17, literally: ``w = |c|^2 s0^2 / ([c.(b x r)]^2 |l|^2 sl^2 + [c.(b x l')]^2 |r|^2 sr^2)``.
+
+    ``c = l' x r``; ``sigma_left, sigma_right`` are the standard deviations of the
+    ray directions (radians). Kept to check that the variance model used by the
+    solver (``stereo_ro.solver``) agrees with the paper where the rays are coplanar;
+    it is undefined (0/0) for rays without parallax, which the solver's model is not.
+    """
+    l = np.asarray(rays_left_rotated, float)
+    r = np.asarray(rays_right, float)
+    c = np.cross(l, r)
+    num = np.sum(c * c, 1) * sigma0**2
+    den = (np.sum(c * np.cross(b, r), 1) ** 2 * np.sum(l * l, 1) * np.asarray(sigma_left) ** 2
+           + np.sum(c * np.cross(b, l), 1) ** 2 * np.sum(r * r, 1) * np.asarray(sigma_right) ** 2)
+    return num / den

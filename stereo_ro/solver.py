@@ -1,0 +1,592 @@
+"""Least-squares relative orientation without an initial guess (Horn 1991, §1-2).
+
+:func:`relative_orientation` runs Horn's iteration from many starting rotations at
+once, groups the minima into the 8-fold families of §1B, picks the physical member
+of each family by cheirality, refines the candidates with image-plane weights and
+returns the best, with its uncertainty.
+
+The error model
+---------------
+Each unit ray ``l`` carries a direction covariance ``S_l`` (3x3, radians^2, in its
+camera's frame): ``sigma_px^2 J J^T`` from the pixel Jacobian ``J = d ray / d pixel``,
+or ``(sigma_px / s)^2 (I - l l^T)`` from a pixels-per-radian scale ``s``. The
+first-order variance of the coplanarity error ``e = b . (l' x r)`` is
+
+    V = (r x b)^T R S_l R^T (r x b) + (b x l')^T S_r (b x l')
+
+and ``w = 1 / V`` is eq. 17's weight: where the rays are coplanar the two agree
+(``tests/test_solver.py`` checks it), and ``V`` stays finite for rays without
+parallax where eq. 17 is 0/0. ``e / sqrt(V)`` is then the Sampson distance: with
+1 px covariances it is the smallest image displacement, in pixels, that makes the
+pair coplanar. The default refinement minimises ``sum e^2 / V(q, d)`` itself
+(Levenberg-Marquardt on the 5-dimensional manifold); ``weighting="paper"`` keeps
+the paper's scheme of weights held constant within each step of eq. 28, whose fixed
+point is not a minimum of that sum (``docs/METHOD.md``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import geometry, horn
+from . import quaternion as quat
+from .errors import InputError
+
+__all__ = ["relative_orientation", "RelativeOrientation", "Minimum", "sampson_residuals"]
+
+START_STRATEGIES = ("random", "group", "hemisphere")
+# The search only has to tell the minima apart; the weighted refinement polishes them.
+SEARCH_STEP_TOLERANCE = 1e-7
+WEIGHTINGS = ("exact", "paper", "none")
+
+
+@dataclass
+class Minimum:
+    """One distinct minimum (an 8-fold family of §1B) of the unit-weight error.
+
+    Attributes
+    ----------
+    q, d : (4,) ndarray
+        The member chosen by cheirality, after refinement when it was refined.
+    R, t : (3, 3), (3,) ndarray
+        Its pose, ``X_right = R @ X_left + t``, ``|t| = 1``.
+    cost_unit : float
+        ``sum e^2`` with unit weights (eq. 15, ``w = 1``), unit rays.
+    cost : float or None
+        ``sum e^2 / V`` after weighted refinement; None when not refined.
+    cheirality : (4,) ndarray of int
+        Rays in front of both cameras for the members ``(q, d), (q, -d), (d, q), (d, -q)``
+        of the family at the unit-weight minimum.
+    starts : int
+        Starts that converged to this family.
+    """
+
+    q: np.ndarray
+    d: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    cost_unit: float
+    cost: float | None
+    cheirality: np.ndarray
+    starts: int
+
+
+@dataclass
+class RelativeOrientation:
+    """The least-squares relative orientation of two cameras.
+
+    Attributes
+    ----------
+    R : (3, 3) ndarray
+        ``R_right_from_left``: ``X_right = R @ X_left + t``.
+    t : (3,) ndarray
+        ``t_right_from_left``, unit length (the baseline is the unit of length).
+    q : (4,) ndarray
+        Unit quaternion of ``R``, ``(w, x, y, z)`` with ``w >= 0``.
+    d : (4,) ndarray
+        Horn's ``d = b q`` (eq. 8), with the sign of ``q``.
+    baseline : (3,) ndarray
+        Horn's ``b = -t``: left centre to right centre, right coordinates.
+    cost : float
+        ``sum e_i^2 / V_i`` at the solution: the sum of squared normalised residuals.
+    rms_px : float or None
+        Root-mean-square Sampson distance in pixels (1 px covariances); None when no
+        pixel scale or ray Jacobian was given.
+    residuals : (N,) ndarray
+        Normalised residuals ``e_i / sqrt(V_i)`` (units of the given sigma).
+    iterations : int
+        Refinement iterations of the chosen solution.
+    minima : list of Minimum
+        The distinct minima found, lowest unit-weight cost first.
+    depths : (N, 2) ndarray
+        Distance along the left and the right ray to each triangulated point (units of |t|).
+    points : (N, 3) ndarray
+        Midpoint-triangulated points in left-camera coordinates.
+    covariance : (5, 5) ndarray
+        Covariance of ``(omega, beta)``: ``R_true = exp([omega]x) R`` (omega in radians,
+        right-camera frame) and ``b_true = normalize(b + covariance_basis @ beta)``.
+    covariance_basis : (3, 2) ndarray
+        Orthonormal basis of the tangent plane of ``b``.
+    rotation_sigma_deg, baseline_sigma_deg : float
+        Root-mean-square angle errors, ``sqrt(trace)`` of the rotation and the baseline
+        blocks of ``covariance``, in degrees.
+    noise_scale : float
+        ``sqrt(cost / (N - 5))``: the residual-based estimate of the noise relative to
+        the given sigma (1 when the sigma is right).
+    info : dict
+        ``starts`` run, ``converged``, ``abandoned``, ``families``, ``batches``,
+        ``weighting``, ``start_strategy``, ``timings`` (seconds per stage).
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    q: np.ndarray
+    d: np.ndarray
+    baseline: np.ndarray
+    cost: float
+    rms_px: float | None
+    residuals: np.ndarray
+    iterations: int
+    minima: list
+    depths: np.ndarray
+    points: np.ndarray
+    covariance: np.ndarray
+    covariance_basis: np.ndarray
+    rotation_sigma_deg: float
+    baseline_sigma_deg: float
+    noise_scale: float
+    info: dict = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------
+# Input checks
+
+
+def _check_rays(name, rays):
+    try:
+        a = np.asarray(rays, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name}: not a numeric array ({exc})") from None
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise InputError(f"{name}: expected shape (N, 3), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = int(np.sum(~np.all(np.isfinite(a), axis=1)))
+        raise InputError(f"{name}: {bad} ray(s) contain NaN or inf")
+    norm = np.linalg.norm(a, axis=1)
+    if np.any(norm <= 1e-300):
+        raise InputError(f"{name}: {int(np.sum(norm <= 1e-300))} zero-length ray(s)")
+    return a / norm[:, None]
+
+
+def _check_per_ray(name, value, n, *, positive=True):
+    a = np.asarray(value, dtype=np.float64)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,):
+        raise InputError(f"{name}: expected a scalar or shape ({n},), got {a.shape}")
+    if not np.all(np.isfinite(a)) or (positive and np.any(a <= 0)):
+        raise InputError(f"{name}: values must be finite and positive")
+    return a
+
+
+def _direction_covariances(name, rays, sigma, pixel_scale, jacobian):
+    """Per-ray direction covariances (N, 3, 3) for sigma and for 1 px, and whether in pixels."""
+    n = len(rays)
+    if jacobian is not None:
+        J = np.asarray(jacobian, dtype=np.float64)
+        if J.shape != (n, 3, 2) or not np.all(np.isfinite(J)):
+            raise InputError(f"ray_jacobian_{name}: expected finite shape ({n}, 3, 2), got {J.shape}")
+        unit = J @ np.swapaxes(J, 1, 2)
+        pixels = True
+    elif pixel_scale is not None:
+        s = _check_per_ray(f"pixel_scale_{name}", pixel_scale, n)
+        unit = (np.eye(3) - rays[:, :, None] * rays[:, None, :]) / (s**2)[:, None, None]
+        pixels = True
+    else:
+        if sigma is not None:
+            raise InputError(f"sigma_{name} is in pixels: give pixel_scale_{name} or ray_jacobian_{name} too")
+        unit = np.eye(3) - rays[:, :, None] * rays[:, None, :]
+        pixels = False
+    sig = _check_per_ray(f"sigma_{name}", 1.0 if sigma is None else sigma, n)
+    return unit * (sig**2)[:, None, None], unit, pixels
+
+
+# ---------------------------------------------------------------------------
+# The weighted error and its refinement
+
+
+def sampson_residuals(rays_left, rays_right, R, b, cov_left, cov_right, *, jacobian=False, basis=None):
+    """Normalised coplanarity residuals ``e / sqrt(V)`` and, optionally, their Jacobian.
+
+    Parameters
+    ----------
+    rays_left, rays_right : (N, 3) ndarray
+        Unit rays.
+    R : (3, 3) ndarray
+        ``R_right_from_left``.
+    b : (3,) ndarray
+        Unit baseline (Horn's ``b = -t``).
+    cov_left, cov_right : (N, 3, 3) ndarray
+        Direction covariances in each camera's frame.
+    jacobian : bool
+        Also return ``d residual / d (omega, beta)`` (N, 5) for
+        ``R <- exp([omega]x) R`` and ``b <- normalize(b + basis @ beta)``.
+    basis : (3, 2) ndarray, optional
+        Tangent basis of ``b``; :func:`geometry.tangent_basis` when omitted.
+
+    Returns
+    -------
+    residuals : (N,) ndarray
+    e : (N,) ndarray
+        Coplanarity errors ``[b l' r]`` of the unit rays.
+    V : (N,) ndarray
+        Their first-order variances.
+    J : (N, 5) ndarray
+        Only when ``jacobian`` is true.
+    """
+    lp = rays_left @ R.T
+    r = rays_right
+    u = np.cross(r, b)  # d e / d l'
+    v = np.cross(b, lp)  # d e / d r
+    e = np.einsum("ij,ij->i", u, lp)
+    u_left = u @ R  # R^T u, in the left frame where cov_left lives
+    g_l = np.einsum("nij,nj->ni", cov_left, u_left)
+    g_r = np.einsum("nij,nj->ni", cov_right, v)
+    V = np.einsum("ij,ij->i", u_left, g_l) + np.einsum("ij,ij->i", v, g_r)
+    V = np.maximum(V, np.finfo(float).tiny)
+    sq = np.sqrt(V)
+    res = e / sq
+    if not jacobian:
+        return res, e, V
+    B = geometry.tangent_basis(b) if basis is None else basis
+    de = np.empty((len(e), 5))
+    de[:, :3] = np.cross(lp, u)
+    de[:, 3:] = np.cross(lp, r) @ B
+    g_l_right = g_l @ R.T
+    dV = np.empty_like(de)
+    bl = lp @ b
+    dV[:, :3] = 2.0 * np.cross(g_l_right, u) + 2.0 * (bl[:, None] * g_r - np.einsum("ij,ij->i", g_r, lp)[:, None] * b)
+    dV[:, 3:] = 2.0 * (np.cross(g_l_right, r) + np.cross(lp, g_r)) @ B
+    J = de / sq[:, None] - (0.5 * e / (V * sq))[:, None] * dV
+    return res, e, V, J
+
+
+def _refine_exact(l, r, R, b, cov_l, cov_r, max_iterations=50):
+    """Levenberg-Marquardt on ``sum e^2 / V(R, b)`` over rotation and baseline direction."""
+    res, _, _, J = sampson_residuals(l, r, R, b, cov_l, cov_r, jacobian=True)
+    cost = float(res @ res)
+    mu = 1e-4
+    it = 0
+    for it in range(1, max_iterations + 1):
+        H = J.T @ J
+        g = J.T @ res
+        improved = False
+        for _ in range(12):
+            Hd = H + mu * np.diag(np.diag(H) + 1e-12)
+            try:
+                step = -np.linalg.solve(Hd, g)
+            except np.linalg.LinAlgError:
+                mu *= 10.0
+                continue
+            B = geometry.tangent_basis(b)
+            R_new = geometry.exp_so3(step[:3]) @ R
+            b_new = b + B @ step[3:]
+            b_new /= np.linalg.norm(b_new)
+            res_new, _, _ = sampson_residuals(l, r, R_new, b_new, cov_l, cov_r)
+            cost_new = float(res_new @ res_new)
+            if cost_new <= cost:
+                improved = True
+                break
+            mu *= 10.0
+        if not improved:
+            break
+        done = (cost - cost_new) <= 1e-12 * cost or np.linalg.norm(step) < 1e-12
+        R, b, cost = R_new, b_new, cost_new
+        mu = max(mu / 10.0, 1e-12)
+        res, _, _, J = sampson_residuals(l, r, R, b, cov_l, cov_r, jacobian=True)
+        if done:
+            break
+    return R, b, cost, it
+
+
+def _refine_paper(M, l, r, q, d, cov_l, cov_r, max_iterations=50):
+    """Horn's scheme: weights from the current estimate, held constant within each step (§2)."""
+
+    def weights_update(qs, ds):
+        Rs, ts = geometry.pose_from_horn(qs[0], ds[0])
+        _, _, V = sampson_residuals(l, r, Rs, -ts, cov_l, cov_r)
+        return horn.moment_matrix(M, 1.0 / V)
+
+    out = horn.iterate(None, q[None], d[None], weights_update=weights_update,
+                       max_iterations=max_iterations, abandon_step=np.inf)
+    return out.q[0], out.d[0], int(out.iterations[0])
+
+
+# ---------------------------------------------------------------------------
+# Families of solutions (§1B)
+
+
+def family_members(q, d):
+    """The four physically distinct members ``(q, d), (q, -d), (d, q), (d, -q)`` of a family.
+
+    The other four of §1B's eight differ only by the sign of the first quaternion,
+    which is the same rotation. ``(q, -d)`` reverses the baseline, ``(d, q)`` is the
+    twisted pair (a further rotation by pi about the baseline).
+
+    Returns
+    -------
+    qs, ds : (4, 4) ndarray
+    """
+    return np.stack([q, q, d, d]), np.stack([d, -d, q, -q])
+
+
+def _cheirality_counts(l, r, qs, ds):
+    counts = np.empty(len(qs), int)
+    for k, (qk, dk) in enumerate(zip(qs, ds)):
+        Rk, tk = geometry.pose_from_horn(qk, dk)
+        _, zl, zr = geometry.triangulate_midpoint(l, r, Rk, tk)
+        counts[k] = int(np.sum((zl > 0) & (zr > 0)))
+    return counts
+
+
+def _baseline_sign(l, r, R, b):
+    """+1 or -1: the sign of ``b`` that puts more triangulated points in front of both cameras."""
+    _, zl, zr = geometry.triangulate_midpoint(l, r, R, -b)
+    front = np.sum((zl > 0) & (zr > 0))
+    behind = np.sum((zl < 0) & (zr < 0))
+    return -1.0 if behind > front else 1.0
+
+
+def _group_families(q, d, tol=1e-7):
+    """Cluster solutions whose lines ``{[q], [d]}`` coincide (up to order and sign)."""
+    labels = -np.ones(len(q), int)
+    reps = []
+    members_seen = []
+    for i in range(len(q)):
+        for k, (qr, dr) in enumerate(reps):
+            same = (1 - abs(q[i] @ qr) < tol) and (1 - abs(d[i] @ dr) < tol)
+            swapped = (1 - abs(q[i] @ dr) < tol) and (1 - abs(d[i] @ qr) < tol)
+            if same or swapped:
+                labels[i] = k
+                members_seen[k].add("swapped" if swapped and not same else "same")
+                break
+        else:
+            labels[i] = len(reps)
+            reps.append((q[i], d[i]))
+            members_seen.append({"same"})
+    return labels, reps, members_seen
+
+
+def _starts(strategy, count, batch, rng):
+    if strategy == "random" or (batch > 0 and strategy not in START_STRATEGIES):
+        return horn.random_quaternions(count, rng)
+    if strategy == "group":
+        base = horn.rotation_group("icosahedral")
+    else:
+        base = horn.hemisphere_quaternions(count)
+    if batch == 0:
+        return base
+    # Later batches: the same pattern turned by a random rotation, to fill its gaps.
+    return quat.canonical(quat.multiply(base, horn.random_quaternions(1, rng)[0]))
+
+
+# ---------------------------------------------------------------------------
+# The public solver
+
+
+def relative_orientation(
+    rays_left,
+    rays_right,
+    *,
+    sigma_left=None,
+    sigma_right=None,
+    pixel_scale_left=None,
+    pixel_scale_right=None,
+    ray_jacobian_left=None,
+    ray_jacobian_right=None,
+    starts=32,
+    start_strategy="random",
+    start_d="best_fit",
+    max_starts=256,
+    weighting="exact",
+    max_candidates=8,
+    rng=None,
+):
+    """Relative orientation of two cameras from five or more ray pairs, without a guess.
+
+    Minimises the weighted sum of squared coplanarity errors (Horn 1991, eq. 15-17)
+    over the rotation and the baseline direction.
+
+    Parameters
+    ----------
+    rays_left, rays_right : (N, 3) array_like
+        Corresponding rays in each camera's frame, any length, ``N >= 5``.
+    sigma_left, sigma_right : float or (N,) array_like, optional
+        Standard deviation of each image point, in pixels (default 1 px). Needs
+        ``pixel_scale_*`` or ``ray_jacobian_*`` to turn pixels into directions.
+    pixel_scale_left, pixel_scale_right : float or (N,) array_like, optional
+        Pixels per radian at each ray (the focal length in pixels for a pinhole
+        camera near its axis).
+    ray_jacobian_left, ray_jacobian_right : (N, 3, 2) array_like, optional
+        Derivative of each unit ray with respect to its pixel coordinates; exact for
+        any camera model, and preferred over ``pixel_scale_*``.
+    starts : int
+        Starting rotations per batch (§2C). With ``start_strategy="group"`` the first
+        batch is the 60 rotations of the icosahedral group.
+    start_strategy : {"random", "group", "hemisphere"}
+        §2C's three strategies; later batches are random (turned copies of the
+        pattern for "group" and "hemisphere").
+    start_d : {"best_fit", "random"}
+        §2D: the best ``d`` for each starting ``q``, or a random one.
+    max_starts : int
+        The search is extended batch by batch while a batch finds a new family or a
+        family has been reached through only one of its two members ``(q, d)`` and
+        ``(d, q)`` (§2C), up to this many starts.
+    weighting : {"exact", "paper", "none"}
+        "exact" minimises ``sum e^2 / V(q, d)``; "paper" iterates eq. 28 with weights
+        from the previous estimate; "none" keeps unit weights.
+    max_candidates : int
+        Families refined with weights, lowest unit-weight error first.
+    rng : int or numpy.random.Generator, optional
+        Seed for the starts.
+
+    Returns
+    -------
+    RelativeOrientation
+
+    Raises
+    ------
+    InputError
+        Fewer than 5 rays, shapes that do not match, NaN or inf, zero-length rays,
+        fewer than 5 distinct ray pairs, or invalid options.
+
+    Examples
+    --------
+    >>> from stereo_ro.scene import make_scene
+    >>> from stereo_ro import relative_orientation
+    >>> from stereo_ro.geometry import rotation_angle, direction_angle
+    >>> s = make_scene("general", n=100, sigma_px=0.0, rng=1)
+    >>> ro = relative_orientation(s.rays_left, s.rays_right, rng=0)
+    >>> bool(rotation_angle(ro.R, s.R_right_from_left) < 1e-8)
+    True
+    >>> bool(direction_angle(ro.t, s.t_right_from_left) < 1e-8)
+    True
+    """
+    t_start = time.perf_counter()
+    timings = {}
+    l = _check_rays("rays_left", rays_left)
+    r = _check_rays("rays_right", rays_right)
+    if len(l) != len(r):
+        raise InputError(f"rays_left and rays_right differ in length ({len(l)} != {len(r)})")
+    n = len(l)
+    if n < 5:
+        raise InputError(f"need at least 5 ray pairs, got {n}")
+    distinct = len(np.unique(np.round(np.c_[l, r], 9), axis=0))
+    if distinct < 5:
+        raise InputError(f"need at least 5 distinct ray pairs, got {distinct}")
+    if start_strategy not in START_STRATEGIES:
+        raise InputError(f"start_strategy must be one of {START_STRATEGIES}, got {start_strategy!r}")
+    if start_d not in ("best_fit", "random"):
+        raise InputError(f"start_d must be 'best_fit' or 'random', got {start_d!r}")
+    if weighting not in WEIGHTINGS:
+        raise InputError(f"weighting must be one of {WEIGHTINGS}, got {weighting!r}")
+    if int(starts) < 1 or int(max_starts) < int(starts):
+        raise InputError(f"need 1 <= starts <= max_starts, got {starts} and {max_starts}")
+    cov_l, cov_l1, px_l = _direction_covariances("left", l, sigma_left, pixel_scale_left, ray_jacobian_left)
+    cov_r, cov_r1, px_r = _direction_covariances("right", r, sigma_right, pixel_scale_right, ray_jacobian_right)
+    rng = np.random.default_rng(rng)
+
+    # Global search with unit weights: every start iterates on the 16x16 moment matrix.
+    M = horn.coplanarity_matrices(l, r)
+    P = horn.moment_matrix(M)
+    scale = np.trace(P.reshape(16, 16)) or 1.0
+    P_scaled = P / scale  # keeps the tolerances of the iteration independent of N
+    all_q, all_d, all_cost = [], [], []
+    run = converged = abandoned = 0
+    batch = 0
+    labels = reps = seen = None
+    while True:
+        q0 = _starts(start_strategy, int(starts), batch, rng)
+        d0 = horn.best_fit_d(P_scaled, q0) if start_d == "best_fit" else horn.random_d(q0, rng)
+        out = horn.iterate(P_scaled, q0, d0, step_tolerance=SEARCH_STEP_TOLERANCE)
+        run += len(q0)
+        ok = out.status != "abandoned"
+        abandoned += int(np.sum(~ok))
+        converged += int(np.sum(out.status == "converged"))
+        n_before = None if reps is None else len(reps)
+        all_q.append(out.q[ok])
+        all_d.append(out.d[ok])
+        all_cost.append(out.cost[ok] * scale)
+        labels, reps, seen = _group_families(np.concatenate(all_q), np.concatenate(all_d))
+        batch += 1
+        new_family = n_before is not None and len(reps) > n_before
+        half_seen = any(len(s) < 2 for s in seen)
+        if run + int(starts) > max_starts or not (new_family or half_seen):
+            break
+    q_all, d_all, c_all = np.concatenate(all_q), np.concatenate(all_d), np.concatenate(all_cost)
+    if len(reps) == 0:
+        raise InputError("degenerate input: every start was abandoned; the rays do not determine a pose")
+    timings["search"] = time.perf_counter() - t_start
+
+    # One representative per family, lowest unit cost first; physical member by cheirality.
+    t_fam = time.perf_counter()
+    fam_cost = np.array([c_all[labels == k].min() for k in range(len(reps))])
+    order = np.argsort(fam_cost)
+    minima = []
+    for k in order:
+        i = np.flatnonzero(labels == k)[np.argmin(c_all[labels == k])]
+        qs, ds = family_members(q_all[i], d_all[i])
+        counts = _cheirality_counts(l, r, qs, ds)
+        j = int(np.argmax(counts))
+        Rk, tk = geometry.pose_from_horn(qs[j], ds[j])
+        minima.append(Minimum(q=qs[j], d=ds[j], R=Rk, t=tk, cost_unit=float(fam_cost[k]), cost=None,
+                              cheirality=counts, starts=int(np.sum(labels == k))))
+    timings["families"] = time.perf_counter() - t_fam
+
+    # Weighted refinement of the candidates; the answer is the lowest weighted error.
+    t_ref = time.perf_counter()
+    best = None
+    refined = []
+    for m in minima[: max(1, int(max_candidates))]:
+        if weighting == "exact":
+            Rk, bk, _, its = _refine_exact(l, r, m.R, -m.t, cov_l, cov_r)
+        elif weighting == "paper":
+            qk, dk, its = _refine_paper(M, l, r, m.q, m.d, cov_l, cov_r)
+            Rk, tk = geometry.pose_from_horn(qk, dk)
+            bk = -tk
+        else:
+            its, Rk, bk = 0, m.R, -m.t
+        # The weighted error is even in b: refinement can cross to the reversed
+        # baseline, so cheirality decides the sign again.
+        bk = bk * _baseline_sign(l, r, Rk, bk)
+        res, _, _ = sampson_residuals(l, r, Rk, bk, cov_l, cov_r)
+        m.cost = float(res @ res)
+        m.R, m.t = Rk, -bk
+        m.q, m.d = geometry.horn_from_pose(Rk, -bk)
+        duplicate = any(geometry.rotation_angle(Rk, Ro) < 1e-7 and geometry.direction_angle(bk, bo) < 1e-7
+                        for Ro, bo in refined)
+        refined.append((Rk, bk))
+        if not duplicate and (best is None or m.cost < best[0]):
+            best = (m.cost, Rk, bk, its)
+    cost, R, b, iterations = best
+    timings["refine"] = time.perf_counter() - t_ref
+
+    # Uncertainty from the normal matrix of the refined problem and the residual noise estimate.
+    t_cov = time.perf_counter()
+    basis = geometry.tangent_basis(b)
+    res, _, _, J = sampson_residuals(l, r, R, b, cov_l, cov_r, jacobian=True, basis=basis)
+    dof = max(n - 5, 1)
+    noise2 = float(res @ res) / dof
+    H = J.T @ J
+    covariance = noise2 * np.linalg.pinv(H)
+    rot_sigma = float(np.sqrt(max(np.trace(covariance[:3, :3]), 0.0)))
+    base_sigma = float(np.sqrt(max(np.trace(covariance[3:, 3:]), 0.0)))
+    rms_px = None
+    if px_l and px_r:
+        res1, _, _ = sampson_residuals(l, r, R, b, cov_l1, cov_r1)
+        rms_px = float(np.sqrt(np.mean(res1**2)))
+    t = -b
+    q, d = geometry.horn_from_pose(R, t)
+    points, zl, zr = geometry.triangulate_midpoint(l, r, R, t)
+    timings["covariance"] = time.perf_counter() - t_cov
+    timings["total"] = time.perf_counter() - t_start
+    info = {
+        "starts": run,
+        "batches": batch,
+        "converged": converged,
+        "abandoned": abandoned,
+        "families": len(reps),
+        "weighting": weighting,
+        "start_strategy": start_strategy,
+        "condition": float(np.linalg.cond(H)),
+        "timings": timings,
+    }
+    return RelativeOrientation(
+        R=R, t=t, q=q, d=d, baseline=b, cost=float(cost), rms_px=rms_px, residuals=res,
+        iterations=int(iterations), minima=minima, depths=np.c_[zl, zr], points=points,
+        covariance=covariance, covariance_basis=basis, rotation_sigma_deg=float(np.rad2deg(rot_sigma)),
+        baseline_sigma_deg=float(np.rad2deg(base_sigma)), noise_scale=float(np.sqrt(noise2)), info=info,
+    )
