@@ -20,6 +20,7 @@ from . import quaternion as quat
 __all__ = [
     "pose_from_horn",
     "horn_from_pose",
+    "cross",
     "skew",
     "essential_matrix",
     "rotation_angle",
@@ -66,6 +67,17 @@ def horn_from_pose(R, t):
     return q, quat.multiply(quat.pure(b), q)
 
 
+def cross(a, b):
+    """Cross product of vectors on the last axis (..., 3); a faster ``np.cross`` for small arrays."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
 def skew(v):
     """Cross-product matrix ``[v]x`` with ``skew(v) @ u == cross(v, u)``; ``v`` is (..., 3)."""
     v = np.asarray(v, dtype=np.float64)
@@ -97,7 +109,7 @@ def direction_angle(a, b):
     """Angle in radians between vectors ``a`` and ``b`` (..., 3), in ``[0, pi]``."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1))
+    return np.arctan2(np.linalg.norm(cross(a, b), axis=-1), np.sum(a * b, axis=-1))
 
 
 def exp_so3(omega):
@@ -109,9 +121,9 @@ def tangent_basis(v):
     """Two unit vectors (3, 2) spanning the plane orthogonal to the unit vector ``v`` (3,)."""
     v = np.asarray(v, dtype=np.float64)
     helper = np.eye(3)[np.argmin(np.abs(v))]
-    e1 = np.cross(v, helper)
+    e1 = cross(v, helper)
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(v, e1)
+    e2 = cross(v, e1)
     return np.stack([e1, e2], axis=1)
 
 

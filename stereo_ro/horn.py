@@ -229,11 +229,14 @@ class IterationResult:
     cost : (S,) ndarray
         ``sum w e^2`` at the final quaternions, with the weights of the last step.
     iterations : (S,) ndarray of int
+    merged_into : (S,) ndarray of int
+        For a ``"merged"`` start, the index of the converged start it joined; -1 otherwise.
     status : (S,) ndarray of str
         ``"converged"``: the step fell below tolerance or no halved step lowered the
         error (the limit of the arithmetic, §2B); ``"abandoned"``: progress stayed
         below ``min_progress`` of the error while the step was still large (a
-        saddle, §2B); ``"max_iterations"``.
+        saddle, §2B); ``"merged"``: it joined a minimum another start had reached
+        (see ``merge_tolerance``); ``"max_iterations"``.
     """
 
     q: np.ndarray
@@ -241,6 +244,7 @@ class IterationResult:
     cost: np.ndarray
     iterations: np.ndarray
     status: np.ndarray
+    merged_into: np.ndarray
 
 
 HALVINGS = 8
@@ -298,6 +302,7 @@ def iterate(
     min_progress=0.01,
     patience=3,
     abandon_step=1e-3,
+    merge_tolerance=None,
     weights_update=None,
 ):
     """Horn's iteration (§2A-B) from a batch of starts.
@@ -316,6 +321,12 @@ def iterate(
         the step is still longer than ``abandon_step``, counts against the start;
         after ``patience`` such iterations in a row the start is abandoned (it is
         crawling past a saddle; another start will reach its minimum).
+    merge_tolerance : float, optional
+        Stop a start, with status ``"merged"``, once both its quaternion lines lie
+        within this of a solution that another start has converged to (``1 - |q.q'|``
+        and ``1 - |d.d'|``, or with ``q`` and ``d`` exchanged: the same family). A
+        multi-start search needs each minimum once; the later arrivals only add
+        iterations.
     weights_update : callable, optional
         ``weights_update(q, d) -> P``: recompute the moment matrix from the current
         estimate before each step (the paper's scheme of weights held constant
@@ -324,6 +335,7 @@ def iterate(
     Returns
     -------
     IterationResult
+        ``q, d`` of a merged start are its own last iterate (near the minimum it joined).
     """
     q, d = orthogonalize(np.atleast_2d(np.asarray(q0, float)), np.atleast_2d(np.asarray(d0, float)))
     S = q.shape[0]
@@ -334,6 +346,7 @@ def iterate(
     slow = np.zeros(S, int)
     iterations = np.zeros(S, int)
     status = np.full(S, "max_iterations", dtype=object)
+    merged_into = np.full(S, -1)
     ia = np.arange(S)
     for _ in range(max_iterations):
         if weights_update is not None:
@@ -350,12 +363,25 @@ def iterate(
         status[ia[done]] = "converged"
         status[ia[given_up]] = "abandoned"
         keep = ~(done | given_up)
+        if merge_tolerance is not None and keep.any() and (status == "converged").any():
+            conv = np.flatnonzero(status == "converged")
+            run = ia[keep]
+            qq = np.abs(q[run] @ q[conv].T)
+            dd = np.abs(d[run] @ d[conv].T)
+            qd = np.abs(q[run] @ d[conv].T)
+            dq = np.abs(d[run] @ q[conv].T)
+            tol = 1.0 - merge_tolerance
+            near = ((qq > tol) & (dd > tol)) | ((qd > tol) & (dq > tol))
+            joined = near.any(axis=1)
+            status[run[joined]] = "merged"
+            merged_into[run[joined]] = conv[np.argmax(near[joined], axis=1)]
+            keep[np.flatnonzero(keep)[joined]] = False
         if not keep.all():
             active[ia[~keep]] = False
             ia = ia[keep]
         if ia.size == 0:
             break
-    return IterationResult(q=q, d=d, cost=cost, iterations=iterations, status=status)
+    return IterationResult(q=q, d=d, cost=cost, iterations=iterations, status=status, merged_into=merged_into)
 
 
 # ---------------------------------------------------------------------------
