@@ -27,6 +27,7 @@ __all__ = [
     "direction_angle",
     "exp_so3",
     "triangulate_midpoint",
+    "cheirality_counts",
     "tangent_basis",
 ]
 
@@ -173,3 +174,35 @@ def triangulate_midpoint(rays_left, rays_right, R, t):
         mid_right = 0.5 * (x_right_left + x_right_right)
         points_left = (mid_right - t) @ np.asarray(R, dtype=np.float64)
     return points_left, lam_l, lam_r
+
+
+def cheirality_counts(rays_left, rays_right, R, t):
+    """Rays in front of both cameras for each of K candidate poses.
+
+    Parameters
+    ----------
+    rays_left, rays_right : (N, 3) array_like
+        Unit rays.
+    R : (K, 3, 3) array_like
+    t : (K, 3) array_like
+
+    Returns
+    -------
+    (K,) ndarray of int
+        Pairs whose midpoint triangulation has positive depth along both rays;
+        rays without parallax count when they point the same way (a far point).
+    """
+    l = np.asarray(rays_left, dtype=np.float64)
+    r = np.asarray(rays_right, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    l_rot = np.einsum("kij,nj->kni", np.asarray(R, dtype=np.float64), l)
+    lr = np.einsum("kni,ni->kn", l_rot, r)
+    lt = np.einsum("kni,ki->kn", l_rot, t)
+    rt = r @ t.T  # (N, K)
+    det = 1.0 - lr * lr  # unit rays
+    # Depths times det (det >= 0): the signs are what matter.
+    lam_l = -lt + rt.T * lr
+    lam_r = rt.T - lr * lt
+    far = det <= 1e-14
+    front = np.where(far, lr > 0, (lam_l > 0) & (lam_r > 0))
+    return front.sum(axis=1)

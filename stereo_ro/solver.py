@@ -275,7 +275,16 @@ def sampson_residuals(rays_left, rays_right, R, b, cov_left, cov_right, *, jacob
 
 
 def _refine_exact(l, r, R, b, cov_l, cov_r, max_iterations=50):
-    """Levenberg-Marquardt on ``sum e^2 / V(R, b)`` over rotation and baseline direction."""
+    """Levenberg-Marquardt on ``sum e^2 / V(R, b)`` over rotation and baseline direction.
+
+    Each trial point is evaluated with its Jacobian, so an accepted step (the usual
+    case) costs one evaluation.
+
+    Returns
+    -------
+    R, b, cost, iterations, (residuals, jacobian)
+        The last two at the returned ``R, b``, in the basis ``tangent_basis(b)``.
+    """
     res, _, _, J = sampson_residuals(l, r, R, b, cov_l, cov_r, jacobian=True)
     cost = float(res @ res)
     mu = 1e-4
@@ -283,33 +292,30 @@ def _refine_exact(l, r, R, b, cov_l, cov_r, max_iterations=50):
     for it in range(1, max_iterations + 1):
         H = J.T @ J
         g = J.T @ res
-        improved = False
+        diag = np.diag(np.diag(H) + 1e-12)
+        B = geometry.tangent_basis(b)
         for _ in range(12):
-            Hd = H + mu * np.diag(np.diag(H) + 1e-12)
             try:
-                step = -np.linalg.solve(Hd, g)
+                step = -np.linalg.solve(H + mu * diag, g)
             except np.linalg.LinAlgError:
                 mu *= 10.0
                 continue
-            B = geometry.tangent_basis(b)
             R_new = geometry.exp_so3(step[:3]) @ R
             b_new = b + B @ step[3:]
             b_new /= np.linalg.norm(b_new)
-            res_new, _, _ = sampson_residuals(l, r, R_new, b_new, cov_l, cov_r)
+            res_new, _, _, J_new = sampson_residuals(l, r, R_new, b_new, cov_l, cov_r, jacobian=True)
             cost_new = float(res_new @ res_new)
             if cost_new <= cost:
-                improved = True
                 break
             mu *= 10.0
-        if not improved:
-            break
+        else:
+            break  # no damping lowers the error: converged to the arithmetic's limit
         done = (cost - cost_new) <= 1e-10 * cost or np.linalg.norm(step) < 1e-10
-        R, b, cost = R_new, b_new, cost_new
+        R, b, cost, res, J = R_new, b_new, cost_new, res_new, J_new
         mu = max(mu / 10.0, 1e-12)
-        res, _, _, J = sampson_residuals(l, r, R, b, cov_l, cov_r, jacobian=True)
         if done:
             break
-    return R, b, cost, it
+    return R, b, cost, it, (res, J)
 
 
 def _refine_paper(M, l, r, q, d, cov_l, cov_r, max_iterations=50):
@@ -344,19 +350,13 @@ def family_members(q, d):
 
 
 def _cheirality_counts(l, r, qs, ds):
-    counts = np.empty(len(qs), int)
-    for k, (qk, dk) in enumerate(zip(qs, ds)):
-        Rk, tk = geometry.pose_from_horn(qk, dk)
-        _, zl, zr = geometry.triangulate_midpoint(l, r, Rk, tk)
-        counts[k] = int(np.sum((zl > 0) & (zr > 0)))
-    return counts
+    Rs, ts = geometry.pose_from_horn(qs, ds)
+    return geometry.cheirality_counts(l, r, Rs, ts)
 
 
 def _baseline_sign(l, r, R, b):
     """+1 or -1: the sign of ``b`` that puts more triangulated points in front of both cameras."""
-    _, zl, zr = geometry.triangulate_midpoint(l, r, R, -b)
-    front = np.sum((zl > 0) & (zr > 0))
-    behind = np.sum((zl < 0) & (zr < 0))
+    front, behind = geometry.cheirality_counts(l, r, np.stack([R, R]), np.stack([-b, b]))
     return -1.0 if behind > front else 1.0
 
 
@@ -595,32 +595,35 @@ def relative_orientation(
     refined = []
     for m in minima[: max(1, int(max_candidates))]:
         if weighting == "exact":
-            Rk, bk, _, its = _refine_exact(l, r, m.R, -m.t, cov_l, cov_r)
+            Rk, bk, _, its, res_jac = _refine_exact(l, r, m.R, -m.t, cov_l, cov_r)
         elif weighting == "paper":
+            res_jac = None
             qk, dk, its = _refine_paper(M, l, r, m.q, m.d, cov_l, cov_r)
             Rk, tk = geometry.pose_from_horn(qk, dk)
             bk = -tk
         else:
-            its, Rk, bk = 0, m.R, -m.t
+            its, Rk, bk, res_jac = 0, m.R, -m.t, None
         # The weighted error is even in b: refinement can cross to the reversed
         # baseline, so cheirality decides the sign again.
-        bk = bk * _baseline_sign(l, r, Rk, bk)
-        res, _, _ = sampson_residuals(l, r, Rk, bk, cov_l, cov_r)
-        m.cost = float(res @ res)
+        sign = _baseline_sign(l, r, Rk, bk)
+        if sign < 0:
+            bk, res_jac = -bk, None
+        if res_jac is None:
+            res_jac = sampson_residuals(l, r, Rk, bk, cov_l, cov_r, jacobian=True)[::3]
+        m.cost = float(res_jac[0] @ res_jac[0])
         m.R, m.t = Rk, -bk
         m.q, m.d = geometry.horn_from_pose(Rk, -bk)
         duplicate = any(geometry.rotation_angle(Rk, Ro) < 1e-7 and geometry.direction_angle(bk, bo) < 1e-7
                         for Ro, bo in refined)
         refined.append((Rk, bk))
         if not duplicate and (best is None or m.cost < best[0]):
-            best = (m.cost, Rk, bk, its)
-    cost, R, b, iterations = best
+            best = (m.cost, Rk, bk, its, res_jac)
+    cost, R, b, iterations, (res, J) = best
     timings["refine"] = time.perf_counter() - t_ref
 
     # Uncertainty from the normal matrix of the refined problem and the residual noise estimate.
     t_cov = time.perf_counter()
-    basis = geometry.tangent_basis(b)
-    res, _, _, J = sampson_residuals(l, r, R, b, cov_l, cov_r, jacobian=True, basis=basis)
+    basis = geometry.tangent_basis(b)  # the basis J was computed in
     dof = max(n - 5, 1)
     noise2 = float(res @ res) / dof
     H = J.T @ J
