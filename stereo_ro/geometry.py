@@ -168,7 +168,7 @@ def triangulate_midpoint(rays_left, rays_right, R, t):
         sign = np.where(lr[parallel] > 0, np.inf, -np.inf)
         lam_l[parallel] = sign
         lam_r[parallel] = sign
-    x_right_left = lam_l[:, None] * l_rot  # the left ray's point, in right coordinates
+    x_right_left = lam_l[:, None] * l_rot + t  # the left ray's point, in right coordinates
     x_right_right = lam_r[:, None] * r
     with np.errstate(invalid="ignore"):
         mid_right = 0.5 * (x_right_left + x_right_right)

@@ -498,9 +498,12 @@ def best_fit_d(P, q):
     (S, 4) ndarray
     """
     C = np.einsum("abce,sb,se->sac", P, q, q)
+    qq = q[:, :, None] * q[:, None, :]
+    proj = np.eye(4) - qq
     shift = np.trace(C, axis1=1, axis2=2)[:, None, None] + 1.0
-    # Push q's own direction to the top of the spectrum, then take the smallest.
-    C = C + shift * q[:, :, None] * q[:, None, :]
+    # C restricted to the complement of q, with q's own direction pushed to the top
+    # of the spectrum; the smallest eigenvector is then the constrained minimiser.
+    C = proj @ C @ proj + shift * qq
     _, vecs = np.linalg.eigh(C)
     d = vecs[:, :, 0]
     d -= np.sum(d * q, 1, keepdims=True) * q

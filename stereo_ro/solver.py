@@ -66,9 +66,12 @@ class Minimum:
         ``sum e^2 / V`` after weighted refinement; None when not refined.
     cheirality : (4,) ndarray of int
         Rays in front of both cameras for the members ``(q, d), (q, -d), (d, q), (d, -q)``
-        of the family at the unit-weight minimum.
+        of the family at the unit-weight minimum (``q, d`` as found by the search).
     starts : int
         Starts that converged to this family.
+    cheirality_refined : (4,) ndarray of int or None
+        The same counts after refinement, for the members of the refined ``(q, d)``
+        (the first is the chosen one); None when not refined.
     """
 
     q: np.ndarray
@@ -79,6 +82,7 @@ class Minimum:
     cost: float | None
     cheirality: np.ndarray
     starts: int
+    cheirality_refined: np.ndarray | None = None
 
 
 @dataclass
@@ -360,6 +364,13 @@ def _baseline_sign(l, r, R, b):
     return -1.0 if behind > front else 1.0
 
 
+def _same_family(q1, d1, q2, d2, tol):
+    """Whether ``(q1, d1)`` and ``(q2, d2)`` span the same lines ``{[q], [d]}`` (within ``1 - |cos| < tol``)."""
+    same = (1 - abs(q1 @ q2) < tol) and (1 - abs(d1 @ d2) < tol)
+    swapped = (1 - abs(q1 @ d2) < tol) and (1 - abs(d1 @ q2) < tol)
+    return same or swapped
+
+
 def _group_families(q, d, member_same, tol=1e-7):
     """Cluster solutions whose lines ``{[q], [d]}`` coincide (up to order and sign).
 
@@ -603,19 +614,25 @@ def relative_orientation(
             bk = -tk
         else:
             its, Rk, bk, res_jac = 0, m.R, -m.t, None
-        # The weighted error is even in b: refinement can cross to the reversed
-        # baseline, so cheirality decides the sign again.
-        sign = _baseline_sign(l, r, Rk, bk)
-        if sign < 0:
-            bk, res_jac = -bk, None
+        # The weighted error is the same for all four members of a family (e -> -e and
+        # V unchanged, for b -> -b and for the twisted pair alike), so refinement can
+        # cross to any of them: cheirality decides again.
+        qk, dk = geometry.horn_from_pose(Rk, -bk)
+        qs, ds = family_members(qk, dk)
+        counts = _cheirality_counts(l, r, qs, ds)
+        j = int(np.argmax(counts))
+        if j != 0:
+            Rk, tk = geometry.pose_from_horn(qs[j], ds[j])
+            bk, res_jac = -tk, None
+            qk, dk = geometry.horn_from_pose(Rk, tk)
+            counts = _cheirality_counts(l, r, *family_members(qk, dk))
         if res_jac is None:
             res_jac = sampson_residuals(l, r, Rk, bk, cov_l, cov_r, jacobian=True)[::3]
         m.cost = float(res_jac[0] @ res_jac[0])
-        m.R, m.t = Rk, -bk
-        m.q, m.d = geometry.horn_from_pose(Rk, -bk)
-        duplicate = any(geometry.rotation_angle(Rk, Ro) < 1e-7 and geometry.direction_angle(bk, bo) < 1e-7
-                        for Ro, bo in refined)
-        refined.append((Rk, bk))
+        m.R, m.t, m.q, m.d = Rk, -bk, qk, dk
+        m.cheirality_refined = counts
+        duplicate = any(_same_family(m.q, m.d, qo, do, 1e-12) for qo, do in refined)
+        refined.append((m.q, m.d))
         if not duplicate and (best is None or m.cost < best[0]):
             best = (m.cost, Rk, bk, its, res_jac)
     cost, R, b, iterations, (res, J) = best
