@@ -74,14 +74,26 @@ def coplanarity_matrices(rays_left, rays_right):
     l = np.asarray(rays_left, dtype=np.float64)
     r = np.asarray(rays_right, dtype=np.float64)
     n = l.shape[0]
-    rl = np.sum(r * l, axis=1)
-    rxl = np.cross(r, l)
+    lx, ly, lz = l[:, 0], l[:, 1], l[:, 2]
+    rx, ry, rz = r[:, 0], r[:, 1], r[:, 2]
+    rl = rx * lx + ry * ly + rz * lz
+    cx = ry * lz - rz * ly  # r x l
+    cy = rz * lx - rx * lz
+    cz = rx * ly - ry * lx
+    xy = rx * ly + lx * ry
+    xz = rx * lz + lx * rz
+    yz = ry * lz + ly * rz
     M = np.empty((n, 4, 4))
     M[:, 0, 0] = rl
-    M[:, 0, 1:] = -rxl
-    M[:, 1:, 0] = -rxl
-    M[:, 1:, 1:] = r[:, :, None] * l[:, None, :] + l[:, :, None] * r[:, None, :]
-    M[:, 1:, 1:] -= rl[:, None, None] * np.eye(3)
+    M[:, 0, 1] = M[:, 1, 0] = -cx
+    M[:, 0, 2] = M[:, 2, 0] = -cy
+    M[:, 0, 3] = M[:, 3, 0] = -cz
+    M[:, 1, 1] = 2 * rx * lx - rl
+    M[:, 2, 2] = 2 * ry * ly - rl
+    M[:, 3, 3] = 2 * rz * lz - rl
+    M[:, 1, 2] = M[:, 2, 1] = xy
+    M[:, 1, 3] = M[:, 3, 1] = xz
+    M[:, 2, 3] = M[:, 3, 2] = yz
     return M
 
 
@@ -497,7 +509,7 @@ def best_fit_d(P, q):
     -------
     (S, 4) ndarray
     """
-    C = np.einsum("abce,sb,se->sac", P, q, q)
+    C = (_contract(P, q) @ q[:, None, :, None])[..., 0]
     qq = q[:, :, None] * q[:, None, :]
     proj = np.eye(4) - qq
     shift = np.trace(C, axis1=1, axis2=2)[:, None, None] + 1.0

@@ -38,6 +38,8 @@ from .errors import InputError
 __all__ = ["relative_orientation", "RelativeOrientation", "Minimum", "sampson_residuals"]
 
 START_STRATEGIES = ("random", "group", "hemisphere")
+# The refinement stops once a step is below this many standard deviations of the estimate.
+STEP_IN_SIGMAS = 1e-2
 # The search only has to tell the minima apart; the weighted refinement polishes them.
 SEARCH_STEP_TOLERANCE = 1e-7
 # 1 - |cos| of 1e-6 is about 1.4e-3 rad: well inside the basin of the minimum joined.
@@ -174,15 +176,11 @@ def _check_rays(name, rays):
 
 def _count_distinct_pairs(l, r):
     """Number of distinct ray pairs (unit rays equal to 1e-9 count as one)."""
-    # A fixed generic projection maps distinct 6-vectors to distinct numbers; equal
-    # keys are then confirmed row by row, so a collision cannot hide a duplicate.
-    pairs = np.round(np.c_[l, r], 9)
-    key = pairs @ np.array([0.5773, 0.3141, 0.2718, 0.1414, 0.1732, 0.2236])
-    order = np.argsort(key, kind="stable")
-    sp = pairs[order]
-    new = np.ones(len(sp), bool)
-    new[1:] = np.any(sp[1:] != sp[:-1], axis=1)
-    return int(np.sum(new))
+    # A generic projection of the rounded 6-vectors: distinct rows give distinct keys
+    # except on a set of measure zero.
+    key = np.round(np.c_[l, r], 9) @ np.array([0.5773, 0.3141, 0.2718, 0.1414, 0.1732, 0.2236])
+    key.sort()
+    return int(1 + np.count_nonzero(np.diff(key)))
 
 
 def _check_per_ray(name, value, n, *, positive=True):
@@ -314,7 +312,11 @@ def _refine_exact(l, r, R, b, cov_l, cov_r, max_iterations=50):
             mu *= 10.0
         else:
             break  # no damping lowers the error: converged to the arithmetic's limit
-        done = (cost - cost_new) <= 1e-10 * cost or np.linalg.norm(step) < 1e-10
+        # Converged when the step is a negligible fraction of the estimate's own
+        # standard deviation (its length in the metric of the normal matrix).
+        noise2 = cost_new / max(len(res) - 5, 1)
+        negligible = step @ H @ step < (STEP_IN_SIGMAS**2) * noise2
+        done = negligible or (cost - cost_new) <= 1e-10 * cost or np.linalg.norm(step) < 1e-10
         R, b, cost, res, J = R_new, b_new, cost_new, res_new, J_new
         mu = max(mu / 10.0, 1e-12)
         if done:
