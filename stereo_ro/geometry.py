@@ -28,6 +28,8 @@ __all__ = [
     "exp_so3",
     "triangulate_midpoint",
     "cheirality_counts",
+    "homography_from_rays",
+    "decompose_homography",
     "tangent_basis",
 ]
 
@@ -206,3 +208,87 @@ def cheirality_counts(rays_left, rays_right, R, t):
     far = det <= 1e-14
     front = np.where(far, lr > 0, (lam_l > 0) & (lam_r > 0))
     return front.sum(axis=1)
+
+
+def homography_from_rays(rays_left, rays_right, weights=None):
+    """Least-squares homography ``r ~ H l`` between rays (the DLT on unit rays).
+
+    Minimises ``sum_i w_i |r_i x (H l_i)|^2`` over ``|H|_F = 1``: the smallest
+    eigenvector of the 9x9 matrix ``sum_i w_i A_i^T A_i`` with
+    ``A_i = [r_i]x (l_i^T (x) I_3)`` (``vec`` by columns). Unit rays need no
+    Hartley normalisation.
+
+    Parameters
+    ----------
+    rays_left, rays_right : (N, 3) array_like
+        Unit rays.
+    weights : (N,) array_like, optional
+
+    Returns
+    -------
+    H : (3, 3) ndarray
+        Scaled so that its middle singular value is 1, with the sign that makes
+        ``r_i . (H l_i) > 0`` for most pairs (points in front).
+    sin_residual : (N,) ndarray
+        ``|r_i x H l_i| / |H l_i|``: the sine of each pair's transfer angle.
+    """
+    l = np.asarray(rays_left, dtype=np.float64)
+    r = np.asarray(rays_right, dtype=np.float64)
+    # A_i vec(H) = r x (H l) with vec by columns: (H l)_j = sum_k l_k H[j, k].
+    A = (skew(r)[:, :, None, :] * l[:, None, :, None]).reshape(len(l), 3, 9)
+    if weights is not None:
+        A = A * np.sqrt(np.asarray(weights, dtype=np.float64))[:, None, None]
+    A = A.reshape(-1, 9)
+    normal = A.T @ A
+    _, vecs = np.linalg.eigh(normal)
+    H = vecs[:, 0].reshape(3, 3, order="F")
+    H = H / np.linalg.svd(H, compute_uv=False)[1]
+    Hl = l @ H.T
+    if np.sum(np.einsum("ij,ij->i", r, Hl) > 0) < len(l) / 2:
+        H, Hl = -H, -Hl
+    sin_residual = np.linalg.norm(cross(r, Hl), axis=1) / np.linalg.norm(Hl, axis=1)
+    return H, sin_residual
+
+
+def decompose_homography(H):
+    """The four motions ``(R, t, n)`` of a calibrated homography ``H = R + t n^T``.
+
+    The analytic decomposition of Ma, Soatto, Kosecka and Sastry, "An Invitation to
+    3-D Vision", §5.3.3: ``X_right = R X_left + t`` for points on the plane
+    ``n . X_left = 1`` (so ``t`` is scaled by the inverse distance of the plane). Two of
+    the four put the plane in front of the left camera.
+
+    Parameters
+    ----------
+    H : (3, 3) array_like
+        Normalised so that its middle singular value is 1 (as :func:`homography_from_rays`
+        returns it), with the sign of points in front.
+
+    Returns
+    -------
+    list of (R, t, n)
+        Empty when ``H`` is (numerically) a rotation: no translation is observable.
+    """
+    H = np.asarray(H, dtype=np.float64)
+    s2, V = np.linalg.eigh(H.T @ H)  # ascending: sigma3^2 <= sigma2^2 = 1 <= sigma1^2
+    s2 = s2[::-1]
+    V = V[:, ::-1]
+    if np.linalg.det(V) < 0:
+        V = -V
+    v1, v2, v3 = V.T
+    spread = s2[0] - s2[2]
+    if spread < 1e-12:
+        return []
+    a = np.sqrt(max(1.0 - s2[2], 0.0))
+    c = np.sqrt(max(s2[0] - 1.0, 0.0))
+    out = []
+    for u in ((a * v1 + c * v3) / np.sqrt(spread), (a * v1 - c * v3) / np.sqrt(spread)):
+        U = np.stack([v2, u, cross(v2, u)], axis=1)
+        Hv2, Hu = H @ v2, H @ u
+        W = np.stack([Hv2, Hu, cross(Hv2, Hu)], axis=1)
+        R = W @ U.T
+        n = cross(v2, u)
+        t = (H - R) @ n
+        out.append((R, t, n))
+        out.append((R, -t, -n))
+    return out

@@ -38,6 +38,14 @@ from .errors import InputError
 __all__ = ["relative_orientation", "RelativeOrientation", "Minimum", "sampson_residuals"]
 
 START_STRATEGIES = ("random", "group", "hemisphere")
+# A family more than this multiple of the best unit-weight error does not extend the search.
+COMPETITIVE_COST_RATIO = 10.0
+# Candidates whose weighted error before refinement exceeds this multiple of the best
+# refined one are not refined (a chi-square excess far beyond chance).
+HOPELESS_COST_RATIO = 2.0
+# Near-planar when the homography's transfer RMS is below this multiple of the pose's
+# Sampson RMS (pure noise gives about 2: the transfer error has noise from both images).
+PLANAR_RMS_RATIO = 4.0
 # The refinement stops once a step is below this many standard deviations of the estimate.
 STEP_IN_SIGMAS = 1e-2
 # The search only has to tell the minima apart; the weighted refinement polishes them.
@@ -74,6 +82,9 @@ class Minimum:
     cheirality_refined : (4,) ndarray of int or None
         The same counts after refinement, for the members of the refined ``(q, d)``
         (the first is the chosen one); None when not refined.
+    source : str
+        ``"search"`` (Horn's multi-start iteration) or ``"homography"`` (a decomposition
+        of the best-fit homography, added for near-planar scenes).
     """
 
     q: np.ndarray
@@ -85,6 +96,7 @@ class Minimum:
     cheirality: np.ndarray
     starts: int
     cheirality_refined: np.ndarray | None = None
+    source: str = "search"
 
 
 @dataclass
@@ -355,6 +367,16 @@ def family_members(q, d):
     return np.stack([q, q, d, d]), np.stack([d, -d, q, -q])
 
 
+def _minimum(l, r, q, d, cost_unit, starts, source):
+    """A :class:`Minimum` for the family of ``(q, d)``, represented by its member with most points in front."""
+    qs, ds = family_members(q, d)
+    counts = _cheirality_counts(l, r, qs, ds)
+    j = int(np.argmax(counts))
+    R, t = geometry.pose_from_horn(qs[j], ds[j])
+    return Minimum(q=qs[j], d=ds[j], R=R, t=t, cost_unit=cost_unit, cost=None, cheirality=counts,
+                   starts=starts, source=source)
+
+
 def _cheirality_counts(l, r, qs, ds):
     Rs, ts = geometry.pose_from_horn(qs, ds)
     return geometry.cheirality_counts(l, r, Rs, ts)
@@ -566,8 +588,13 @@ def relative_orientation(
         labels, reps, seen = _group_families(np.concatenate(all_q), np.concatenate(all_d),
                                              np.concatenate(all_member))
         batch += 1
-        new_family = n_before is not None and len(reps) > n_before
-        half_seen = any(len(s) < 2 for s in seen)
+        # Only families that could win count towards extending the search: one far
+        # above the best cannot become the answer however often it is reached.
+        costs = np.concatenate(all_cost)
+        fam = np.array([costs[labels == k].min() for k in range(len(reps))])
+        competitive = fam <= COMPETITIVE_COST_RATIO * fam.min() if len(fam) else fam.astype(bool)
+        new_family = n_before is not None and bool(competitive[n_before:].any())
+        half_seen = any(len(s) < 2 for s, c in zip(seen, competitive) if c)
         if run + int(starts) > max_starts or not (new_family or half_seen):
             break
     q_all, d_all, c_all = np.concatenate(all_q), np.concatenate(all_d), np.concatenate(all_cost)
@@ -590,23 +617,17 @@ def relative_orientation(
     # One representative per family, lowest unit cost first; physical member by cheirality.
     t_fam = time.perf_counter()
     fam_cost = np.array([c_all[labels == k].min() for k in range(len(reps))])
-    order = np.argsort(fam_cost)
     minima = []
-    for k in order:
+    for k in np.argsort(fam_cost):
         i = np.flatnonzero(labels == k)[np.argmin(c_all[labels == k])]
-        qs, ds = family_members(q_all[i], d_all[i])
-        counts = _cheirality_counts(l, r, qs, ds)
-        j = int(np.argmax(counts))
-        Rk, tk = geometry.pose_from_horn(qs[j], ds[j])
-        minima.append(Minimum(q=qs[j], d=ds[j], R=Rk, t=tk, cost_unit=float(fam_cost[k]), cost=None,
-                              cheirality=counts, starts=int(np.sum(labels == k))))
+        minima.append(_minimum(l, r, q_all[i], d_all[i], float(fam_cost[k]), int(np.sum(labels == k)), "search"))
     timings["families"] = time.perf_counter() - t_fam
 
     # Weighted refinement of the candidates; the answer is the lowest weighted error.
     t_ref = time.perf_counter()
-    best = None
-    refined = []
-    for m in minima[: max(1, int(max_candidates))]:
+
+    def refine(m):
+        """Refine candidate m in place; return (cost, R, b, iterations, (res, J))."""
         if weighting == "exact":
             Rk, bk, _, its, res_jac = _refine_exact(l, r, m.R, -m.t, cov_l, cov_r)
         elif weighting == "paper":
@@ -620,10 +641,10 @@ def relative_orientation(
         # V unchanged, for b -> -b and for the twisted pair alike), so refinement can
         # cross to any of them: cheirality decides again.
         qk, dk = geometry.horn_from_pose(Rk, -bk)
-        qs, ds = family_members(qk, dk)
-        counts = _cheirality_counts(l, r, qs, ds)
+        counts = _cheirality_counts(l, r, *family_members(qk, dk))
         j = int(np.argmax(counts))
         if j != 0:
+            qs, ds = family_members(qk, dk)
             Rk, tk = geometry.pose_from_horn(qs[j], ds[j])
             bk, res_jac = -tk, None
             qk, dk = geometry.horn_from_pose(Rk, tk)
@@ -633,10 +654,53 @@ def relative_orientation(
         m.cost = float(res_jac[0] @ res_jac[0])
         m.R, m.t, m.q, m.d = Rk, -bk, qk, dk
         m.cheirality_refined = counts
+        return m.cost, Rk, bk, its, res_jac
+
+    best = None
+    refined = []
+
+    def consider(m):
+        nonlocal best
+        if best is not None:
+            # A candidate whose weighted error before refinement is already twice the
+            # best refined one is far outside chi-square fluctuations: not refined.
+            res0, _, _ = sampson_residuals(l, r, m.R, -m.t, cov_l, cov_r)
+            if float(res0 @ res0) > HOPELESS_COST_RATIO * best[0]:
+                return
+        out = refine(m)
         duplicate = any(_same_family(m.q, m.d, qo, do, 1e-12) for qo, do in refined)
         refined.append((m.q, m.d))
-        if not duplicate and (best is None or m.cost < best[0]):
-            best = (m.cost, Rk, bk, its, res_jac)
+        if not duplicate and (best is None or out[0] < best[0]):
+            best = out
+
+    for m in minima[: max(1, int(max_candidates))]:
+        consider(m)
+
+    # Near-planar scenes: the planar ambiguity leaves minima whose basins the
+    # unit-weight search can miss. When a homography explains the rays nearly as well
+    # as the best pose, its decompositions are candidates too.
+    H_fit, sin_res = geometry.homography_from_rays(l, r)
+    scale_r = np.sqrt(2.0 / np.trace(cov_r1, axis1=1, axis2=2))  # pixels (or 1) per radian
+    homography_rms = float(np.sqrt(np.mean((sin_res * scale_r) ** 2)))
+    best_rms = float(np.sqrt(np.mean(sampson_residuals(l, r, best[1], best[2], cov_l1, cov_r1)[0] ** 2)))
+    near_planar = homography_rms < PLANAR_RMS_RATIO * best_rms
+    if near_planar:
+        planar = []
+        for Rh, th, _ in geometry.decompose_homography(H_fit):
+            if np.linalg.norm(th) < 1e-12:
+                continue
+            qh, dh = geometry.horn_from_pose(Rh, th)
+            m = _minimum(l, r, qh, dh, float(horn.moment_cost(P, qh, dh)), 0, "homography")
+            # (R, t) and (R, -t) are one family; one already refined to (within about
+            # 0.3 degrees) needs no second refinement.
+            if (m.cheirality.max() < n / 2
+                    or any(_same_family(m.q, m.d, mo.q, mo.d, 1e-12) for mo in planar)
+                    or any(_same_family(m.q, m.d, mo.q, mo.d, 1e-5) for mo in minima)):
+                continue
+            planar.append(m)
+        for m in planar:
+            minima.append(m)
+            consider(m)
     cost, R, b, iterations, (res, J) = best
     timings["refine"] = time.perf_counter() - t_ref
 
@@ -667,6 +731,8 @@ def relative_orientation(
         "weighting": weighting,
         "start_strategy": start_strategy,
         "condition": float(np.linalg.cond(H)),
+        "homography_rms": homography_rms,
+        "near_planar": bool(near_planar),
         "timings": timings,
     }
     return RelativeOrientation(
