@@ -46,6 +46,7 @@ HOPELESS_COST_RATIO = 2.0
 # Near-planar when the homography's transfer RMS is below this multiple of the pose's
 # Sampson RMS (pure noise gives about 2: the transfer error has noise from both images).
 PLANAR_RMS_RATIO = 4.0
+PLANAR_TEST_RAYS = 200
 # The refinement stops once a step is below this many standard deviations of the estimate.
 STEP_IN_SIGMAS = 1e-2
 # The search only has to tell the minima apart; the weighted refinement polishes them.
@@ -207,25 +208,33 @@ def _check_per_ray(name, value, n, *, positive=True):
 
 
 def _direction_covariances(name, rays, sigma, pixel_scale, jacobian):
-    """Per-ray direction covariances (N, 3, 3) for sigma and for 1 px, and whether in pixels."""
+    """Per-ray direction covariances, laid out (3, 3, N), for sigma and for 1 px.
+
+    Returns
+    -------
+    cov_sigma, cov_unit : (3, 3, N) ndarray
+    in_pixels : bool
+        Whether a pixel scale or Jacobian was given (else the unit is the radian).
+    """
     n = len(rays)
+    rT = rays.T
     if jacobian is not None:
         J = np.asarray(jacobian, dtype=np.float64)
         if J.shape != (n, 3, 2) or not np.all(np.isfinite(J)):
             raise InputError(f"ray_jacobian_{name}: expected finite shape ({n}, 3, 2), got {J.shape}")
-        unit = J @ np.swapaxes(J, 1, 2)
-        pixels = True
-    elif pixel_scale is not None:
-        s = _check_per_ray(f"pixel_scale_{name}", pixel_scale, n)
-        unit = (np.eye(3) - rays[:, :, None] * rays[:, None, :]) / (s**2)[:, None, None]
+        JT = np.transpose(J, (1, 2, 0))  # (3, 2, N)
+        unit = JT[:, None, 0] * JT[None, :, 0] + JT[:, None, 1] * JT[None, :, 1]
         pixels = True
     else:
-        if sigma is not None:
+        unit = np.eye(3)[:, :, None] - rT[:, None, :] * rT[None, :, :]
+        pixels = pixel_scale is not None
+        if pixels:
+            unit = unit / _check_per_ray(f"pixel_scale_{name}", pixel_scale, n) ** 2
+        elif sigma is not None:
             raise InputError(f"sigma_{name} is in pixels: give pixel_scale_{name} or ray_jacobian_{name} too")
-        unit = np.eye(3) - rays[:, :, None] * rays[:, None, :]
-        pixels = False
-    sig = _check_per_ray(f"sigma_{name}", 1.0 if sigma is None else sigma, n)
-    return unit * (sig**2)[:, None, None], unit, pixels
+    if sigma is None:
+        return unit, unit, pixels
+    return unit * _check_per_ray(f"sigma_{name}", sigma, n) ** 2, unit, pixels
 
 
 # ---------------------------------------------------------------------------
@@ -261,34 +270,73 @@ def sampson_residuals(rays_left, rays_right, R, b, cov_left, cov_right, *, jacob
     J : (N, 5) ndarray
         Only when ``jacobian`` is true.
     """
-    lp = rays_left @ R.T
-    r = rays_right
-    u = geometry.cross(r, b)  # d e / d l'
-    v = geometry.cross(b, lp)  # d e / d r
-    e = np.einsum("ij,ij->i", u, lp)
-    u_left = u @ R  # R^T u, in the left frame where cov_left lives
-    g_l = np.einsum("nij,nj->ni", cov_left, u_left)
-    g_r = np.einsum("nij,nj->ni", cov_right, v)
-    V = np.einsum("ij,ij->i", u_left, g_l) + np.einsum("ij,ij->i", v, g_r)
+    out = _sampson(_RayData.build(rays_left, rays_right, cov_left, cov_right), R, b,
+                   jacobian=jacobian, basis=basis)
+    return out if not jacobian else out[:3] + (out[3].T,)
+
+
+@dataclass
+class _RayData:
+    """Rays and direction covariances laid out by component, ``(3, N)`` and ``(3, 3, N)``.
+
+    Rows of contiguous per-ray values keep NumPy's per-call overhead low in the
+    refinement's inner loop.
+    """
+
+    l: np.ndarray
+    r: np.ndarray
+    cov_l: np.ndarray
+    cov_r: np.ndarray
+
+    @classmethod
+    def build(cls, rays_left, rays_right, cov_left, cov_right):
+        """From rays (N, 3) and covariances (N, 3, 3)."""
+        return cls(np.ascontiguousarray(np.asarray(rays_left, float).T),
+                   np.ascontiguousarray(np.asarray(rays_right, float).T),
+                   np.ascontiguousarray(np.transpose(cov_left, (1, 2, 0))),
+                   np.ascontiguousarray(np.transpose(cov_right, (1, 2, 0))))
+
+
+def _cross_rows(a, b):
+    """Cross product of (3, N) arrays, or of a (3, 1) column with a (3, N) array."""
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _sampson(data, R, b, *, jacobian=False, basis=None):
+    """:func:`sampson_residuals` on :class:`_RayData`; the Jacobian comes as (5, N).
+
+    With ``u = r x b`` and ``v = b x l'``: ``e = u . l'``, ``V = (R^T u)^T S_l (R^T u) + v^T S_r v``.
+    Under ``R <- exp([omega]x) R``, ``d l' = omega x l'``, so ``de/domega = l' x u``;
+    under ``b <- b + B beta``, ``de/dbeta = B^T (l' x r)``; ``dV`` follows from the same
+    rules (``tests/test_solver.py`` checks it by finite differences).
+    """
+    lp = R @ data.l
+    bc = b[:, None]
+    u = _cross_rows(data.r, bc)
+    v = _cross_rows(bc, lp)
+    e = np.einsum("in,in->n", u, lp)
+    u_left = R.T @ u  # in the left frame, where cov_l lives
+    g_l = np.einsum("ijn,jn->in", data.cov_l, u_left)
+    g_r = np.einsum("ijn,jn->in", data.cov_r, v)
+    V = np.einsum("in,in->n", u_left, g_l) + np.einsum("in,in->n", v, g_r)
     V = np.maximum(V, np.finfo(float).tiny)
     sq = np.sqrt(V)
     res = e / sq
     if not jacobian:
         return res, e, V
     B = geometry.tangent_basis(b) if basis is None else basis
-    de = np.empty((len(e), 5))
-    de[:, :3] = geometry.cross(lp, u)
-    de[:, 3:] = geometry.cross(lp, r) @ B
-    g_l_right = g_l @ R.T
+    de = np.empty((5, e.size))
+    de[:3] = _cross_rows(lp, u)
+    de[3:] = B.T @ _cross_rows(lp, data.r)
+    g_l_right = R @ g_l
     dV = np.empty_like(de)
-    bl = lp @ b
-    dV[:, :3] = 2.0 * geometry.cross(g_l_right, u) + 2.0 * (bl[:, None] * g_r - np.einsum("ij,ij->i", g_r, lp)[:, None] * b)
-    dV[:, 3:] = 2.0 * (geometry.cross(g_l_right, r) + geometry.cross(lp, g_r)) @ B
-    J = de / sq[:, None] - (0.5 * e / (V * sq))[:, None] * dV
-    return res, e, V, J
+    dV[:3] = 2.0 * (_cross_rows(g_l_right, u) + (b @ lp) * g_r - np.einsum("in,in->n", g_r, lp) * bc)
+    dV[3:] = 2.0 * (B.T @ (_cross_rows(g_l_right, data.r) + _cross_rows(lp, g_r)))
+    Jt = de / sq - (0.5 * e / (V * sq)) * dV
+    return res, e, V, Jt
 
 
-def _refine_exact(l, r, R, b, cov_l, cov_r, max_iterations=50):
+def _refine_exact(data, R, b, max_iterations=50):
     """Levenberg-Marquardt on ``sum e^2 / V(R, b)`` over rotation and baseline direction.
 
     Each trial point is evaluated with its Jacobian, so an accepted step (the usual
@@ -297,15 +345,16 @@ def _refine_exact(l, r, R, b, cov_l, cov_r, max_iterations=50):
     Returns
     -------
     R, b, cost, iterations, (residuals, jacobian)
-        The last two at the returned ``R, b``, in the basis ``tangent_basis(b)``.
+        The last two at the returned ``R, b``; the Jacobian (5, N) in the basis
+        ``tangent_basis(b)``.
     """
-    res, _, _, J = sampson_residuals(l, r, R, b, cov_l, cov_r, jacobian=True)
+    res, _, _, J = _sampson(data, R, b, jacobian=True)
     cost = float(res @ res)
     mu = 1e-4
     it = 0
     for it in range(1, max_iterations + 1):
-        H = J.T @ J
-        g = J.T @ res
+        H = J @ J.T
+        g = J @ res
         diag = np.diag(np.diag(H) + 1e-12)
         B = geometry.tangent_basis(b)
         for _ in range(12):
@@ -317,7 +366,7 @@ def _refine_exact(l, r, R, b, cov_l, cov_r, max_iterations=50):
             R_new = geometry.exp_so3(step[:3]) @ R
             b_new = b + B @ step[3:]
             b_new /= np.linalg.norm(b_new)
-            res_new, _, _, J_new = sampson_residuals(l, r, R_new, b_new, cov_l, cov_r, jacobian=True)
+            res_new, _, _, J_new = _sampson(data, R_new, b_new, jacobian=True)
             cost_new = float(res_new @ res_new)
             if cost_new <= cost:
                 break
@@ -326,7 +375,7 @@ def _refine_exact(l, r, R, b, cov_l, cov_r, max_iterations=50):
             break  # no damping lowers the error: converged to the arithmetic's limit
         # Converged when the step is a negligible fraction of the estimate's own
         # standard deviation (its length in the metric of the normal matrix).
-        noise2 = cost_new / max(len(res) - 5, 1)
+        noise2 = cost_new / max(res.size - 5, 1)
         negligible = step @ H @ step < (STEP_IN_SIGMAS**2) * noise2
         done = negligible or (cost - cost_new) <= 1e-10 * cost or np.linalg.norm(step) < 1e-10
         R, b, cost, res, J = R_new, b_new, cost_new, res_new, J_new
@@ -336,12 +385,12 @@ def _refine_exact(l, r, R, b, cov_l, cov_r, max_iterations=50):
     return R, b, cost, it, (res, J)
 
 
-def _refine_paper(M, l, r, q, d, cov_l, cov_r, max_iterations=50):
+def _refine_paper(M, data, q, d, max_iterations=50):
     """Horn's scheme: weights from the current estimate, held constant within each step (§2)."""
 
     def weights_update(qs, ds):
         Rs, ts = geometry.pose_from_horn(qs[0], ds[0])
-        _, _, V = sampson_residuals(l, r, Rs, -ts, cov_l, cov_r)
+        _, _, V = _sampson(data, Rs, -ts)
         return horn.moment_matrix(M, 1.0 / V)
 
     out = horn.iterate(None, q[None], d[None], weights_update=weights_update,
@@ -365,6 +414,10 @@ def family_members(q, d):
     qs, ds : (4, 4) ndarray
     """
     return np.stack([q, q, d, d]), np.stack([d, -d, q, -q])
+
+
+def _rms(x):
+    return float(np.sqrt(np.mean(np.square(x))))
 
 
 def _minimum(l, r, q, d, cost_unit, starts, source):
@@ -546,6 +599,9 @@ def relative_orientation(
         raise InputError(f"need 1 <= starts <= max_starts, got {starts} and {max_starts}")
     cov_l, cov_l1, px_l = _direction_covariances("left", l, sigma_left, pixel_scale_left, ray_jacobian_left)
     cov_r, cov_r1, px_r = _direction_covariances("right", r, sigma_right, pixel_scale_right, ray_jacobian_right)
+    lT, rT = np.ascontiguousarray(l.T), np.ascontiguousarray(r.T)
+    data = _RayData(lT, rT, cov_l, cov_r)
+    data1 = _RayData(lT, rT, cov_l1, cov_r1)  # 1 px covariances: residuals in pixels
     rng = np.random.default_rng(rng)
 
     # Global search with unit weights: every start iterates on the 16x16 moment matrix.
@@ -629,10 +685,10 @@ def relative_orientation(
     def refine(m):
         """Refine candidate m in place; return (cost, R, b, iterations, (res, J))."""
         if weighting == "exact":
-            Rk, bk, _, its, res_jac = _refine_exact(l, r, m.R, -m.t, cov_l, cov_r)
+            Rk, bk, _, its, res_jac = _refine_exact(data, m.R, -m.t)
         elif weighting == "paper":
             res_jac = None
-            qk, dk, its = _refine_paper(M, l, r, m.q, m.d, cov_l, cov_r)
+            qk, dk, its = _refine_paper(M, data, m.q, m.d)
             Rk, tk = geometry.pose_from_horn(qk, dk)
             bk = -tk
         else:
@@ -650,7 +706,7 @@ def relative_orientation(
             qk, dk = geometry.horn_from_pose(Rk, tk)
             counts = _cheirality_counts(l, r, *family_members(qk, dk))
         if res_jac is None:
-            res_jac = sampson_residuals(l, r, Rk, bk, cov_l, cov_r, jacobian=True)[::3]
+            res_jac = _sampson(data, Rk, bk, jacobian=True)[::3]
         m.cost = float(res_jac[0] @ res_jac[0])
         m.R, m.t, m.q, m.d = Rk, -bk, qk, dk
         m.cheirality_refined = counts
@@ -664,7 +720,7 @@ def relative_orientation(
         if best is not None:
             # A candidate whose weighted error before refinement is already twice the
             # best refined one is far outside chi-square fluctuations: not refined.
-            res0, _, _ = sampson_residuals(l, r, m.R, -m.t, cov_l, cov_r)
+            res0, _, _ = _sampson(data, m.R, -m.t)
             if float(res0 @ res0) > HOPELESS_COST_RATIO * best[0]:
                 return
         out = refine(m)
@@ -679,11 +735,18 @@ def relative_orientation(
     # Near-planar scenes: the planar ambiguity leaves minima whose basins the
     # unit-weight search can miss. When a homography explains the rays nearly as well
     # as the best pose, its decompositions are candidates too.
-    H_fit, sin_res = geometry.homography_from_rays(l, r)
-    scale_r = np.sqrt(2.0 / np.trace(cov_r1, axis1=1, axis2=2))  # pixels (or 1) per radian
-    homography_rms = float(np.sqrt(np.mean((sin_res * scale_r) ** 2)))
-    best_rms = float(np.sqrt(np.mean(sampson_residuals(l, r, best[1], best[2], cov_l1, cov_r1)[0] ** 2)))
+    scale_r = np.sqrt(2.0 / (cov_r1[0, 0] + cov_r1[1, 1] + cov_r1[2, 2]))  # pixels (or 1) per radian
+    best_pose = best[1:3]
+    best_rms = _rms(_sampson(data1, *best_pose)[0])
+    # A homography on an even subset first: far from planar, that settles it cheaply.
+    subset = np.linspace(0, n - 1, min(n, PLANAR_TEST_RAYS)).astype(int)
+    H_fit, sin_res = geometry.homography_from_rays(l[subset], r[subset])
+    homography_rms = _rms(sin_res * scale_r[subset])
     near_planar = homography_rms < PLANAR_RMS_RATIO * best_rms
+    if near_planar and len(subset) < n:
+        H_fit, sin_res = geometry.homography_from_rays(l, r)
+        homography_rms = _rms(sin_res * scale_r)
+        near_planar = homography_rms < PLANAR_RMS_RATIO * best_rms
     if near_planar:
         planar = []
         for Rh, th, _ in geometry.decompose_homography(H_fit):
@@ -709,14 +772,14 @@ def relative_orientation(
     basis = geometry.tangent_basis(b)  # the basis J was computed in
     dof = max(n - 5, 1)
     noise2 = float(res @ res) / dof
-    H = J.T @ J
+    H = J @ J.T
     covariance = noise2 * np.linalg.pinv(H)
     rot_sigma = float(np.sqrt(max(np.trace(covariance[:3, :3]), 0.0)))
     base_sigma = float(np.sqrt(max(np.trace(covariance[3:, 3:]), 0.0)))
     rms_px = None
     if px_l and px_r:
-        res1, _, _ = sampson_residuals(l, r, R, b, cov_l1, cov_r1)
-        rms_px = float(np.sqrt(np.mean(res1**2)))
+        same = best_pose[0] is R and best_pose[1] is b
+        rms_px = best_rms if same else _rms(_sampson(data1, R, b)[0])
     t = -b
     q, d = geometry.horn_from_pose(R, t)
     points, zl, zr = geometry.triangulate_midpoint(l, r, R, t)
