@@ -93,8 +93,9 @@ def pinhole_rays(K, pixels):
     x = np.c_[pix, np.ones(len(pix))] @ Kinv.T
     norm = np.linalg.norm(x, axis=1)
     rays = x / norm[:, None]
-    proj = np.eye(3) - rays[:, :, None] * rays[:, None, :]
-    jac = (proj / norm[:, None, None]) @ Kinv[:, :2]
+    # (I - r r^T) K^-1[:, :2] / |x|, without forming the N projectors.
+    Kp = Kinv[:, :2]
+    jac = (Kp[None] - rays[:, :, None] * (rays @ Kp)[:, None, :]) / norm[:, None, None]
     return rays, jac
 
 

@@ -50,7 +50,7 @@ PLANAR_TEST_RAYS = 200
 # The refinement stops once a step is below this many standard deviations of the estimate.
 STEP_IN_SIGMAS = 1e-2
 # The search only has to tell the minima apart; the weighted refinement polishes them.
-SEARCH_STEP_TOLERANCE = 1e-7
+SEARCH_STEP_TOLERANCE = 1e-5
 # 1 - |cos| of 1e-6 is about 1.4e-3 rad: well inside the basin of the minimum joined.
 SEARCH_MERGE_TOLERANCE = 1e-6
 # §2B's abandonment rule: "smaller by a reasonable fraction, say 1%". Measured on
@@ -357,12 +357,18 @@ def _refine_exact(data, R, b, max_iterations=50):
         g = J @ res
         diag = np.diag(np.diag(H) + 1e-12)
         B = geometry.tangent_basis(b)
-        for _ in range(12):
+        noise2 = cost / max(res.size - 5, 1)
+        for trial in range(12):
             try:
                 step = -np.linalg.solve(H + mu * diag, g)
             except np.linalg.LinAlgError:
                 mu *= 10.0
                 continue
+            # Converged when the step is a negligible fraction of the estimate's own
+            # standard deviation (its length in the metric of the normal matrix):
+            # the current point stands, and no evaluation is spent on the step.
+            if trial == 0 and step @ H @ step < (STEP_IN_SIGMAS**2) * noise2:
+                return R, b, cost, it, (res, J)
             R_new = geometry.exp_so3(step[:3]) @ R
             b_new = b + B @ step[3:]
             b_new /= np.linalg.norm(b_new)
@@ -373,11 +379,7 @@ def _refine_exact(data, R, b, max_iterations=50):
             mu *= 10.0
         else:
             break  # no damping lowers the error: converged to the arithmetic's limit
-        # Converged when the step is a negligible fraction of the estimate's own
-        # standard deviation (its length in the metric of the normal matrix).
-        noise2 = cost_new / max(res.size - 5, 1)
-        negligible = step @ H @ step < (STEP_IN_SIGMAS**2) * noise2
-        done = negligible or (cost - cost_new) <= 1e-10 * cost or np.linalg.norm(step) < 1e-10
+        done = (cost - cost_new) <= 1e-10 * cost or np.linalg.norm(step) < 1e-10
         R, b, cost, res, J = R_new, b_new, cost_new, res_new, J_new
         mu = max(mu / 10.0, 1e-12)
         if done:

@@ -16,7 +16,7 @@ from stereo_ro import InputError, relative_orientation
 from stereo_ro import geometry, horn
 from stereo_ro import quaternion as quat
 from stereo_ro.scene import SCENE_KINDS, make_scene, pinhole_rays
-from stereo_ro.solver import family_members, sampson_residuals
+from stereo_ro.solver import STEP_IN_SIGMAS, family_members, sampson_residuals
 
 NOISE_FREE_TOL = 1e-8  # rad
 
@@ -423,11 +423,13 @@ def test_interchange_of_left_and_right_rays():
     T[3:, :3] = -B2.T @ R.T @ geometry.skew(b)
     T[3:, 3:] = -B2.T @ R.T @ B
     expected = T @ ro.covariance @ T.T
-    # Both are evaluated at minima that agree to well below 1e-3 sigma (the refinement stops
-    # at a 1e-10 relative change of the cost); the covariance varies with the pose on the
-    # scale of sigma / (field of view), so 1e-5 relative is a wide margin (measured: 1e-10).
-    assert_allclose(sw.covariance, expected, atol=1e-5 * np.abs(expected).max())
-    assert_allclose(sw.rotation_sigma_deg, ro.rotation_sigma_deg, rtol=1e-5)
+    # Each solve stops once its next step is below STEP_IN_SIGMAS standard deviations, so the
+    # two poses where the covariances are evaluated differ by up to 2 * STEP_IN_SIGMAS sigma
+    # (sigma ~ 1e-3 rad here). The covariance changes with the pose on the scale of the field
+    # of view (~1 rad): relative differences up to ~2 * STEP_IN_SIGMAS * 1e-3 = 2e-5; allow 5x.
+    cov_rtol = 5 * 2 * STEP_IN_SIGMAS * 1e-3
+    assert_allclose(sw.covariance, expected, atol=cov_rtol * np.abs(expected).max())
+    assert_allclose(sw.rotation_sigma_deg, ro.rotation_sigma_deg, rtol=cov_rtol)
     base_sigma = np.rad2deg(np.sqrt(np.trace(expected[3:, 3:])))
     assert_allclose(sw.baseline_sigma_deg, base_sigma, rtol=1e-5)
 
