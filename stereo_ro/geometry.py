@@ -117,17 +117,38 @@ def direction_angle(a, b):
 
 def exp_so3(omega):
     """Rotation matrix of the rotation vector ``omega`` (..., 3), radians."""
+    omega = np.asarray(omega, dtype=np.float64)
+    if omega.shape == (3,):
+        # Rodrigues' formula; a single vector is the refinement's hot path.
+        theta2 = float(omega @ omega)
+        if theta2 < 1e-16:
+            a, b = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
+        else:
+            theta = np.sqrt(theta2)
+            a, b = np.sin(theta) / theta, (1.0 - np.cos(theta)) / theta2
+        K = skew(omega)
+        return np.eye(3) + a * K + b * (K @ K)
     return quat.to_matrix(quat.from_rotation_vector(omega))
 
 
 def tangent_basis(v):
-    """Two unit vectors (3, 2) spanning the plane orthogonal to the unit vector ``v`` (3,)."""
-    v = np.asarray(v, dtype=np.float64)
-    helper = np.eye(3)[np.argmin(np.abs(v))]
-    e1 = cross(v, helper)
-    e1 /= np.linalg.norm(e1)
-    e2 = cross(v, e1)
-    return np.stack([e1, e2], axis=1)
+    """Two unit vectors (3, 2) spanning the plane orthogonal to the unit vector ``v`` (3,).
+
+    A right-handed frame ``(e1, e2, v)``; ``e1`` is orthogonal to the coordinate axis
+    least aligned with ``v``, so the basis is continuous in ``v`` away from ties.
+    """
+    x, y, z = (float(c) for c in v)
+    ax, ay, az = abs(x), abs(y), abs(z)
+    if ax <= ay and ax <= az:  # e1 = v x e_x
+        e1 = (0.0, z, -y)
+    elif ay <= az:  # v x e_y
+        e1 = (-z, 0.0, x)
+    else:  # v x e_z
+        e1 = (y, -x, 0.0)
+    s = 1.0 / np.sqrt(e1[0] ** 2 + e1[1] ** 2 + e1[2] ** 2)
+    e1 = (e1[0] * s, e1[1] * s, e1[2] * s)
+    e2 = (y * e1[2] - z * e1[1], z * e1[0] - x * e1[2], x * e1[1] - y * e1[0])
+    return np.array([[e1[0], e2[0]], [e1[1], e2[1]], [e1[2], e2[2]]])
 
 
 def triangulate_midpoint(rays_left, rays_right, R, t):
@@ -197,14 +218,14 @@ def cheirality_counts(rays_left, rays_right, R, t):
     l = np.asarray(rays_left, dtype=np.float64)
     r = np.asarray(rays_right, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64)
-    l_rot = np.einsum("kij,nj->kni", np.asarray(R, dtype=np.float64), l)
-    lr = np.einsum("kni,ni->kn", l_rot, r)
-    lt = np.einsum("kni,ki->kn", l_rot, t)
-    rt = r @ t.T  # (N, K)
+    l_rot = np.asarray(R, dtype=np.float64) @ l.T  # (K, 3, N)
+    lr = np.einsum("kin,in->kn", l_rot, r.T)
+    lt = np.einsum("kin,ki->kn", l_rot, t)
+    rt = t @ r.T  # (K, N)
     det = 1.0 - lr * lr  # unit rays
     # Depths times det (det >= 0): the signs are what matter.
-    lam_l = -lt + rt.T * lr
-    lam_r = rt.T - lr * lt
+    lam_l = -lt + rt * lr
+    lam_r = rt - lr * lt
     far = det <= 1e-14
     front = np.where(far, lr > 0, (lam_l > 0) & (lam_r > 0))
     return front.sum(axis=1)
