@@ -2,11 +2,32 @@
 
 Convention: ``X_right = R @ X_left + t`` (``cv2.stereoCalibrate``, ``cv2.recoverPose``);
 quaternions ``(w, x, y, z)``; Horn's baseline ``b = -t / |t|``.
+
+The math core (``quaternion``, ``horn``, ``solver``, ``minimal``, ``robust``, ``geometry``,
+``scene``) is pure NumPy; ``camera``, ``features``, ``opencv_ref`` and ``render`` are the
+OpenCV front end.
 """
 
+from .camera import Camera
 from .errors import InputError
+from .features import Matches, detect_and_match, load_matches
+from .opencv_ref import Comparison, OpenCVPose, compare, opencv_relative_pose
 from .solver import Minimum, RelativeOrientation, relative_orientation
 
 __version__ = "0.1.0"
 
-__all__ = ["relative_orientation", "RelativeOrientation", "Minimum", "InputError", "__version__"]
+__all__ = [
+    "relative_orientation",
+    "RelativeOrientation",
+    "Minimum",
+    "InputError",
+    "Camera",
+    "Matches",
+    "detect_and_match",
+    "load_matches",
+    "opencv_relative_pose",
+    "compare",
+    "OpenCVPose",
+    "Comparison",
+    "__version__",
+]

@@ -1,0 +1,494 @@
+"""Cameras: intrinsics and lens distortion, pixels to unit rays and back, through OpenCV.
+
+A :class:`Camera` holds ``K``, the distortion coefficients and the image size of one
+camera, in either of OpenCV's two distortion models:
+
+- ``model="pinhole"``: ``cv2.projectPoints`` / ``cv2.undistortPoints`` with 0, 4, 5, 8,
+  12 or 14 coefficients ``(k1, k2, p1, p2[, k3[, k4, k5, k6[, s1, s2, s3, s4[, tx, ty]]]])``.
+- ``model="fisheye"``: ``cv2.fisheye.projectPoints`` / ``cv2.fisheye.undistortPoints``
+  with 4 coefficients ``(k1, k2, k3, k4)``.
+
+Pixel coordinates are OpenCV's: ``(u, v)`` = (column, row), pixel centres at integers.
+Rays are unit vectors ``(N, 3)`` in the camera frame (x right, y down, z forward).
+
+Accuracy of the inverse
+-----------------------
+``cv2.undistortPoints`` runs exactly 5 fixed-point iterations by default, which leaves
+round-trip errors of 0.006 px (median) to 0.17 px (99th percentile) over a 1280x960 image
+with ``k1 = -0.3, k2 = 0.1`` (measured), and much more near a fold. :meth:`Camera.undistort`
+passes ``TermCriteria(COUNT + EPS, 1000, 1e-10)`` (OpenCV's EPS for this function is the
+reprojection error in pixels): measured round trips pixel -> ray -> pixel are below
+1e-10 px for every coefficient count and both models, at the same cost (most points stop
+after a few iterations). Only within a fraction of a degree of a fold, where the fixed-point
+iteration slows down, does the error reach 1e-7 px (below ``ROUND_TRIP_TOLERANCE_PX``).
+
+Where the model is not invertible
+---------------------------------
+A polynomial distortion model is fitted inside the image; outside it (and for strong
+distortion already inside the image corners) the radial map stops being monotonic and
+folds back. There ``undistortPoints`` returns points that do not project back, or that
+project back from the wrong side of the fold. A point is *valid* when
+
+1. its ray is in front of the camera (``z > 0``; OpenCV's models, the fisheye one included,
+   work on ``x / z, y / z`` and cannot represent rays at or beyond 90 degrees from the axis);
+2. its angle from the optical axis is below the first fold of the projection along its
+   azimuth (the first angle where the Jacobian determinant of the projection changes sign,
+   found once per camera on a polar grid, :attr:`Camera.fold_angles`);
+3. for pixels, the ray projects back onto the pixel within ``ROUND_TRIP_TOLERANCE_PX``.
+
+Ray Jacobians and the pixel scale
+---------------------------------
+:meth:`Camera.pixels_to_rays` also returns ``J = d ray / d pixel`` (N, 3, 2) of the full
+model, analytically: ``cv2.projectPoints`` returns ``A = d pixel / d X`` (2x3, the
+columns for the translation) at ``X = ray``; ``J`` is the inverse of ``A`` on the tangent
+plane of the unit sphere, ``J = B (A B)^-1`` with ``B`` an orthonormal tangent basis
+(3x2), so that ``A J = I`` and ``ray^T J = 0``. For zero distortion this equals
+:func:`stereo_ro.scene.pinhole_rays`'s Jacobian (``tests/test_camera.py``).
+
+:meth:`Camera.pixel_scale` (pixels per radian) is ``sqrt(2 / trace(J^T J))``: the
+isotropic direction covariance ``(sigma / s)^2 (I - l l^T)`` with the same total variance
+as the exact ``sigma^2 J J^T``. It is the focal length on the axis of an undistorted
+camera and smaller towards the corners (where a pixel spans less angle radially:
+``cos^2`` and tangentially ``cos`` of the off-axis angle, over ``f``).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["Camera", "PINHOLE_COEFFICIENT_COUNTS", "MODELS", "ROUND_TRIP_TOLERANCE_PX",
+           "pixel_scale_from_jacobian"]
+
+MODELS = ("pinhole", "fisheye")
+PINHOLE_COEFFICIENT_COUNTS = (0, 4, 5, 8, 12, 14)
+# A pixel whose undistorted ray does not project back within this distance has no
+# pre-image in the valid region (the undistortion converges to 1e-10 px where one exists).
+ROUND_TRIP_TOLERANCE_PX = 1e-6
+# cv2.undistortPoints / cv2.fisheye.undistortPoints stopping rule. For the pinhole model
+# EPS is the reprojection error in pixels; for the fisheye model it is the change of the
+# off-axis angle in radians. 1000 iterations cost no more than 200 (measured): only
+# points next to a fold use them.
+UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 1000, 1e-10)
+# Polar grid of the fold search: azimuth bins and off-axis angles up to FOLD_MAX_DEG.
+FOLD_AZIMUTHS = 180
+FOLD_ANGLES = 256
+FOLD_MAX_DEG = 89.9
+# cv2.projectPoints' Jacobian is (2N, 10 + coefficients): computed in chunks of points.
+_CHUNK = 20000
+
+
+def pixel_scale_from_jacobian(jacobian):
+    """Pixels per radian ``sqrt(2 / trace(J^T J))`` of ray Jacobians.
+
+    Parameters
+    ----------
+    jacobian : (N, 3, 2) array_like
+        ``d ray / d pixel`` (radians per pixel).
+
+    Returns
+    -------
+    (N,) ndarray
+        Pixels per radian: the isotropic approximation with the total direction variance of
+        the exact ``J J^T``.
+    """
+    J = np.asarray(jacobian, dtype=np.float64)
+    return np.sqrt(2.0 / np.einsum("nij,nij->n", J, J))
+
+
+def _tangent_bases(rays):
+    """Orthonormal tangent bases (N, 3, 2) of unit rays (N, 3)."""
+    helper = np.zeros_like(rays)
+    use_x = np.abs(rays[:, 0]) < 0.9
+    helper[use_x, 0] = 1.0
+    helper[~use_x, 1] = 1.0
+    e1 = np.cross(rays, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(rays, e1)
+    return np.stack([e1, e2], axis=2)
+
+
+@dataclass(frozen=True, eq=False)
+class Camera:
+    """One camera: intrinsics, OpenCV distortion and image size.
+
+    Parameters
+    ----------
+    K : (3, 3) array_like
+        ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` in pixels. OpenCV's projection and
+        undistortion ignore the skew ``K[0, 1]``, so it must be 0.
+    dist : array_like or None
+        Distortion coefficients: 0, 4, 5, 8, 12 or 14 for ``"pinhole"`` (OpenCV's order),
+        exactly 4 for ``"fisheye"``. None means no distortion (pinhole only).
+    size : (2,) tuple of int
+        ``(width, height)`` in pixels.
+    model : {"pinhole", "fisheye"}
+
+    Raises
+    ------
+    InputError
+        Non-finite values, ``fx`` or ``fy`` not positive, a singular or malformed ``K``,
+        a coefficient count the model does not have, a bad size or model name.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> cam = Camera(np.array([[500., 0, 320], [0, 500, 240], [0, 0, 1]]), [-0.2, 0.05, 0, 0], (640, 480))
+    >>> rays, J = cam.pixels_to_rays([[320., 240.], [600., 400.]])
+    >>> rays.shape, J.shape
+    ((2, 3), (2, 3, 2))
+    >>> bool(np.abs(cam.rays_to_pixels(rays) - [[320, 240], [600, 400]]).max() < 1e-9)
+    True
+    >>> round(float(cam.pixel_scale([[320., 240.]])[0]), 6)
+    500.0
+    """
+
+    K: np.ndarray
+    dist: np.ndarray
+    size: tuple
+    model: str = "pinhole"
+
+    def __post_init__(self):
+        if self.model not in MODELS:
+            raise InputError(f"model: expected one of {MODELS}, got {self.model!r}")
+        try:
+            K = np.array(self.K, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"K: not a numeric array ({exc})") from None
+        if K.shape != (3, 3):
+            raise InputError(f"K: expected shape (3, 3), got {K.shape}")
+        if not np.all(np.isfinite(K)):
+            raise InputError("K: contains NaN or inf")
+        if K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise InputError(f"K: focal lengths must be positive, got fx={K[0, 0]:g}, fy={K[1, 1]:g}")
+        if np.any(K[2] != [0.0, 0.0, 1.0]) or K[1, 0] != 0.0:
+            raise InputError(f"K: expected rows [fx, 0, cx], [0, fy, cy], [0, 0, 1], got {K.tolist()}")
+        if K[0, 1] != 0.0:
+            raise InputError(f"K: skew K[0, 1] = {K[0, 1]:g} is not supported (OpenCV's models ignore it)")
+        if abs(np.linalg.det(K)) < 1e-12 * max(1.0, K[0, 0] * K[1, 1]):
+            raise InputError("K: singular")
+        try:
+            d = np.zeros(0) if self.dist is None else np.array(self.dist, dtype=np.float64).ravel()
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"dist: not a numeric array ({exc})") from None
+        if not np.all(np.isfinite(d)):
+            raise InputError("dist: contains NaN or inf")
+        if self.model == "pinhole" and d.size not in PINHOLE_COEFFICIENT_COUNTS:
+            raise InputError(f"dist: the pinhole model takes 0, 4, 5, 8, 12 or 14 coefficients, got {d.size}")
+        if self.model == "fisheye" and d.size != 4:
+            raise InputError(f"dist: the fisheye model takes 4 coefficients (k1..k4), got {d.size}")
+        try:
+            size = tuple(int(s) for s in self.size)
+            same = np.allclose(np.asarray(self.size, dtype=float), size)
+        except (TypeError, ValueError):
+            raise InputError(f"size: expected (width, height), got {self.size!r}") from None
+        if len(size) != 2 or not same or min(size) <= 0:
+            raise InputError(f"size: expected two positive integers (width, height), got {self.size!r}")
+        K.setflags(write=False)
+        d.setflags(write=False)
+        object.__setattr__(self, "K", K)
+        object.__setattr__(self, "dist", d)
+        object.__setattr__(self, "size", size)
+
+    # ------------------------------------------------------------------
+    # Properties
+
+    @property
+    def fx(self):
+        return float(self.K[0, 0])
+
+    @property
+    def fy(self):
+        return float(self.K[1, 1])
+
+    @property
+    def cx(self):
+        return float(self.K[0, 2])
+
+    @property
+    def cy(self):
+        return float(self.K[1, 2])
+
+    @property
+    def focal(self):
+        """Mean focal length ``(fx + fy) / 2`` in pixels (OpenCV's threshold scale)."""
+        return 0.5 * (self.fx + self.fy)
+
+    @property
+    def width(self):
+        return self.size[0]
+
+    @property
+    def height(self):
+        return self.size[1]
+
+    def __repr__(self):
+        return (f"Camera(model={self.model!r}, fx={self.fx:.6g}, fy={self.fy:.6g}, cx={self.cx:.6g}, "
+                f"cy={self.cy:.6g}, dist={np.round(self.dist, 6).tolist()}, size={self.size})")
+
+    # ------------------------------------------------------------------
+    # OpenCV calls
+
+    def _project_normalized(self, X, jacobian=False):
+        """Pixels (N, 2) of camera-frame points (N, 3); with ``A = d pixel / d X`` (N, 2, 3)."""
+        X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 1, 3)
+        zero = np.zeros(3)
+        if self.model == "fisheye":
+            p, J = cv2.fisheye.projectPoints(X, zero, zero, self.K, self.dist)
+            cols = slice(11, 14)  # fisheye order: f(2), c(2), k(4), om(3), T(3), alpha
+        else:
+            p, J = cv2.projectPoints(X, zero, zero, self.K, self.dist)
+            cols = slice(3, 6)  # rvec(3), tvec(3), f(2), c(2), dist
+        p = p.reshape(-1, 2)
+        if not jacobian:
+            return p
+        return p, J[:, cols].reshape(-1, 2, 3)
+
+    def _project(self, X, jacobian=False):
+        """``_project_normalized`` in chunks (OpenCV's pinhole projection always builds its
+        (2N, 10 + coefficients) Jacobian, so chunks bound the memory)."""
+        n = len(X)
+        p = np.empty((n, 2))
+        A = np.empty((n, 2, 3)) if jacobian else None
+        for s in range(0, n, _CHUNK):
+            if jacobian:
+                p[s:s + _CHUNK], A[s:s + _CHUNK] = self._project_normalized(X[s:s + _CHUNK], True)
+            else:
+                p[s:s + _CHUNK] = self._project_normalized(X[s:s + _CHUNK])
+        return (p, A) if jacobian else p
+
+    def _polar_determinants(self, phi, theta, dphi):
+        """Jacobian determinants of ``normalized -> pixel`` on a polar grid, by differences.
+
+        ``phi`` (P,) azimuths; ``theta`` (P, T) off-axis angles per azimuth; ``dphi`` the
+        azimuth step of the central difference, or None for a full circle of equally spaced
+        azimuths (neighbouring rows are then used). Differences are forward in ``theta``
+        (column ``c`` to ``c + 1``). Returns ``ok`` (P, T - 1), finite everywhere involved,
+        and ``det`` (P, T - 1).
+        """
+        r = np.tan(theta)
+        offsets = [0.0] if dphi is None else [-dphi, 0.0, dphi]
+        phis = np.stack([phi[:, None] + o for o in offsets])  # (S, P, 1)
+        X = np.stack(np.broadcast_arrays(r * np.cos(phis), r * np.sin(phis), np.ones((1, 1, 1))), axis=-1)
+        with np.errstate(all="ignore"):
+            p = self._project(X.reshape(-1, 3)).reshape(len(offsets), *theta.shape, 2)
+            if dphi is None:
+                p_minus, p_mid, p_plus = np.roll(p[0], 1, axis=0), p[0], np.roll(p[0], -1, axis=0)
+            else:
+                p_minus, p_mid, p_plus = p
+            d_theta = np.diff(p_mid, axis=1)
+            d_phi = (p_plus - p_minus)[:, :-1]
+            det = d_theta[..., 0] * d_phi[..., 1] - d_theta[..., 1] * d_phi[..., 0]
+        finite = np.all(np.isfinite(p_minus) & np.isfinite(p_mid) & np.isfinite(p_plus), axis=-1)
+        ok = np.isfinite(det) & finite[:, 1:] & finite[:, :-1]
+        return ok, det
+
+    @functools.cached_property
+    def fold_angles(self):
+        """Off-axis angle (radians) of the first fold of the projection, per azimuth bin.
+
+        (FOLD_AZIMUTHS,) ndarray: for the azimuth ``phi_k = 2 pi k / FOLD_AZIMUTHS`` the
+        largest angle below which the Jacobian determinant of ``normalized -> pixel`` keeps
+        the sign it has next to the axis (the map is locally invertible there), at most
+        ``FOLD_MAX_DEG``. Found once per camera with ``cv2.projectPoints`` on a polar grid
+        (FOLD_ANGLES angles, 0.35 deg apart), the first sign change then bracketed again on a
+        grid 32 times finer: the limit is at most about 0.03 deg below the fold.
+        """
+        phi = 2 * np.pi * np.arange(FOLD_AZIMUTHS) / FOLD_AZIMUTHS
+        theta = np.deg2rad(np.linspace(0.0, FOLD_MAX_DEG, FOLD_ANGLES))
+        ok, det = self._polar_determinants(phi, np.broadcast_to(theta, (len(phi), len(theta))), None)
+        ref = np.sign(det[:, 1:2])  # the sign just off the axis
+        good = ok & (np.sign(det) == ref)
+        good[:, 0] = True  # the step off the axis (its azimuth difference is 0)
+        n = good.shape[1]
+        first_bad = np.where(good.all(axis=1), n, np.argmin(good, axis=1))
+        limit = np.full(len(phi), theta[-1])
+        fold = first_bad < n
+        if fold.any():
+            # Columns j - 1 and j are differences over [theta[j-1], theta[j]] (good) and
+            # [theta[j], theta[j+1]] (bad): the fold lies in (theta[j-1], theta[j+1]).
+            j = first_bad[fold]
+            lo, hi = theta[j - 1], theta[j + 1]
+            fine = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, 65)[None, :]
+            ok_f, det_f = self._polar_determinants(phi[fold], fine, 0.5 * np.pi / FOLD_AZIMUTHS)
+            good_f = ok_f & (np.sign(det_f) == ref[fold])
+            k = np.where(good_f.all(axis=1), good_f.shape[1], np.argmin(good_f, axis=1))
+            limit[fold] = fine[np.arange(len(j)), np.maximum(k - 1, 0)]
+        limit.setflags(write=False)
+        return limit
+
+    @property
+    def valid_angle_deg(self):
+        """Half-angle (degrees) of the cone about the axis inside which the model is invertible."""
+        return float(np.rad2deg(self.fold_angles.min()))
+
+    def _within_fold(self, rays):
+        """Rays (N, 3) in front of the camera and inside the first fold of their azimuth."""
+        rays = np.asarray(rays, dtype=np.float64)
+        norm = np.linalg.norm(rays, axis=1)
+        with np.errstate(all="ignore"):
+            front = rays[:, 2] > 1e-12 * norm
+            theta = np.arctan2(np.hypot(rays[:, 0], rays[:, 1]), rays[:, 2])
+            phi = np.mod(np.arctan2(rays[:, 1], rays[:, 0]), 2 * np.pi)
+        k = np.floor(np.nan_to_num(phi) / (2 * np.pi) * FOLD_AZIMUTHS).astype(int) % FOLD_AZIMUTHS
+        limit = np.minimum(self.fold_angles[k], self.fold_angles[(k + 1) % FOLD_AZIMUTHS])
+        return front & np.isfinite(theta) & (theta < limit)
+
+    # ------------------------------------------------------------------
+    # Public mapping
+
+    def undistort(self, pixels, *, criteria=UNDISTORT_CRITERIA):
+        """Normalised image coordinates ``(x / z, y / z)`` of pixels, and their validity.
+
+        Parameters
+        ----------
+        pixels : (N, 2) array_like
+            Pixel coordinates ``(u, v)``.
+        criteria : tuple
+            ``cv2.TermCriteria`` of the iteration (see the module notes).
+
+        Returns
+        -------
+        normalized : (N, 2) ndarray
+            Undistorted coordinates on the plane ``z = 1``; NaN where not valid.
+        valid : (N,) ndarray of bool
+            The pixel has a pre-image inside the valid region (module notes).
+        """
+        pix = _check_points("pixels", pixels)
+        if len(pix) == 0:
+            return np.empty((0, 2)), np.zeros(0, bool)
+        src = pix.reshape(-1, 1, 2)
+        if self.model == "fisheye":
+            x = cv2.fisheye.undistortPoints(src, self.K, self.dist, criteria=criteria)
+        else:
+            x = cv2.undistortPoints(src, self.K, self.dist, criteria=criteria)
+        x = x.reshape(-1, 2).astype(np.float64)
+        X = np.c_[x, np.ones(len(x))]
+        with np.errstate(all="ignore"):
+            back = self._project(X)
+            err = np.linalg.norm(back - pix, axis=1)
+        valid = np.all(np.isfinite(x), axis=1) & (err < ROUND_TRIP_TOLERANCE_PX) & self._within_fold(X)
+        x[~valid] = np.nan
+        return x, valid
+
+    def pixels_to_rays(self, pixels, *, return_valid=False):
+        """Unit rays of pixels and their Jacobians ``d ray / d pixel``.
+
+        Parameters
+        ----------
+        pixels : (N, 2) array_like
+            Pixel coordinates ``(u, v)``.
+        return_valid : bool
+            False (default): every pixel must be valid, else InputError. True: also return
+            the validity mask; invalid rows of ``rays`` and ``jacobian`` are NaN.
+
+        Returns
+        -------
+        rays : (N, 3) ndarray
+            Unit rays in the camera frame.
+        jacobian : (N, 3, 2) ndarray
+            ``d ray / d (u, v)`` in radians per pixel, of the full distortion model
+            (module notes), orthogonal to the ray.
+        valid : (N,) ndarray of bool
+            Only with ``return_valid``.
+
+        Raises
+        ------
+        InputError
+            Bad shape or non-finite pixels; without ``return_valid``, any pixel outside the
+            region where the model is invertible.
+        """
+        pixels = _check_points("pixels", pixels)
+        x, valid = self.undistort(pixels)
+        if not return_valid and not valid.all():
+            i = int(np.flatnonzero(~valid)[0])
+            p = pixels[i]
+            raise InputError(
+                f"pixels: {int(np.sum(~valid))} of {len(valid)} points lie where the camera model is not "
+                f"invertible (first: index {i}, ({p[0]:.2f}, {p[1]:.2f})); pass return_valid=True for a mask")
+        n = len(x)
+        rays = np.full((n, 3), np.nan)
+        jac = np.full((n, 3, 2), np.nan)
+        if valid.any():
+            X = np.c_[x[valid], np.ones(int(valid.sum()))]
+            r = X / np.linalg.norm(X, axis=1, keepdims=True)
+            _, A = self._project(r, jacobian=True)
+            B = _tangent_bases(r)
+            AB = A @ B  # (n, 2, 2): d pixel / d (tangent coordinates)
+            rays[valid] = r
+            jac[valid] = B @ np.linalg.inv(AB)
+        if return_valid:
+            return rays, jac, valid
+        return rays, jac
+
+    def rays_to_pixels(self, rays, *, return_valid=False):
+        """Pixels of rays (or points) in the camera frame, through ``cv2.projectPoints``.
+
+        Parameters
+        ----------
+        rays : (N, 3) array_like
+            Directions or points in the camera frame (any length).
+        return_valid : bool
+            False (default): every ray must be valid, else InputError. True: also return the
+            mask; invalid rows are NaN.
+
+        Returns
+        -------
+        pixels : (N, 2) ndarray
+        valid : (N,) ndarray of bool
+            In front of the camera and inside the first fold (module notes); only with
+            ``return_valid``.
+        """
+        X = _check_points("rays", rays, dim=3)
+        valid = self._within_fold(X)
+        if not return_valid and not valid.all():
+            i = int(np.flatnonzero(~valid)[0])
+            raise InputError(
+                f"rays: {int(np.sum(~valid))} of {len(valid)} rays are behind the camera or beyond the "
+                f"distortion model's fold (first: index {i}); pass return_valid=True for a mask")
+        pix = np.full((len(X), 2), np.nan)
+        if valid.any():
+            Xv = X[valid] / np.linalg.norm(X[valid], axis=1, keepdims=True)
+            pix[valid] = self._project(Xv)
+        if return_valid:
+            return pix, valid
+        return pix
+
+    def pixel_scale(self, pixels):
+        """Pixels per radian at each pixel: ``sqrt(2 / trace(J^T J))`` (module notes).
+
+        Parameters
+        ----------
+        pixels : (N, 2) array_like
+
+        Returns
+        -------
+        (N,) ndarray
+            NaN where the pixel is not valid.
+        """
+        _, J, _ = self.pixels_to_rays(pixels, return_valid=True)
+        return pixel_scale_from_jacobian(J)
+
+    def in_image(self, pixels):
+        """Whether pixels lie on the image, ``-0.5 <= u <= width - 0.5`` (and ``v``), (N,) bool."""
+        p = _check_points("pixels", pixels)
+        return np.all((p >= -0.5) & (p <= np.array(self.size) - 0.5), axis=1)
+
+
+def _check_points(name, value, dim=2):
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name}: not a numeric array ({exc})") from None
+    if a.ndim == 3 and a.shape[1] == 1:  # OpenCV's (N, 1, dim)
+        a = a[:, 0]
+    if a.ndim != 2 or a.shape[1] != dim:
+        raise InputError(f"{name}: expected shape (N, {dim}), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InputError(f"{name}: {int(np.sum(~np.all(np.isfinite(a), axis=1)))} row(s) contain NaN or inf")
+    return a

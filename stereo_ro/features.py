@@ -1,0 +1,654 @@
+"""Correspondences between two images: OpenCV features, calibration targets, matches files.
+
+- :func:`detect_and_match`: a detector/descriptor of the installed OpenCV wheel
+  (:func:`available_detectors`; SIFT by default), nearest-neighbour matching with the
+  descriptor's own norm (L2 for float descriptors, Hamming for binary ones; brute force
+  by default, FLANN on request), Lowe's ratio test, a mutual (cross) check, a cap on the
+  number of features and optional masks. Deterministic: the same images give the same
+  matches in the same order (keypoints sorted, brute-force matching, ties broken by index).
+- :func:`chessboard_correspondences` (``cv2.findChessboardCornersSB``) and
+  :func:`charuco_correspondences` (``cv2.aruco.CharucoDetector``): target corners matched
+  by their identity in both views.
+- :func:`load_matches` / :func:`save_matches`: CSV with a header
+  ``x_left,y_left,x_right,y_right`` (extra columns allowed; a ``score`` column is kept),
+  whitespace-separated four-column text, and ``.npz`` with ``points_left`` and
+  ``points_right``.
+
+Images may be grey, BGR(A) colour, 8- or 16-bit or float (:func:`to_grey8`), or paths.
+Points are pixels ``(N, 2)`` float64, OpenCV's convention (pixel centres at integers).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import InputError
+
+__all__ = [
+    "Matches",
+    "available_detectors",
+    "create_detector",
+    "detect_and_match",
+    "to_grey8",
+    "load_image",
+    "chessboard_correspondences",
+    "charuco_correspondences",
+    "load_matches",
+    "save_matches",
+    "MIN_MATCHES",
+]
+
+# Fewer correspondences than this cannot determine a relative orientation.
+MIN_MATCHES = 5
+# OpenCV's SIFT doubles the image with a resize that is not centred like its later
+# subsampling: every keypoint comes out +0.25 px in x and y (opencv/opencv#23123, open
+# in 5.1). Measured here with the flip test (tests/test_features.py): +0.250 px in x and y
+# in octaves -1 to 2. The same shift in both views acts like a principal-point error.
+SIFT_OFFSET_PX = 0.25
+# cv2.setRNGSeed before FLANN builds its index (runs differ without it: measured).
+FLANN_SEED = 0
+
+
+@dataclass
+class Matches:
+    """Point correspondences between a left and a right image.
+
+    Attributes
+    ----------
+    points_left, points_right : (N, 2) ndarray of float64
+        Pixels; row ``i`` of each is one correspondence.
+    scores : (N,) ndarray of float64
+        Smaller is better: the ratio of best to second-best descriptor distance for
+        feature matches, 0 for target corners, the file's ``score`` column (or NaN).
+    ids : (N,) ndarray of int, optional
+        Corner identities for calibration targets.
+    info : dict
+        Provenance and counts (detector, keypoints, matches after each test, seconds).
+    """
+
+    points_left: np.ndarray
+    points_right: np.ndarray
+    scores: np.ndarray
+    ids: np.ndarray | None = None
+    info: dict = field(default_factory=dict)
+
+    def __len__(self):
+        return len(self.points_left)
+
+    def subset(self, index):
+        """The matches selected by a boolean mask or an index array."""
+        return Matches(self.points_left[index], self.points_right[index], self.scores[index],
+                       None if self.ids is None else self.ids[index], dict(self.info))
+
+
+# ---------------------------------------------------------------------------
+# Detectors
+
+
+def _factories():
+    """name -> (detector factory, descriptor factory or None, describes by default)."""
+    x = getattr(cv2, "xfeatures2d", None)
+
+    def get(name):
+        f = getattr(cv2, name, None)
+        if f is None and x is not None:
+            f = getattr(x, name, None)
+        return f
+
+    table = {
+        "sift": ("SIFT_create", None),
+        "orb": ("ORB_create", None),
+        "akaze": ("AKAZE_create", None),
+        "brisk": ("BRISK_create", None),
+        "kaze": ("KAZE_create", None),
+        # Detector + descriptor pairs from opencv-contrib (no model files needed).
+        # BEBLID / TEBLID need the keypoint scale factor of their detector: 1.0 for ORB.
+        "orb+beblid": ("ORB_create", ("BEBLID_create", 1.0)),
+        "orb+teblid": ("ORB_create", ("TEBLID_create", 1.0)),
+        "sift+vgg": ("SIFT_create", "VGG_create"),
+        "sift+boostdesc": ("SIFT_create", "BoostDesc_create"),
+        "fast+freak": ("FastFeatureDetector_create", "FREAK_create"),
+        "star+brief": ("StarDetector_create", "BriefDescriptorExtractor_create"),
+        "gftt+daisy": ("GFTTDetector_create", "DAISY_create"),
+        "agast+latch": ("AgastFeatureDetector_create", "LATCH_create"),
+        "surf": ("SURF_create", None),  # non-free: only in wheels built with it
+    }
+    out = {}
+    for name, (det, desc) in table.items():
+        fd = get(det)
+        fe = None
+        if isinstance(desc, tuple):
+            f = get(desc[0])
+            fe = None if f is None else (lambda f=f, a=desc[1:]: f(*a))
+        elif desc:
+            fe = get(desc)
+        if fd is None or (desc and fe is None):
+            continue
+        out[name] = (fd, fe)
+    return out
+
+
+def _probe():
+    """The detectors that construct in this wheel (SURF, for one, raises when non-free is off)."""
+    ok = {}
+    for name, (fd, fe) in _factories().items():
+        try:
+            fd()
+            if fe is not None:
+                fe()
+        except (cv2.error, TypeError):
+            continue
+        ok[name] = (fd, fe)
+    return ok
+
+
+_AVAILABLE = _probe()
+# Learned detectors (ALIKED, DISK, XFeat, LightGlue) need model files and are not offered.
+
+
+def available_detectors():
+    """Names accepted by :func:`detect_and_match` in the installed OpenCV wheel.
+
+    Returns
+    -------
+    tuple of str
+        Always ``sift, orb, akaze, brisk`` with any opencv >= 4.4 (contrib or not); with
+        opencv-contrib also ``kaze`` and detector+descriptor pairs such as ``orb+beblid``.
+    """
+    return tuple(_AVAILABLE)
+
+
+def create_detector(name="sift", max_features=8000):
+    """The OpenCV detector and descriptor extractor (the same object for single-name detectors).
+
+    Parameters
+    ----------
+    name : str
+        One of :func:`available_detectors`.
+    max_features : int
+        ORB keeps this many keypoints itself; the others are capped after detection.
+
+    Returns
+    -------
+    detector, extractor : cv2.Feature2D
+    """
+    key = str(name).lower()
+    if key not in _AVAILABLE:
+        raise InputError(f"detector: {name!r} is not available; this OpenCV {cv2.__version__} offers "
+                         f"{', '.join(available_detectors())}")
+    fd, fe = _AVAILABLE[key]
+    if key.startswith("orb"):
+        det = fd(nfeatures=int(max_features))
+    else:
+        det = fd()
+    ext = fe() if fe is not None else det
+    return det, ext
+
+
+# ---------------------------------------------------------------------------
+# Images
+
+
+def load_image(path, name="image"):
+    """Read an image file unchanged (8/16-bit, grey/colour); InputError naming the file if it cannot."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{name}: {p}: no such file")
+    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(f"{name}: {p}: not an image OpenCV can read")
+    return img
+
+
+def to_grey8(image, name="image"):
+    """An 8-bit grey image for the detectors.
+
+    Parameters
+    ----------
+    image : ndarray or path
+        (h, w) grey, (h, w, 1), (h, w, 3) BGR or (h, w, 4) BGRA; uint8, uint16 or float.
+    name : str
+        For error messages.
+
+    Returns
+    -------
+    (h, w) uint8 ndarray
+        uint8 unchanged; colour by ``cv2.cvtColor``; uint16 and float images scaled
+        linearly so that their range ``[min, max]`` maps to ``[0, 255]`` (12- and 16-bit
+        sensors alike, no clipping).
+    """
+    if isinstance(image, (str, Path)):
+        image = load_image(image, name)
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[..., 0]
+    if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (3, 4)) or min(img.shape[:2]) < 8:
+        raise InputError(f"{name}: expected a (h, w), (h, w, 3) or (h, w, 4) image, got shape {img.shape}")
+    if img.dtype == np.bool_ or not (np.issubdtype(img.dtype, np.integer) or np.issubdtype(img.dtype, np.floating)):
+        raise InputError(f"{name}: unsupported pixel type {img.dtype}")
+    if img.dtype != np.uint8:
+        f = img.astype(np.float64)
+        if not np.all(np.isfinite(f)):
+            raise InputError(f"{name}: contains NaN or inf")
+        lo, hi = float(f.min()), float(f.max())
+        f = (f - lo) * (255.0 / (hi - lo)) if hi > lo else np.zeros_like(f)
+        img = np.clip(np.rint(f), 0, 255).astype(np.uint8)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    return np.ascontiguousarray(img)
+
+
+def _check_mask(mask, shape, name):
+    if mask is None:
+        return None
+    if isinstance(mask, (str, Path)):
+        mask = load_image(mask, name)
+    m = np.asarray(mask)
+    if m.ndim == 3 and m.shape[2] == 1:
+        m = m[..., 0]
+    if m.shape != shape:
+        raise InputError(f"{name}: shape {m.shape} differs from the image's {shape}")
+    return (m != 0).astype(np.uint8) * 255
+
+
+# ---------------------------------------------------------------------------
+# Detection and matching
+
+
+def _detect(img, mask, det, ext, max_features):
+    kps = det.detect(img, mask)
+    # Deterministic order: strongest first, then by position, size and angle.
+    kps = sorted(kps, key=lambda k: (-k.response, k.pt[1], k.pt[0], -k.size, k.angle, k.octave))
+    kps = kps[: int(max_features)]
+    if not kps:
+        return [], None
+    kps, desc = ext.compute(img, kps)
+    if desc is None or len(kps) == 0:
+        return [], None
+    return list(kps), desc
+
+
+def _knn(desc_a, desc_b, norm, matcher):
+    """Two nearest neighbours in ``desc_b`` of each row of ``desc_a``: (index (N, 2), distance (N, 2))."""
+    n = len(desc_a)
+    if matcher == "flann":
+        if norm in (cv2.NORM_HAMMING, cv2.NORM_HAMMING2):
+            index_params = dict(algorithm=6, table_number=12, key_size=20, multi_probe_level=2)  # LSH
+        else:
+            index_params = dict(algorithm=1, trees=4)  # randomised kd-trees
+        # FLANN's randomised trees and LSH tables draw from OpenCV's RNG: seeding it makes
+        # the index, and so the matches, the same on every run (a global side effect).
+        cv2.setRNGSeed(FLANN_SEED)
+        m = cv2.FlannBasedMatcher(index_params, dict(checks=64))
+        a = desc_a if desc_a.dtype == np.uint8 or norm != cv2.NORM_L2 else desc_a.astype(np.float32)
+        b = desc_b if desc_b.dtype == np.uint8 or norm != cv2.NORM_L2 else desc_b.astype(np.float32)
+        knn = m.knnMatch(a, b, k=2)
+    else:
+        knn = cv2.BFMatcher(norm, crossCheck=False).knnMatch(desc_a, desc_b, k=2)
+    idx = np.full((n, 2), -1)
+    dist = np.full((n, 2), np.inf)
+    for i, pair in enumerate(knn):
+        for k, m in enumerate(pair[:2]):
+            idx[i, k] = m.trainIdx
+            dist[i, k] = m.distance
+    return idx, dist
+
+
+def detect_and_match(img_left, img_right, detector="sift", *, max_features=8000, ratio=0.8, mutual=True,
+                     mask_left=None, mask_right=None, matcher="bf", unique_points=True,
+                     correct_sift_offset=True):
+    """Detect features in both images and match them.
+
+    Parameters
+    ----------
+    img_left, img_right : ndarray or path
+        Any image :func:`to_grey8` accepts; the two may differ in size and type.
+    detector : str
+        One of :func:`available_detectors` (default ``"sift"``).
+    max_features : int
+        Keep at most this many keypoints per image, strongest response first.
+    ratio : float
+        Lowe's ratio test: keep a match whose nearest descriptor distance is below
+        ``ratio`` times the second nearest; 1 disables it.
+    mutual : bool
+        Keep only matches that are also the nearest neighbour from right to left.
+    mask_left, mask_right : ndarray or path, optional
+        Where to detect (non-zero), the size of each image.
+    matcher : {"bf", "flann"}
+        Brute force (exact, the default) or FLANN (kd-trees for float descriptors, LSH for
+        binary ones; approximate, for many features). FLANN draws from OpenCV's global RNG,
+        which is seeded here (``cv2.setRNGSeed(FLANN_SEED)``) so that runs agree.
+    unique_points : bool
+        Drop a match whose left or right pixel equals that of a better match. SIFT gives
+        one keypoint per dominant orientation at the same place, and without the mutual
+        check several left features can match one right feature; repeated points make
+        ``cv2.findEssentialMat``'s five-point solver raise (``solvePoly``, measured on the
+        chessboard pairs of ``../shared/data``) and count twice in a least-squares fit.
+    correct_sift_offset : bool
+        Subtract OpenCV SIFT's 0.25 px keypoint offset (``SIFT_OFFSET_PX``) from points
+        of SIFT-detected keypoints (``sift``, ``sift+*``).
+
+    Returns
+    -------
+    Matches
+        Sorted by ``scores`` (the distance ratio, smaller is better), ties by left index.
+        ``info``: ``detector``, ``norm`` (``"L2"``/``"HAMMING"``/...), ``keypoints``
+        (left, right), ``candidates`` (nearest neighbours), ``after_ratio``,
+        ``after_mutual``, ``after_unique``, ``offset_corrected_px``, ``time_s``.
+
+    Raises
+    ------
+    InputError
+        Unknown detector or matcher, unreadable images or masks, bad options.
+    """
+    t0 = time.perf_counter()
+    if not 0 < float(ratio) <= 1:
+        raise InputError(f"ratio: expected 0 < ratio <= 1, got {ratio}")
+    if int(max_features) < MIN_MATCHES:
+        raise InputError(f"max_features: expected at least {MIN_MATCHES}, got {max_features}")
+    if matcher not in ("bf", "flann"):
+        raise InputError(f"matcher: expected 'bf' or 'flann', got {matcher!r}")
+    gl = to_grey8(img_left, "img_left")
+    gr = to_grey8(img_right, "img_right")
+    ml = _check_mask(mask_left, gl.shape, "mask_left")
+    mr = _check_mask(mask_right, gr.shape, "mask_right")
+    det, ext = create_detector(detector, max_features)
+    kl, dl = _detect(gl, ml, det, ext, max_features)
+    kr, dr = _detect(gr, mr, det, ext, max_features)
+    norm = ext.defaultNorm()
+    norm_name = {cv2.NORM_L2: "L2", cv2.NORM_L1: "L1", cv2.NORM_HAMMING: "HAMMING",
+                 cv2.NORM_HAMMING2: "HAMMING2"}.get(norm, str(norm))
+    info = {"detector": str(detector).lower(), "norm": norm_name, "matcher": matcher,
+            "keypoints": (len(kl), len(kr)), "candidates": 0, "after_ratio": 0, "after_mutual": 0}
+    empty = Matches(np.empty((0, 2)), np.empty((0, 2)), np.empty(0), None, info)
+    if len(kl) < 2 or len(kr) < 2:
+        info["time_s"] = time.perf_counter() - t0
+        return empty
+    idx, dist = _knn(dl, dr, norm, matcher)
+    has = idx[:, 0] >= 0
+    info["candidates"] = int(has.sum())
+    with np.errstate(divide="ignore", invalid="ignore"):
+        score = np.where(dist[:, 1] > 0, dist[:, 0] / dist[:, 1], np.where(dist[:, 0] > 0, np.inf, 0.0))
+    keep = has & (score < ratio) if ratio < 1 else has.copy()
+    info["after_ratio"] = int(keep.sum())
+    if mutual and keep.any():
+        back, _ = _knn(dr, dl, norm, matcher)
+        keep &= back[np.clip(idx[:, 0], 0, None), 0] == np.arange(len(idx))
+    info["after_mutual"] = int(keep.sum())
+    i = np.flatnonzero(keep)
+    order = np.lexsort((i, score[i]))
+    i = i[order]
+    pl = np.array([kl[k].pt for k in i], dtype=np.float64).reshape(-1, 2)
+    pr = np.array([kr[idx[k, 0]].pt for k in i], dtype=np.float64).reshape(-1, 2)
+    if unique_points and len(i):
+        first = np.ones(len(i), bool)
+        for pts in (pl, pr):
+            _, at = np.unique(pts, axis=0, return_index=True)  # the first (best-scored) occurrence
+            f = np.zeros(len(i), bool)
+            f[at] = True
+            first &= f
+        i, pl, pr = i[first], pl[first], pr[first]
+    info["after_unique"] = len(i)
+    offset = SIFT_OFFSET_PX if (correct_sift_offset and info["detector"].startswith("sift")) else 0.0
+    pl -= offset
+    pr -= offset
+    info["offset_corrected_px"] = offset
+    info["time_s"] = time.perf_counter() - t0
+    return Matches(pl, pr, score[i].astype(np.float64), None, info)
+
+
+# ---------------------------------------------------------------------------
+# Calibration targets
+
+
+def chessboard_correspondences(img_left, img_right, pattern_size=(9, 6), *,
+                               flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY, refine=True):
+    """Inner chessboard corners found in both images (``cv2.findChessboardCornersSB``), matched by index.
+
+    Parameters
+    ----------
+    img_left, img_right : ndarray or path
+    pattern_size : (2,) tuple of int
+        Inner corners per row and per column, ``(columns, rows)``.
+    flags : int
+        ``cv2.CALIB_CB_*`` flags of ``findChessboardCornersSB``.
+    refine : bool
+        Refine the corners with ``cv2.cornerSubPix`` (window of a third of the smallest
+        corner spacing, 3-11 px). Measured on rendered boards: SB alone is within 0.04-0.5 px
+        of the truth (median 0.02-0.1), refined within 0.055 px (median 0.025).
+
+    Returns
+    -------
+    Matches
+        ``ids`` are the corner indices (row-major, OpenCV's order). When the two views
+        number the board from opposite corners (a 180-degree ambiguity of boards with an
+        even-by-odd pattern) the right view's order is reversed so that the ids agree:
+        ``info["reversed_right"]`` says so.
+
+    Raises
+    ------
+    InputError
+        The board is not found in one of the images (naming which).
+    """
+    cols, rows = (int(v) for v in pattern_size)
+    if cols < 2 or rows < 2:
+        raise InputError(f"pattern_size: expected at least (2, 2) inner corners, got {pattern_size}")
+    t0 = time.perf_counter()
+    found = []
+    for name, img in (("img_left", img_left), ("img_right", img_right)):
+        g = to_grey8(img, name)
+        ok, corners = cv2.findChessboardCornersSB(g, (cols, rows), flags=flags)
+        if not ok or corners is None:
+            raise InputError(f"{name}: no {cols}x{rows} chessboard found")
+        pts = corners.reshape(-1, 2).astype(np.float64)
+        if refine:
+            grid = pts.reshape(rows, cols, 2)
+            spacing = min(np.linalg.norm(np.diff(grid, axis=0), axis=2).min(),
+                          np.linalg.norm(np.diff(grid, axis=1), axis=2).min())
+            half = int(np.clip(spacing / 3.0, 3, 11))
+            crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
+            pts = cv2.cornerSubPix(g, pts.astype(np.float32).reshape(-1, 1, 2), (half, half), (-1, -1),
+                                   crit).reshape(-1, 2).astype(np.float64)
+        found.append(pts)
+    pl, pr = found
+    # Same board orientation in both views: the first-to-last corner vectors agree in
+    # direction (the views differ by far less than 90 degrees of roll for a stereo pair).
+    reversed_right = bool(np.dot(pl[-1] - pl[0], pr[-1] - pr[0]) < 0)
+    if reversed_right:
+        pr = pr[::-1].copy()
+    n = len(pl)
+    info = {"target": "chessboard", "pattern_size": (cols, rows), "reversed_right": reversed_right,
+            "refined": bool(refine), "time_s": time.perf_counter() - t0}
+    return Matches(pl, pr, np.zeros(n), np.arange(n), info)
+
+
+def charuco_correspondences(img_left, img_right, board, *, min_corners=MIN_MATCHES):
+    """ChArUco corners found in both images, matched by their ids.
+
+    Parameters
+    ----------
+    img_left, img_right : ndarray or path
+    board : cv2.aruco.CharucoBoard
+        For example ``cv2.aruco.CharucoBoard((7, 5), 0.04, 0.03,
+        cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_100))``.
+    min_corners : int
+        Fewer common corners raise InputError.
+
+    Returns
+    -------
+    Matches
+        Corners seen in both views, sorted by id (``ids``).
+    """
+    if not isinstance(board, cv2.aruco.CharucoBoard):
+        raise InputError(f"board: expected cv2.aruco.CharucoBoard, got {type(board).__name__}")
+    t0 = time.perf_counter()
+    detector = cv2.aruco.CharucoDetector(board)
+    seen = []
+    for name, img in (("img_left", img_left), ("img_right", img_right)):
+        g = to_grey8(img, name)
+        corners, ids, _, _ = detector.detectBoard(g)
+        if ids is None or len(ids) == 0:
+            raise InputError(f"{name}: no ChArUco corners found")
+        seen.append((ids.ravel().astype(int), corners.reshape(-1, 2).astype(np.float64)))
+    (il, cl), (ir, cr) = seen
+    common, a, b = np.intersect1d(il, ir, return_indices=True)
+    if len(common) < min_corners:
+        raise InputError(f"img_left, img_right: only {len(common)} ChArUco corners seen in both views "
+                         f"(need {min_corners})")
+    info = {"target": "charuco", "corners": (len(il), len(ir)), "time_s": time.perf_counter() - t0}
+    return Matches(cl[a], cr[b], np.zeros(len(common)), common, info)
+
+
+# ---------------------------------------------------------------------------
+# Matches files
+
+_COLUMNS = ("x_left", "y_left", "x_right", "y_right")
+
+
+def _finish(path, data, scores, min_rows):
+    if not np.all(np.isfinite(data)):
+        bad = np.flatnonzero(~np.all(np.isfinite(data), axis=1))
+        raise InputError(f"{path}: {len(bad)} row(s) contain NaN or inf (first: data row {bad[0] + 1})")
+    if len(data) < min_rows:
+        raise InputError(f"{path}: {len(data)} correspondence(s), need at least {min_rows}")
+    scores = np.full(len(data), np.nan) if scores is None else scores
+    return Matches(np.ascontiguousarray(data[:, :2]), np.ascontiguousarray(data[:, 2:4]), scores, None,
+                   {"source": str(path)})
+
+
+def _float(path, text, where):
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(f"{path}: {where}: {text!r} is not a number") from None
+
+
+def load_matches(path, *, min_rows=MIN_MATCHES):
+    """Read correspondences from a matches file.
+
+    Formats (by extension, and by content for text files):
+
+    - ``.npz``: arrays ``points_left`` and ``points_right`` (N, 2), optional ``scores`` (N,).
+    - CSV (``.csv``, or a text file whose first line has commas): a header naming
+      ``x_left, y_left, x_right, y_right`` in any order (it may be a ``#`` comment just
+      above the data); other columns are ignored except ``score``, which is kept. Other
+      lines starting with ``#`` are comments.
+    - Other text: four whitespace-separated numbers per line, ``x_left y_left x_right
+      y_right``; ``#`` comments, blank lines and a first line of the four names are skipped.
+
+    Parameters
+    ----------
+    path : str or Path
+    min_rows : int
+        Fewer correspondences raise InputError.
+
+    Returns
+    -------
+    Matches
+
+    Raises
+    ------
+    InputError
+        One line naming the file and the problem: missing file, unreadable or wrong
+        format, bad header, wrong column count, non-numeric, NaN or inf, too few rows.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: no such file")
+    if p.suffix.lower() == ".npz":
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                keys = set(z.files)
+                missing = [k for k in ("points_left", "points_right") if k not in keys]
+                if missing:
+                    raise InputError(f"{p}: missing array(s) {', '.join(missing)} (has: {', '.join(sorted(keys))})")
+                pl = np.asarray(z["points_left"], dtype=np.float64)
+                pr = np.asarray(z["points_right"], dtype=np.float64)
+                sc = np.asarray(z["scores"], dtype=np.float64).ravel() if "scores" in keys else None
+        except InputError:
+            raise
+        except Exception as exc:  # zipfile / numpy errors: one line naming the file
+            raise InputError(f"{p}: not a readable .npz file ({type(exc).__name__}: {exc})") from None
+        pl = pl.reshape(-1, 2) if pl.ndim == 3 and pl.shape[1] == 1 else pl
+        pr = pr.reshape(-1, 2) if pr.ndim == 3 and pr.shape[1] == 1 else pr
+        if pl.ndim != 2 or pl.shape[1] != 2 or pr.shape != pl.shape:
+            raise InputError(f"{p}: points_left {pl.shape} and points_right {pr.shape} must both be (N, 2)")
+        if sc is not None and sc.shape != (len(pl),):
+            raise InputError(f"{p}: scores has shape {sc.shape}, expected ({len(pl)},)")
+        return _finish(p, np.c_[pl, pr], sc, min_rows)
+    try:
+        text = p.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{p}: cannot read as text ({exc})") from None
+    all_lines = [(k + 1, ln) for k, ln in enumerate(text.splitlines()) if ln.strip()]
+    lines = [(k, ln) for k, ln in all_lines if not ln.lstrip().startswith("#")]
+    if not lines:
+        raise InputError(f"{p}: no data")
+    if p.suffix.lower() == ".csv" or "," in lines[0][1]:
+        if not any(c in lines[0][1].lower() for c in _COLUMNS):
+            # A commented header ("# x_left,y_left,...", as numpy.savetxt writes) just above the data.
+            before = [(k, ln.lstrip()[1:]) for k, ln in all_lines if k < lines[0][0] and ln.lstrip().startswith("#")]
+            if before and all(c in before[-1][1].lower() for c in _COLUMNS):
+                lines = [before[-1]] + lines
+        return _load_csv(p, lines, min_rows)
+    if [v.lower() for v in lines[0][1].split()] == list(_COLUMNS):
+        lines = lines[1:]  # an uncommented header of the four names
+    rows = []
+    for number, ln in lines:
+        parts = ln.split()
+        if len(parts) != 4:
+            raise InputError(f"{p}: line {number}: expected 4 columns (x_left y_left x_right y_right), "
+                             f"got {len(parts)}")
+        rows.append([_float(p, v, f"line {number}") for v in parts])
+    return _finish(p, np.array(rows, dtype=np.float64), None, min_rows)
+
+
+def _load_csv(p, lines, min_rows):
+    number0, header_line = lines[0]
+    header = [h.strip().lower() for h in next(csv.reader([header_line]))]
+    missing = [c for c in _COLUMNS if c not in header]
+    if missing:
+        raise InputError(f"{p}: line {number0}: header must name x_left,y_left,x_right,y_right "
+                         f"(missing {', '.join(missing)}; got {','.join(header)})")
+    cols = [header.index(c) for c in _COLUMNS]
+    score_col = header.index("score") if "score" in header else None
+    rows, scores = [], []
+    reader = csv.reader(io.StringIO("\n".join(ln for _, ln in lines[1:])))
+    for (number, _), parts in zip(lines[1:], reader):
+        if len(parts) != len(header):
+            raise InputError(f"{p}: line {number}: expected {len(header)} columns like the header, got {len(parts)}")
+        rows.append([_float(p, parts[c].strip(), f"line {number}") for c in cols])
+        if score_col is not None:
+            scores.append(_float(p, parts[score_col].strip(), f"line {number}"))
+    data = np.array(rows, dtype=np.float64).reshape(-1, 4)
+    return _finish(p, data, np.array(scores, dtype=np.float64) if score_col is not None else None, min_rows)
+
+
+def save_matches(path, matches):
+    """Write matches as CSV (header ``x_left,y_left,x_right,y_right,score``), ``.npz`` or text.
+
+    The format follows the extension as in :func:`load_matches` (``.csv``, ``.npz``,
+    anything else: four whitespace-separated columns). Values are written with 17
+    significant digits, so :func:`load_matches` reads back the same numbers.
+    """
+    p = Path(path)
+    pl, pr = np.asarray(matches.points_left, float), np.asarray(matches.points_right, float)
+    if p.suffix.lower() == ".npz":
+        np.savez(p, points_left=pl, points_right=pr, scores=np.asarray(matches.scores, float))
+        return p
+    if p.suffix.lower() == ".csv":
+        with open(p, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(list(_COLUMNS) + ["score"])
+            for a, b, s in zip(pl, pr, matches.scores):
+                w.writerow([repr(float(v)) for v in (*a, *b, s)])
+        return p
+    np.savetxt(p, np.c_[pl, pr], fmt="%.17g", header="x_left y_left x_right y_right")
+    return p
