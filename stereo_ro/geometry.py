@@ -29,6 +29,7 @@ __all__ = [
     "triangulate_midpoint",
     "cheirality_counts",
     "homography_from_rays",
+    "robust_homography_from_rays",
     "decompose_homography",
     "tangent_basis",
 ]
@@ -229,6 +230,23 @@ def cheirality_counts(rays_left, rays_right, R, t):
     far = det <= 1e-14
     front = np.where(far, lr > 0, (lam_l > 0) & (lam_r > 0))
     return front.sum(axis=1)
+
+
+def robust_homography_from_rays(rays_left, rays_right, iterations=4):
+    """:func:`homography_from_rays` re-weighted with a Cauchy loss, so a few outliers do not bend it.
+
+    The scale of the loss is 2.5 times the median transfer sine of the previous fit.
+
+    Returns
+    -------
+    H : (3, 3) ndarray
+    sin_residual : (N,) ndarray
+    """
+    H, res = homography_from_rays(rays_left, rays_right)
+    for _ in range(iterations):
+        c = 2.5 * max(float(np.median(res)), 1e-12)
+        H, res = homography_from_rays(rays_left, rays_right, weights=1.0 / (1.0 + (res / c) ** 2))
+    return H, res
 
 
 def homography_from_rays(rays_left, rays_right, weights=None):

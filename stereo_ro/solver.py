@@ -43,9 +43,10 @@ COMPETITIVE_COST_RATIO = 10.0
 # Candidates whose weighted error before refinement exceeds this multiple of the best
 # refined one are not refined (a chi-square excess far beyond chance).
 HOPELESS_COST_RATIO = 2.0
-# Near-planar when the homography's transfer RMS is below this multiple of the pose's
-# Sampson RMS (pure noise gives about 2: the transfer error has noise from both images).
-PLANAR_RMS_RATIO = 4.0
+# Near-planar when the homography's median transfer error is below this multiple of the
+# pose's median |Sampson distance|. Pure noise gives about 2.5: the transfer error is 2-D
+# with noise from both images (Rayleigh median 1.18 * sqrt(2) sigma against 0.67 sigma).
+PLANAR_MEDIAN_RATIO = 5.0
 PLANAR_TEST_RAYS = 200
 # The refinement stops once a step is below this many standard deviations of the estimate.
 STEP_IN_SIGMAS = 1e-2
@@ -719,7 +720,9 @@ def relative_orientation(
 
     def consider(m):
         nonlocal best
-        if best is not None:
+        # Only minima of the unit-weight error can be judged before refinement; a
+        # homography's decomposition is a rough pose that refinement has to bring home.
+        if best is not None and m.source == "search":
             # A candidate whose weighted error before refinement is already twice the
             # best refined one is far outside chi-square fluctuations: not refined.
             res0, _, _ = _sampson(data, m.R, -m.t)
@@ -737,18 +740,21 @@ def relative_orientation(
     # Near-planar scenes: the planar ambiguity leaves minima whose basins the
     # unit-weight search can miss. When a homography explains the rays nearly as well
     # as the best pose, its decompositions are candidates too.
+    # Medians, not RMS: a few outliers among the rays must not hide a plane.
     scale_r = np.sqrt(2.0 / (cov_r1[0, 0] + cov_r1[1, 1] + cov_r1[2, 2]))  # pixels (or 1) per radian
     best_pose = best[1:3]
-    best_rms = _rms(_sampson(data1, *best_pose)[0])
+    best_res1 = _sampson(data1, *best_pose)[0]
+    best_rms = _rms(best_res1)
+    best_median = float(np.median(np.abs(best_res1)))
     # A homography on an even subset first: far from planar, that settles it cheaply.
     subset = np.linspace(0, n - 1, min(n, PLANAR_TEST_RAYS)).astype(int)
-    H_fit, sin_res = geometry.homography_from_rays(l[subset], r[subset])
-    homography_rms = _rms(sin_res * scale_r[subset])
-    near_planar = homography_rms < PLANAR_RMS_RATIO * best_rms
+    H_fit, sin_res = geometry.robust_homography_from_rays(l[subset], r[subset])
+    homography_median = float(np.median(sin_res * scale_r[subset]))
+    near_planar = homography_median < PLANAR_MEDIAN_RATIO * best_median
     if near_planar and len(subset) < n:
-        H_fit, sin_res = geometry.homography_from_rays(l, r)
-        homography_rms = _rms(sin_res * scale_r)
-        near_planar = homography_rms < PLANAR_RMS_RATIO * best_rms
+        H_fit, sin_res = geometry.robust_homography_from_rays(l, r)
+        homography_median = float(np.median(sin_res * scale_r))
+        near_planar = homography_median < PLANAR_MEDIAN_RATIO * best_median
     if near_planar:
         planar = []
         for Rh, th, _ in geometry.decompose_homography(H_fit):
@@ -796,7 +802,7 @@ def relative_orientation(
         "weighting": weighting,
         "start_strategy": start_strategy,
         "condition": float(np.linalg.cond(H)),
-        "homography_rms": homography_rms,
+        "homography_median": homography_median,
         "near_planar": bool(near_planar),
         "timings": timings,
     }

@@ -1,0 +1,535 @@
+"""Outlier-robust relative orientation: LO-RANSAC around Horn's solver, with the noise scale from the data.
+
+:func:`estimate_relative_orientation` finds the inliers among ray pairs that carry
+outliers and unknown noise, then solves Horn's weighted least-squares problem on them
+(:func:`stereo_ro.relative_orientation`) and reports the result, its uncertainty, the
+noise scale and any degeneracy.
+
+Stages
+------
+1. Hypotheses: random five-pair samples, all of their essential matrices at once
+   (the batched closed-form five-point solver of :mod:`stereo_ro.minimal`).
+2. Scoring: MSAC (truncated quadratic) on the Sampson distance in pixels of each
+   image, with the per-ray pixel scales: ``e / sqrt(V)`` with ``V`` the variance of the
+   epipolar error under 1 px of noise in each image (the solver's error model).
+3. Local optimisation: each new best hypothesis is refined on its inliers with the
+   solver's image-plane weighted Levenberg-Marquardt and re-scored.
+4. Stopping: the usual bound ``log(1 - confidence) / log(1 - w^5)`` on the best inlier
+   ratio ``w``, between ``min_samples`` and ``max_samples``.
+5. Noise scale: a two-component mixture (Gaussian inliers, uniform outliers) fitted by
+   EM to the residuals of the best model; final inliers within ``3 sigma``. A fixed
+   1 px threshold at sigma = 1 px would drop a third of the inliers.
+6. The answer: Horn's global weighted solve on the final inliers, re-selecting the
+   inliers and re-estimating sigma until the set is stable.
+7. Degeneracy: pure rotation (a rotation-only model explains the inliers), near-planar
+   scenes (a homography does), too few inliers or too little parallax, and a close
+   twisted-pair ambiguity (cheirality margin), each with a ``status`` and a message.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import geometry, minimal, solver
+from . import quaternion as quat
+from .errors import InputError
+
+__all__ = ["estimate_relative_orientation", "RobustResult", "STATUSES"]
+
+STATUSES = ("ok", "near_planar", "pure_rotation", "low_parallax", "ambiguous_twisted_pair", "too_few_inliers")
+
+# Samples drawn per batch: one call of the batched five-point solver.
+BATCH = 32
+# Preemptive scoring: pairs in the subset every hypothesis is scored on, and how many of
+# a batch's hypotheses are then scored on all pairs.
+PREEMPTIVE_PAIRS = 100
+PREEMPTIVE_KEEP = 8
+# The final inliers: |Sampson residual| below this many estimated sigmas (99.7 % of a Gaussian).
+INLIER_SIGMAS = 3.0
+# Two poses closer than this (radians, rotation and baseline) are one minimum.
+SAME_POSE_RAD = 1e-4
+# Fewest inliers for a result that is not flagged.
+MIN_INLIERS = 15
+# Median triangulation angle (degrees) below which the parallax is too small to trust t.
+MIN_PARALLAX_DEG = 0.5
+# A rotation-only model "explains" the inliers when its RMS is within this factor of the pose's.
+ROTATION_RMS_RATIO = 1.5
+# The chosen member of the family must beat the next by this fraction of the inliers.
+CHEIRALITY_MARGIN = 0.1
+
+
+@dataclass
+class RobustResult:
+    """A robust relative orientation.
+
+    Attributes
+    ----------
+    status : str
+        One of :data:`STATUSES`. ``"ok"`` and ``"near_planar"`` carry a usable pose
+        (near-planar is flagged because the solution then rests on the scene's relief);
+        ``"pure_rotation"`` carries a rotation and ``t`` = NaN (the baseline cannot be
+        determined); the others carry the best pose found, not to be trusted.
+    message : str
+        One line saying what was found, and why the status is what it is.
+    R, t : (3, 3), (3,) ndarray
+        ``X_right = R @ X_left + t``, ``|t| = 1``.
+    q : (4,) ndarray
+        ``(w, x, y, z)``.
+    inliers : (N,) ndarray of bool
+    sigma_px : float
+        Estimated noise, pixels per coordinate (from the mixture fit).
+    threshold_px : float
+        The inlier threshold used at the end (``INLIER_SIGMAS * sigma_px``).
+    solution : stereo_ro.RelativeOrientation or None
+        The weighted Horn solution on the final inliers (covariance, minima, depths...).
+    rotation_sigma_deg, baseline_sigma_deg : float
+    rms_px : float
+        Sampson RMS of the final inliers, pixels.
+    cheirality : (4,) ndarray of int
+        Inliers in front of both cameras for the four members of the chosen family.
+    diagnostics : dict
+        ``samples``, ``hypotheses``, ``local_optimisations``, ``inlier_ratio``,
+        ``homography_median_px``, ``rotation_only_rms_px``, ``median_parallax_deg``,
+        ``timings`` (seconds per stage).
+    """
+
+    status: str
+    message: str
+    R: np.ndarray
+    t: np.ndarray
+    q: np.ndarray
+    inliers: np.ndarray
+    sigma_px: float
+    threshold_px: float
+    solution: object
+    rotation_sigma_deg: float
+    baseline_sigma_deg: float
+    rms_px: float
+    cheirality: np.ndarray
+    diagnostics: dict = field(default_factory=dict)
+
+    @property
+    def ok(self):
+        """Whether the pose can be used as it is (status ``"ok"`` or ``"near_planar"``)."""
+        return self.status in ("ok", "near_planar")
+
+
+# ---------------------------------------------------------------------------
+# Residuals of essential-matrix hypotheses
+
+
+def _pixel_scale(name, rays, pixel_scale, jacobian):
+    """Pixels per radian at each ray, (N,), from a Jacobian or a scale."""
+    n = len(rays)
+    if jacobian is not None:
+        J = np.asarray(jacobian, dtype=np.float64)
+        if J.shape != (n, 3, 2) or not np.all(np.isfinite(J)):
+            raise InputError(f"ray_jacobian_{name}: expected finite shape ({n}, 3, 2), got {J.shape}")
+        # Root-mean-square over the two pixel directions of |d ray / d pixel|^-1.
+        return np.sqrt(2.0 / np.sum(J * J, axis=(1, 2)))
+    if pixel_scale is None:
+        raise InputError(f"pixel_scale_{name} or ray_jacobian_{name} is needed: thresholds are in pixels")
+    s = np.asarray(pixel_scale, dtype=np.float64)
+    s = np.full(n, float(s)) if s.ndim == 0 else s
+    if s.shape != (n,) or not np.all(np.isfinite(s)) or np.any(s <= 0):
+        raise InputError(f"pixel_scale_{name}: expected a positive scalar or shape ({n},)")
+    return s
+
+
+def sampson_px(E, lT, rT, inv_s2_l, inv_s2_r):
+    """Sampson distances in pixels of ray pairs for a batch of essential matrices.
+
+    ``e = r^T E l`` with unit rays, normalised by its first-order standard deviation
+    under isotropic 1 px noise in each image: ``V = (|E l|^2 - e^2) / s_r^2 +
+    (|E^T r|^2 - e^2) / s_l^2`` (the gradients projected on each ray's tangent plane).
+
+    Parameters
+    ----------
+    E : (H, 3, 3) ndarray
+    lT, rT : (3, N) ndarray
+        Unit rays, one row per component.
+    inv_s2_l, inv_s2_r : (N,) ndarray
+        ``1 / pixel_scale^2`` of each ray.
+
+    Returns
+    -------
+    (H, N) ndarray
+    """
+    El = E @ lT  # (H, 3, N)
+    Er = np.swapaxes(E, 1, 2) @ rT
+    e = np.sum(El * rT, axis=1)
+    e2 = e * e
+    V = (np.sum(El * El, axis=1) - e2) * inv_s2_r + (np.sum(Er * Er, axis=1) - e2) * inv_s2_l
+    return e / np.sqrt(np.maximum(V, 1e-300))
+
+
+def _pose_from_essential(E, l, r):
+    """The member of E's four poses with most pairs in front of both cameras."""
+    U, _, Vt = np.linalg.svd(E)
+    U = U * np.sign(np.linalg.det(U))
+    Vt = Vt * np.sign(np.linalg.det(Vt))
+    W = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    Rs = np.stack([U @ W @ Vt, U @ W @ Vt, U @ W.T @ Vt, U @ W.T @ Vt])
+    ts = np.stack([U[:, 2], -U[:, 2], U[:, 2], -U[:, 2]])
+    counts = geometry.cheirality_counts(l, r, Rs, ts)
+    k = int(np.argmax(counts))
+    return Rs[k], ts[k]
+
+
+# ---------------------------------------------------------------------------
+# Noise scale
+
+
+def estimate_sigma(residuals, sigma0, iterations=30):
+    """Noise scale from residuals: EM for a Gaussian (inliers) plus a uniform (outliers).
+
+    The inlier residual (a Sampson distance in pixels) is ``N(0, sigma^2)``; outliers are
+    uniform on ``[-L, L]`` with ``L`` the largest residual considered (``25 sigma0``).
+
+    Parameters
+    ----------
+    residuals : (N,) array_like
+    sigma0 : float
+        Starting scale.
+
+    Returns
+    -------
+    sigma : float
+    inlier_fraction : float
+    """
+    r = np.abs(np.asarray(residuals, dtype=np.float64))
+    L = 25.0 * sigma0
+    r = r[r < L]
+    if r.size < 5:
+        return float(sigma0), 0.0
+    sigma, pi = float(sigma0), 0.5
+    for _ in range(iterations):
+        g = pi * np.exp(-0.5 * (r / sigma) ** 2) / (np.sqrt(2 * np.pi) * sigma)
+        u = (1.0 - pi) / (2.0 * L)
+        p = g / (g + u)
+        sp = p.sum()
+        if sp < 5:
+            break
+        new_sigma = float(np.sqrt(np.sum(p * r * r) / sp))
+        pi = float(sp / r.size)
+        converged = abs(new_sigma - sigma) < 1e-6 * sigma
+        sigma = max(new_sigma, 1e-6 * sigma0)
+        if converged:
+            break
+    return sigma, pi
+
+
+# ---------------------------------------------------------------------------
+# Degeneracy tests
+
+
+def _rotation_only_rms_px(l, r, s_r):
+    """RMS transfer error (pixels of the right image) of the best rotation-only model r = R l."""
+    U, _, Vt = np.linalg.svd(r.T @ l)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    sin_err = np.linalg.norm(geometry.cross(r, l @ R.T), axis=1)
+    return float(np.sqrt(np.mean((sin_err * s_r) ** 2))), R
+
+
+def _parallax_deg(l, r, R):
+    """Angle between each pair's rays after rotating the left one into the right frame, degrees."""
+    return np.rad2deg(geometry.direction_angle(l @ R.T, r))
+
+
+# ---------------------------------------------------------------------------
+# The estimator
+
+
+def estimate_relative_orientation(
+    rays_left,
+    rays_right,
+    *,
+    pixel_scale_left=None,
+    pixel_scale_right=None,
+    ray_jacobian_left=None,
+    ray_jacobian_right=None,
+    threshold_px=None,
+    confidence=0.9999,
+    min_samples=64,
+    max_samples=5000,
+    rng=None,
+):
+    """Relative orientation from ray pairs with outliers and unknown noise.
+
+    Parameters
+    ----------
+    rays_left, rays_right : (N, 3) array_like
+        Corresponding rays (any length), ``N >= 5``.
+    pixel_scale_left, pixel_scale_right : float or (N,) array_like, optional
+        Pixels per radian at each ray of each camera. Thresholds and residuals are in
+        pixels of each image, never an averaged focal length.
+    ray_jacobian_left, ray_jacobian_right : (N, 3, 2) array_like, optional
+        ``d ray / d pixel`` of each ray (from the camera model); preferred over the scales.
+    threshold_px : float, optional
+        The RANSAC threshold on the Sampson distance, pixels. Default: 3 px during the
+        search; the final inliers always come from the estimated sigma.
+    confidence : float
+        Probability of drawing at least one all-inlier sample, for the stopping bound.
+    min_samples, max_samples : int
+        Bounds on the number of five-pair samples.
+    rng : int or numpy.random.Generator, optional
+
+    Returns
+    -------
+    RobustResult
+
+    Raises
+    ------
+    InputError
+        Mismatched lengths, NaN/inf, fewer than 5 pairs, missing pixel scales.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from stereo_ro.scene import make_scene
+    >>> from stereo_ro.robust import estimate_relative_orientation
+    >>> s = make_scene("general", n=300, sigma_px=1.0, rng=0)
+    >>> rays_r = s.rays_right.copy()
+    >>> bad = np.random.default_rng(1).choice(300, 120, replace=False)   # 40 % outliers
+    >>> rays_r[bad] = np.random.default_rng(2).normal(size=(120, 3))
+    >>> out = estimate_relative_orientation(s.rays_left, rays_r, pixel_scale_left=s.focal_left,
+    ...                                     pixel_scale_right=s.focal_right, rng=0)
+    >>> out.status, 0.7 < out.sigma_px < 1.3
+    ('ok', True)
+    """
+    t0 = time.perf_counter()
+    timings = {}
+    l = solver._check_rays("rays_left", rays_left)
+    r = solver._check_rays("rays_right", rays_right)
+    if len(l) != len(r):
+        raise InputError(f"rays_left and rays_right differ in length ({len(l)} != {len(r)})")
+    n = len(l)
+    if n < 5:
+        raise InputError(f"need at least 5 ray pairs, got {n}")
+    if not 0.0 < confidence < 1.0:
+        raise InputError(f"confidence must be in (0, 1), got {confidence}")
+    if threshold_px is not None and not (np.isfinite(threshold_px) and threshold_px > 0):
+        raise InputError(f"threshold_px must be positive, got {threshold_px}")
+    s_l = _pixel_scale("left", l, pixel_scale_left, ray_jacobian_left)
+    s_r = _pixel_scale("right", r, pixel_scale_right, ray_jacobian_right)
+    inv_l, inv_r = 1.0 / s_l**2, 1.0 / s_r**2
+    lT, rT = np.ascontiguousarray(l.T), np.ascontiguousarray(r.T)
+    rng = np.random.default_rng(rng)
+    T = 3.0 if threshold_px is None else float(threshold_px)
+    T2 = T * T
+
+    subset = rng.choice(n, min(n, PREEMPTIVE_PAIRS), replace=False)
+    lT_sub, rT_sub = lT[:, subset], rT[:, subset]
+    inv_l_sub, inv_r_sub = inv_l[subset], inv_r[subset]
+
+    def score(res):
+        return np.sum(np.minimum(res * res, T2), axis=-1)
+
+    # --- hypothesise, score, optimise locally ---
+    best_cost, best_E, best_pose = np.inf, None, None
+    samples = hypotheses = lo_runs = 0
+    needed = max_samples
+    t_lo = 0.0
+    while samples < min(needed, max_samples) or samples < min_samples:
+        idx = _draw_samples(rng, n, BATCH)
+        samples += BATCH
+        _, E = minimal.essential_candidates(l[idx], r[idx])
+        if len(E) == 0:
+            continue
+        hypotheses += len(E)
+        # Preemptive scoring: every hypothesis on a fixed random subset of the pairs, the
+        # few best of the batch on all of them (a good model stands out on 100 pairs).
+        sub_costs = score(sampson_px(E, lT_sub, rT_sub, inv_l_sub, inv_r_sub))
+        top = np.argsort(sub_costs)[:PREEMPTIVE_KEEP]
+        costs = score(sampson_px(E[top], lT, rT, inv_l, inv_r))
+        k = int(top[np.argmin(costs)])
+        if costs.min() >= best_cost:
+            continue
+        best_cost, best_E, best_pose = float(costs.min()), E[k], None
+        # Local optimisation: the weighted least-squares pose on this model's inliers.
+        t_start_lo = time.perf_counter()
+        lo_runs += 1
+        R0, t0_ = _pose_from_essential(E[k], l, r)
+        res = sampson_px(E[k][None], lT, rT, inv_l, inv_r)[0]
+        inl = np.abs(res) < T
+        if inl.sum() >= 6:
+            R1, b1 = _refine_on(l[inl], r[inl], inv_l[inl], inv_r[inl], R0, -t0_)
+            E1 = geometry.essential_matrix(R1, -b1)
+            cost1 = float(score(sampson_px(E1[None], lT, rT, inv_l, inv_r))[0])
+            if cost1 < best_cost:
+                best_cost, best_E, best_pose = cost1, E1, (R1, -b1)
+        t_lo += time.perf_counter() - t_start_lo
+        w = np.mean(np.abs(sampson_px(best_E[None], lT, rT, inv_l, inv_r)[0]) < T)
+        needed = _samples_needed(w, confidence)
+    timings["ransac"] = time.perf_counter() - t0 - t_lo
+    timings["local_optimisation"] = t_lo
+
+    if best_E is None:
+        return _failure(l, "too_few_inliers", "no sample gave an essential matrix: the rays are degenerate",
+                        samples, hypotheses, timings, t0)
+
+    # --- noise scale and final inliers, then Horn's weighted solve on them ---
+    t_fin = time.perf_counter()
+    res = sampson_px(best_E[None], lT, rT, inv_l, inv_r)[0]
+    sigma0 = max(float(np.median(np.abs(res[np.abs(res) < T]))) / 0.6745, 1e-3) if np.any(np.abs(res) < T) else T / 3
+    sigma, _ = estimate_sigma(res, sigma0)
+    inliers = np.abs(res) < INLIER_SIGMAS * sigma
+    solution = None
+    jac_l = None if ray_jacobian_left is None else np.asarray(ray_jacobian_left, dtype=np.float64)
+    jac_r = None if ray_jacobian_right is None else np.asarray(ray_jacobian_right, dtype=np.float64)
+    for _ in range(4):
+        if inliers.sum() < 5:
+            break
+        camera_model = (dict(ray_jacobian_left=jac_l[inliers], ray_jacobian_right=jac_r[inliers])
+                        if jac_l is not None and jac_r is not None else
+                        dict(pixel_scale_left=s_l[inliers], pixel_scale_right=s_r[inliers]))
+        solution = solver.relative_orientation(l[inliers], r[inliers], sigma_left=sigma, sigma_right=sigma,
+                                               rng=rng, **camera_model)
+        # Each refined minimum (the planar alternative among them) is judged on all the
+        # pairs: a model that gathers outliers can win on its own inliers, but not once
+        # the pairs it puts behind a camera count as outliers.
+        R_best, t_best = _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, INLIER_SIGMAS * sigma, inliers)
+        res = sampson_px(geometry.essential_matrix(R_best, t_best)[None], lT, rT, inv_l, inv_r)[0]
+        sigma, _ = estimate_sigma(res, sigma)
+        threshold = INLIER_SIGMAS * sigma
+        new = (np.abs(res) < threshold) & _in_front(l, r, R_best, t_best, threshold * np.sqrt(inv_r))
+        if np.array_equal(new, inliers) and R_best is solution.R:
+            break
+        inliers = new
+    timings["final"] = time.perf_counter() - t_fin
+    if solution is None:
+        return _failure(l, "too_few_inliers", f"only {int(inliers.sum())} inliers", samples, hypotheses, timings, t0)
+
+    # --- degeneracy ---
+    li, ri = l[inliers], r[inliers]
+    n_in = int(inliers.sum())
+    rot_rms, R_rot = _rotation_only_rms_px(li, ri, s_r[inliers])
+    parallax = float(np.median(_parallax_deg(li, ri, solution.R)))
+    counts = solver._cheirality_counts(li, ri, *solver.family_members(solution.q, solution.d))
+    best_count, second = int(counts[0]), int(np.max(counts[1:]))
+    status, message = "ok", f"{n_in} of {len(l)} pairs are inliers at {INLIER_SIGMAS:g} sigma = {sigma:.3g} px"
+    R, t = solution.R, solution.t
+    if n_in < MIN_INLIERS:
+        status, message = "too_few_inliers", f"only {n_in} inliers (at least {MIN_INLIERS} needed)"
+    elif rot_rms < ROTATION_RMS_RATIO * max(solution.rms_px, sigma):
+        status = "pure_rotation"
+        message = (f"a rotation alone explains the inliers (RMS {rot_rms:.3g} px against {solution.rms_px:.3g} px "
+                   f"with a baseline): the baseline cannot be determined")
+        R, t = R_rot, np.full(3, np.nan)
+    elif parallax < MIN_PARALLAX_DEG:
+        status = "low_parallax"
+        message = (f"median parallax {parallax:.3g} deg is below {MIN_PARALLAX_DEG} deg: "
+                   f"the baseline direction is poorly determined")
+    elif best_count - second < CHEIRALITY_MARGIN * n_in:
+        status = "ambiguous_twisted_pair"
+        message = (f"cheirality hardly separates the twisted pair: {best_count} against {second} of "
+                   f"{n_in} inliers in front of both cameras")
+    elif solution.info.get("near_planar"):
+        status = "near_planar"
+        message += (f"; a homography explains the inliers almost as well (median transfer error "
+                    f"{solution.info['homography_median']:.3g} px): the pose rests on the scene's relief")
+    q = quat.from_matrix(R)
+    timings["total"] = time.perf_counter() - t0
+    return RobustResult(
+        status=status, message=message, R=R, t=t, q=q, inliers=inliers, sigma_px=float(sigma),
+        threshold_px=float(INLIER_SIGMAS * sigma), solution=solution,
+        rotation_sigma_deg=solution.rotation_sigma_deg, baseline_sigma_deg=solution.baseline_sigma_deg,
+        rms_px=float(solution.rms_px), cheirality=counts,
+        diagnostics={
+            "samples": samples, "hypotheses": hypotheses, "local_optimisations": lo_runs,
+            "inlier_ratio": n_in / len(l), "homography_median_px": solution.info.get("homography_median"),
+            "rotation_only_rms_px": rot_rms, "median_parallax_deg": parallax, "timings": timings,
+        },
+    )
+
+
+def _in_front(l, r, R, t, noise_angle):
+    """Pairs that triangulate in front of both cameras, or whose parallax is within the noise.
+
+    Parameters
+    ----------
+    noise_angle : (N,) ndarray
+        Radians: below this parallax the sign of a depth means nothing (a far point).
+    """
+    _, zl, zr = geometry.triangulate_midpoint(l, r, R, t)
+    return ((zl > 0) & (zr > 0)) | (_parallax_deg(l, r, R) < np.rad2deg(noise_angle))
+
+
+def _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, threshold, inliers):
+    """The pose with the best MSAC score on all pairs, pairs behind a camera counted as outliers.
+
+    Candidates: the refined minima of ``solution`` and, for a near-planar scene, the
+    decompositions of a robust homography of the inliers, each refined on its own
+    inliers among all pairs (the planar alternative of a model that has gathered
+    outliers is not a minimum on that model's inliers).
+    """
+    poses = [(m.R, m.t) for m in solution.minima if m.cost is not None]
+    if solution.info.get("near_planar"):
+        H, _ = geometry.robust_homography_from_rays(l[inliers], r[inliers])
+        poses += [(Rh, th / np.linalg.norm(th)) for Rh, th, _ in geometry.decompose_homography(H)
+                  if np.linalg.norm(th) > 1e-12]
+
+    def judge(R, t):
+        res = sampson_px(geometry.essential_matrix(R, t)[None], lT, rT, inv_l, inv_r)[0]
+        good = (np.abs(res) < threshold) & _in_front(l, r, R, t, threshold * np.sqrt(inv_r))
+        return float(np.sum(res[good] ** 2) + (len(res) - good.sum()) * threshold**2), good
+
+    best, best_score = (solution.R, solution.t), judge(solution.R, solution.t)[0]
+    for R, t in poses:
+        score, good = judge(R, t)
+        if good.sum() >= 6 and not any(R is m.R for m in solution.minima):
+            R, b = _refine_on(l[good], r[good], inv_l[good], inv_r[good], R, -t)
+            R, t = R, -b
+            score, _ = judge(R, t)
+        # The solution's own minimum reached again (to within the refinements' different
+        # weights) is not a different candidate.
+        same = (geometry.rotation_angle(R, solution.R) < SAME_POSE_RAD
+                and geometry.direction_angle(t, solution.t) < SAME_POSE_RAD)
+        if score < best_score and not same:
+            best, best_score = (R, t), score
+    return best
+
+
+def _draw_samples(rng, n, count, m=5):
+    """``count`` samples of ``m`` distinct indices in ``[0, n)``, uniformly, as (count, m)."""
+    out = np.empty((0, m), int)
+    while len(out) < count:
+        cand = rng.integers(0, n, size=(2 * count, m))
+        s = np.sort(cand, axis=1)
+        distinct = np.all(s[:, 1:] != s[:, :-1], axis=1)
+        out = np.concatenate([out, cand[distinct]])
+    return out[:count]
+
+
+def _samples_needed(inlier_ratio, confidence, m=5):
+    """Samples for ``confidence`` of one all-inlier sample at this inlier ratio."""
+    p = inlier_ratio**m
+    if p <= 0:
+        return np.inf
+    if p >= 1:
+        return 1
+    return int(np.ceil(np.log(1.0 - confidence) / np.log(1.0 - p)))
+
+
+def _refine_on(l, r, inv_l, inv_r, R, b):
+    """The solver's weighted LM on a subset, with isotropic 1 px covariances."""
+    eye = np.eye(3)[:, :, None]
+    cov_l = (eye - l.T[:, None, :] * l.T[None, :, :]) * inv_l
+    cov_r = (eye - r.T[:, None, :] * r.T[None, :, :]) * inv_r
+    data = solver._RayData(np.ascontiguousarray(l.T), np.ascontiguousarray(r.T), cov_l, cov_r)
+    R1, b1, _, _, _ = solver._refine_exact(data, R, b, max_iterations=10)
+    return R1, b1
+
+
+def _failure(l, status, message, samples, hypotheses, timings, t0):
+    timings["total"] = time.perf_counter() - t0
+    nan3 = np.full(3, np.nan)
+    return RobustResult(status=status, message=message, R=np.full((3, 3), np.nan), t=nan3,
+                        q=np.full(4, np.nan), inliers=np.zeros(len(l), bool), sigma_px=np.nan,
+                        threshold_px=np.nan, solution=None, rotation_sigma_deg=np.nan,
+                        baseline_sigma_deg=np.nan, rms_px=np.nan, cheirality=np.zeros(4, int),
+                        diagnostics={"samples": samples, "hypotheses": hypotheses, "timings": timings})
