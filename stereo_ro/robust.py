@@ -381,14 +381,17 @@ def estimate_relative_orientation(
     solution = None
     jac_l = None if ray_jacobian_left is None else np.asarray(ray_jacobian_left, dtype=np.float64)
     jac_r = None if ray_jacobian_right is None else np.asarray(ray_jacobian_right, dtype=np.float64)
+    start = None
     for _ in range(4):
         if inliers.sum() < 5:
             break
         camera_model = (dict(ray_jacobian_left=jac_l[inliers], ray_jacobian_right=jac_r[inliers])
                         if jac_l is not None and jac_r is not None else
                         dict(pixel_scale_left=s_l[inliers], pixel_scale_right=s_r[inliers]))
+        # The global search once; after that the inliers change a little, and the pose
+        # chosen last is refined on them.
         solution = solver.relative_orientation(l[inliers], r[inliers], sigma_left=sigma, sigma_right=sigma,
-                                               rng=rng, **camera_model)
+                                               rng=rng, initial_pose=start, **camera_model)
         # Each refined minimum (the planar alternative among them) is judged on all the
         # pairs: a model that gathers outliers can win on its own inliers, but not once
         # the pairs it puts behind a camera count as outliers.
@@ -399,7 +402,7 @@ def estimate_relative_orientation(
         new = (np.abs(res) < threshold) & _in_front(l, r, R_best, t_best, threshold * np.sqrt(inv_r))
         if np.array_equal(new, inliers) and R_best is solution.R:
             break
-        inliers = new
+        inliers, start = new, (R_best, t_best)
     timings["final"] = time.perf_counter() - t_fin
     if solution is None:
         return _failure(l, "too_few_inliers", f"only {int(inliers.sum())} inliers", samples, hypotheses, timings, t0)

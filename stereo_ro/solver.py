@@ -85,8 +85,9 @@ class Minimum:
         The same counts after refinement, for the members of the refined ``(q, d)``
         (the first is the chosen one); None when not refined.
     source : str
-        ``"search"`` (Horn's multi-start iteration) or ``"homography"`` (a decomposition
-        of the best-fit homography, added for near-planar scenes).
+        ``"search"`` (Horn's multi-start iteration), ``"homography"`` (a decomposition
+        of the best-fit homography, added for near-planar scenes) or ``"initial"`` (the
+        ``initial_pose`` given).
     """
 
     q: np.ndarray
@@ -502,116 +503,20 @@ def _starts(strategy, count, batch, rng):
 # The public solver
 
 
-def relative_orientation(
-    rays_left,
-    rays_right,
-    *,
-    sigma_left=None,
-    sigma_right=None,
-    pixel_scale_left=None,
-    pixel_scale_right=None,
-    ray_jacobian_left=None,
-    ray_jacobian_right=None,
-    starts=32,
-    start_strategy="random",
-    start_d="best_fit",
-    max_starts=256,
-    weighting="exact",
-    max_candidates=8,
-    rng=None,
-):
-    """Relative orientation of two cameras from five or more ray pairs, without a guess.
-
-    Minimises the weighted sum of squared coplanarity errors (Horn 1991, eq. 15-17)
-    over the rotation and the baseline direction.
-
-    Parameters
-    ----------
-    rays_left, rays_right : (N, 3) array_like
-        Corresponding rays in each camera's frame, any length, ``N >= 5``.
-    sigma_left, sigma_right : float or (N,) array_like, optional
-        Standard deviation of each image point, in pixels (default 1 px). Needs
-        ``pixel_scale_*`` or ``ray_jacobian_*`` to turn pixels into directions.
-    pixel_scale_left, pixel_scale_right : float or (N,) array_like, optional
-        Pixels per radian at each ray (the focal length in pixels for a pinhole
-        camera near its axis).
-    ray_jacobian_left, ray_jacobian_right : (N, 3, 2) array_like, optional
-        Derivative of each unit ray with respect to its pixel coordinates; exact for
-        any camera model, and preferred over ``pixel_scale_*``.
-    starts : int
-        Starting rotations per batch (§2C). With ``start_strategy="group"`` the first
-        batch is the 60 rotations of the icosahedral group.
-    start_strategy : {"random", "group", "hemisphere"}
-        §2C's three strategies; later batches are random (turned copies of the
-        pattern for "group" and "hemisphere").
-    start_d : {"best_fit", "random"}
-        §2D: the best ``d`` for each starting ``q``, or a random one.
-    max_starts : int
-        The search is extended batch by batch while a batch finds a new family or a
-        family has been reached through only one of its two members ``(q, d)`` and
-        ``(d, q)`` (§2C), up to this many starts.
-    weighting : {"exact", "paper", "none"}
-        "exact" minimises ``sum e^2 / V(q, d)``; "paper" iterates eq. 28 with weights
-        from the previous estimate; "none" keeps unit weights.
-    max_candidates : int
-        Families refined with weights, lowest unit-weight error first.
-    rng : int or numpy.random.Generator, optional
-        Seed for the starts.
+def _search(P_scaled, scale, starts, start_strategy, start_d, max_starts, rng):
+    """Horn's multi-start iteration on the unit-weight moment matrix (§2B-C), extended batch by batch.
 
     Returns
     -------
-    RelativeOrientation
-
-    Raises
-    ------
-    InputError
-        Fewer than 5 rays, shapes that do not match, NaN or inf, zero-length rays,
-        fewer than 5 distinct ray pairs, or invalid options.
-
-    Examples
-    --------
-    >>> from stereo_ro.scene import make_scene
-    >>> from stereo_ro import relative_orientation
-    >>> from stereo_ro.geometry import rotation_angle, direction_angle
-    >>> s = make_scene("general", n=100, sigma_px=0.0, rng=1)
-    >>> ro = relative_orientation(s.rays_left, s.rays_right, rng=0)
-    >>> bool(rotation_angle(ro.R, s.R_right_from_left) < 1e-8)
-    True
-    >>> bool(direction_angle(ro.t, s.t_right_from_left) < 1e-8)
-    True
+    q_all, d_all, c_all : (K, 4), (K, 4), (K,) ndarray
+        Converged solutions (merged starts stand for the solution they joined) and their costs.
+    labels : (K,) ndarray of int
+        Family of each solution.
+    reps : list of (q, d)
+        One representative per family.
+    stats : dict
+        ``starts``, ``batches``, ``converged``, ``abandoned``.
     """
-    t_start = time.perf_counter()
-    timings = {}
-    l = _check_rays("rays_left", rays_left)
-    r = _check_rays("rays_right", rays_right)
-    if len(l) != len(r):
-        raise InputError(f"rays_left and rays_right differ in length ({len(l)} != {len(r)})")
-    n = len(l)
-    if n < 5:
-        raise InputError(f"need at least 5 ray pairs, got {n}")
-    distinct = _count_distinct_pairs(l, r)
-    if distinct < 5:
-        raise InputError(f"need at least 5 distinct ray pairs, got {distinct}")
-    if start_strategy not in START_STRATEGIES:
-        raise InputError(f"start_strategy must be one of {START_STRATEGIES}, got {start_strategy!r}")
-    if start_d not in ("best_fit", "random"):
-        raise InputError(f"start_d must be 'best_fit' or 'random', got {start_d!r}")
-    if weighting not in WEIGHTINGS:
-        raise InputError(f"weighting must be one of {WEIGHTINGS}, got {weighting!r}")
-    if int(starts) < 1 or int(max_starts) < int(starts):
-        raise InputError(f"need 1 <= starts <= max_starts, got {starts} and {max_starts}")
-    cov_l, cov_l1, px_l = _direction_covariances("left", l, sigma_left, pixel_scale_left, ray_jacobian_left)
-    cov_r, cov_r1, px_r = _direction_covariances("right", r, sigma_right, pixel_scale_right, ray_jacobian_right)
-    lT, rT = np.ascontiguousarray(l.T), np.ascontiguousarray(r.T)
-    data = _RayData(lT, rT, cov_l, cov_r)
-    data1 = _RayData(lT, rT, cov_l1, cov_r1)  # 1 px covariances: residuals in pixels
-    rng = np.random.default_rng(rng)
-
-    # Global search with unit weights: every start iterates on the 16x16 moment matrix.
-    M = horn.coplanarity_matrices(l, r)
-    P = horn.moment_matrix(M)
-    scale = np.trace(P.reshape(16, 16)) or 1.0
-    P_scaled = P / scale  # keeps the tolerances of the iteration independent of N
     all_q, all_d, all_cost, all_member = [], [], [], []
     left_q, left_d, left_cost = [], [], []
     run = converged = abandoned = 0
@@ -669,8 +574,140 @@ def relative_orientation(
         d_all = np.concatenate([d_all, out.d])
         c_all = np.concatenate([c_all, out.cost * scale])
         labels, reps, seen = _group_families(q_all, d_all, np.ones(len(q_all), bool))
-    if len(reps) == 0:
-        raise InputError("degenerate input: every start was abandoned; the rays do not determine a pose")
+    stats = {"starts": run, "batches": batch, "converged": converged, "abandoned": abandoned}
+    return q_all, d_all, c_all, labels, reps, stats
+
+
+def relative_orientation(
+    rays_left,
+    rays_right,
+    *,
+    sigma_left=None,
+    sigma_right=None,
+    pixel_scale_left=None,
+    pixel_scale_right=None,
+    ray_jacobian_left=None,
+    ray_jacobian_right=None,
+    starts=32,
+    start_strategy="random",
+    start_d="best_fit",
+    max_starts=256,
+    weighting="exact",
+    max_candidates=8,
+    initial_pose=None,
+    rng=None,
+):
+    """Relative orientation of two cameras from five or more ray pairs, without a guess.
+
+    Minimises the weighted sum of squared coplanarity errors (Horn 1991, eq. 15-17)
+    over the rotation and the baseline direction.
+
+    Parameters
+    ----------
+    rays_left, rays_right : (N, 3) array_like
+        Corresponding rays in each camera's frame, any length, ``N >= 5``.
+    sigma_left, sigma_right : float or (N,) array_like, optional
+        Standard deviation of each image point, in pixels (default 1 px). Needs
+        ``pixel_scale_*`` or ``ray_jacobian_*`` to turn pixels into directions.
+    pixel_scale_left, pixel_scale_right : float or (N,) array_like, optional
+        Pixels per radian at each ray (the focal length in pixels for a pinhole
+        camera near its axis).
+    ray_jacobian_left, ray_jacobian_right : (N, 3, 2) array_like, optional
+        Derivative of each unit ray with respect to its pixel coordinates; exact for
+        any camera model, and preferred over ``pixel_scale_*``.
+    starts : int
+        Starting rotations per batch (§2C). With ``start_strategy="group"`` the first
+        batch is the 60 rotations of the icosahedral group.
+    start_strategy : {"random", "group", "hemisphere"}
+        §2C's three strategies; later batches are random (turned copies of the
+        pattern for "group" and "hemisphere").
+    start_d : {"best_fit", "random"}
+        §2D: the best ``d`` for each starting ``q``, or a random one.
+    max_starts : int
+        The search is extended batch by batch while a batch finds a new family or a
+        family has been reached through only one of its two members ``(q, d)`` and
+        ``(d, q)`` (§2C), up to this many starts.
+    weighting : {"exact", "paper", "none"}
+        "exact" minimises ``sum e^2 / V(q, d)``; "paper" iterates eq. 28 with weights
+        from the previous estimate; "none" keeps unit weights.
+    max_candidates : int
+        Families refined with weights, lowest unit-weight error first.
+    initial_pose : tuple of (3, 3) and (3,) array_like, optional
+        ``(R, t)`` to refine instead of searching: no starts, no planar candidates, the
+        weighted refinement and the covariance only (for a pose known to lie in the right
+        basin, such as a re-solve on a slightly different set of rays).
+    rng : int or numpy.random.Generator, optional
+        Seed for the starts.
+
+    Returns
+    -------
+    RelativeOrientation
+
+    Raises
+    ------
+    InputError
+        Fewer than 5 rays, shapes that do not match, NaN or inf, zero-length rays,
+        fewer than 5 distinct ray pairs, or invalid options.
+
+    Examples
+    --------
+    >>> from stereo_ro.scene import make_scene
+    >>> from stereo_ro import relative_orientation
+    >>> from stereo_ro.geometry import rotation_angle, direction_angle
+    >>> s = make_scene("general", n=100, sigma_px=0.0, rng=1)
+    >>> ro = relative_orientation(s.rays_left, s.rays_right, rng=0)
+    >>> bool(rotation_angle(ro.R, s.R_right_from_left) < 1e-8)
+    True
+    >>> bool(direction_angle(ro.t, s.t_right_from_left) < 1e-8)
+    True
+    """
+    t_start = time.perf_counter()
+    timings = {}
+    l = _check_rays("rays_left", rays_left)
+    r = _check_rays("rays_right", rays_right)
+    if len(l) != len(r):
+        raise InputError(f"rays_left and rays_right differ in length ({len(l)} != {len(r)})")
+    n = len(l)
+    if n < 5:
+        raise InputError(f"need at least 5 ray pairs, got {n}")
+    distinct = _count_distinct_pairs(l, r)
+    if distinct < 5:
+        raise InputError(f"need at least 5 distinct ray pairs, got {distinct}")
+    if start_strategy not in START_STRATEGIES:
+        raise InputError(f"start_strategy must be one of {START_STRATEGIES}, got {start_strategy!r}")
+    if start_d not in ("best_fit", "random"):
+        raise InputError(f"start_d must be 'best_fit' or 'random', got {start_d!r}")
+    if weighting not in WEIGHTINGS:
+        raise InputError(f"weighting must be one of {WEIGHTINGS}, got {weighting!r}")
+    if int(starts) < 1 or int(max_starts) < int(starts):
+        raise InputError(f"need 1 <= starts <= max_starts, got {starts} and {max_starts}")
+    cov_l, cov_l1, px_l = _direction_covariances("left", l, sigma_left, pixel_scale_left, ray_jacobian_left)
+    cov_r, cov_r1, px_r = _direction_covariances("right", r, sigma_right, pixel_scale_right, ray_jacobian_right)
+    lT, rT = np.ascontiguousarray(l.T), np.ascontiguousarray(r.T)
+    data = _RayData(lT, rT, cov_l, cov_r)
+    data1 = _RayData(lT, rT, cov_l1, cov_r1)  # 1 px covariances: residuals in pixels
+    rng = np.random.default_rng(rng)
+
+    # Global search with unit weights: every start iterates on the 16x16 moment matrix.
+    M = horn.coplanarity_matrices(l, r)
+    P = horn.moment_matrix(M)
+    scale = np.trace(P.reshape(16, 16)) or 1.0
+    P_scaled = P / scale  # keeps the tolerances of the iteration independent of N
+    if initial_pose is None:
+        q_all, d_all, c_all, labels, reps, stats = _search(P_scaled, scale, starts, start_strategy, start_d,
+                                                           max_starts, rng)
+        if len(reps) == 0:
+            raise InputError("degenerate input: every start was abandoned; the rays do not determine a pose")
+    else:
+        R0, t0 = (np.asarray(a, dtype=np.float64) for a in initial_pose)
+        if R0.shape != (3, 3) or t0.shape != (3,) or not (np.all(np.isfinite(R0)) and np.all(np.isfinite(t0))) \
+                or np.linalg.norm(t0) == 0 or abs(np.linalg.det(R0) - 1) > 1e-6:
+            raise InputError("initial_pose: expected a finite rotation (3, 3) and a non-zero t (3,)")
+        q0, d0 = geometry.horn_from_pose(R0, t0)
+        q_all, d_all = q0[None], d0[None]
+        c_all = np.array([horn.moment_cost(P, q0, d0)])
+        labels, reps = np.zeros(1, int), [(q0, d0)]
+        stats = {"starts": 0, "batches": 0, "converged": 0, "abandoned": 0}
     timings["search"] = time.perf_counter() - t_start
 
     # One representative per family, lowest unit cost first; physical member by cheirality.
@@ -679,7 +716,8 @@ def relative_orientation(
     minima = []
     for k in np.argsort(fam_cost):
         i = np.flatnonzero(labels == k)[np.argmin(c_all[labels == k])]
-        minima.append(_minimum(l, r, q_all[i], d_all[i], float(fam_cost[k]), int(np.sum(labels == k)), "search"))
+        minima.append(_minimum(l, r, q_all[i], d_all[i], float(fam_cost[k]), int(np.sum(labels == k)),
+                               "search" if initial_pose is None else "initial"))
     timings["families"] = time.perf_counter() - t_fam
 
     # Weighted refinement of the candidates; the answer is the lowest weighted error.
@@ -751,11 +789,11 @@ def relative_orientation(
     H_fit, sin_res = geometry.robust_homography_from_rays(l[subset], r[subset])
     homography_median = float(np.median(sin_res * scale_r[subset]))
     near_planar = homography_median < PLANAR_MEDIAN_RATIO * best_median
-    if near_planar and len(subset) < n:
+    if near_planar and len(subset) < n and initial_pose is None:
         H_fit, sin_res = geometry.robust_homography_from_rays(l, r)
         homography_median = float(np.median(sin_res * scale_r))
         near_planar = homography_median < PLANAR_MEDIAN_RATIO * best_median
-    if near_planar:
+    if near_planar and initial_pose is None:
         planar = []
         for Rh, th, _ in geometry.decompose_homography(H_fit):
             if np.linalg.norm(th) < 1e-12:
@@ -794,10 +832,7 @@ def relative_orientation(
     timings["covariance"] = time.perf_counter() - t_cov
     timings["total"] = time.perf_counter() - t_start
     info = {
-        "starts": run,
-        "batches": batch,
-        "converged": converged,
-        "abandoned": abandoned,
+        **stats,
         "families": len(reps),
         "weighting": weighting,
         "start_strategy": start_strategy,
