@@ -55,7 +55,8 @@ SAME_POSE_RAD = 1e-4
 MIN_INLIERS = 15
 # Median triangulation angle (degrees) below which the parallax is too small to trust t.
 MIN_PARALLAX_DEG = 0.5
-# A rotation-only model "explains" the inliers when its RMS is within this factor of the pose's.
+# A rotation-only model "explains" the inliers when its transfer RMS is within this factor
+# of what noise alone gives it: 2 sigma (a 2-D error with noise from both images).
 ROTATION_RMS_RATIO = 1.5
 # The chosen member of the family must beat the next by this fraction of the inliers.
 CHEIRALITY_MARGIN = 0.1
@@ -89,7 +90,9 @@ class RobustResult:
     rms_px : float
         Sampson RMS of the final inliers, pixels.
     cheirality : (4,) ndarray of int
-        Inliers in front of both cameras for the four members of the chosen family.
+        Pairs within the epipolar threshold (whether in front or not) that are in front of
+        both cameras, for the four members ``(q, d), (q, -d), (d, q), (d, -q)`` of the
+        chosen family (the first is the answer). ``inliers`` are those of the first.
     diagnostics : dict
         ``samples``, ``hypotheses``, ``local_optimisations``, ``inlier_ratio``,
         ``homography_median_px``, ``rotation_only_rms_px``, ``median_parallax_deg``,
@@ -412,13 +415,17 @@ def estimate_relative_orientation(
     n_in = int(inliers.sum())
     rot_rms, R_rot = _rotation_only_rms_px(li, ri, s_r[inliers])
     parallax = float(np.median(_parallax_deg(li, ri, solution.R)))
-    counts = solver._cheirality_counts(li, ri, *solver.family_members(solution.q, solution.d))
+    # Cheirality of the four members over every pair the epipolar geometry explains (the
+    # inlier mask has already dropped the pairs behind a camera for the chosen member).
+    res_final = sampson_px(geometry.essential_matrix(solution.R, solution.t)[None], lT, rT, inv_l, inv_r)[0]
+    epipolar = np.abs(res_final) < INLIER_SIGMAS * sigma
+    counts = solver._cheirality_counts(l[epipolar], r[epipolar], *solver.family_members(solution.q, solution.d))
     best_count, second = int(counts[0]), int(np.max(counts[1:]))
     status, message = "ok", f"{n_in} of {len(l)} pairs are inliers at {INLIER_SIGMAS:g} sigma = {sigma:.3g} px"
     R, t = solution.R, solution.t
     if n_in < MIN_INLIERS:
         status, message = "too_few_inliers", f"only {n_in} inliers (at least {MIN_INLIERS} needed)"
-    elif rot_rms < ROTATION_RMS_RATIO * max(solution.rms_px, sigma):
+    elif rot_rms < ROTATION_RMS_RATIO * 2.0 * max(solution.rms_px, sigma):
         status = "pure_rotation"
         message = (f"a rotation alone explains the inliers (RMS {rot_rms:.3g} px against {solution.rms_px:.3g} px "
                    f"with a baseline): the baseline cannot be determined")
@@ -427,10 +434,10 @@ def estimate_relative_orientation(
         status = "low_parallax"
         message = (f"median parallax {parallax:.3g} deg is below {MIN_PARALLAX_DEG} deg: "
                    f"the baseline direction is poorly determined")
-    elif best_count - second < CHEIRALITY_MARGIN * n_in:
+    elif best_count - second < CHEIRALITY_MARGIN * epipolar.sum():
         status = "ambiguous_twisted_pair"
-        message = (f"cheirality hardly separates the twisted pair: {best_count} against {second} of "
-                   f"{n_in} inliers in front of both cameras")
+        message = (f"cheirality hardly separates the solution family: {best_count} against {second} of "
+                   f"{int(epipolar.sum())} epipolar inliers in front of both cameras")
     elif solution.info.get("near_planar"):
         status = "near_planar"
         message += (f"; a homography explains the inliers almost as well (median transfer error "
@@ -444,7 +451,7 @@ def estimate_relative_orientation(
         rms_px=float(solution.rms_px), cheirality=counts,
         diagnostics={
             "samples": samples, "hypotheses": hypotheses, "local_optimisations": lo_runs,
-            "inlier_ratio": n_in / len(l), "homography_median_px": solution.info.get("homography_median"),
+            "inlier_ratio": n_in / len(l), "epipolar_inliers": int(epipolar.sum()), "homography_median_px": solution.info.get("homography_median"),
             "rotation_only_rms_px": rot_rms, "median_parallax_deg": parallax, "timings": timings,
         },
     )

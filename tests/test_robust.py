@@ -1,0 +1,187 @@
+"""The robust estimator: outliers, noise scale, degeneracy statuses, determinism, bad input."""
+
+import numpy as np
+import pytest
+
+from stereo_ro import InputError, geometry
+from stereo_ro.robust import STATUSES, estimate_relative_orientation, estimate_sigma, sampson_px
+from stereo_ro.scene import make_scene, pinhole_rays
+
+
+def contaminate(scene, fraction, seed):
+    """Replace a fraction of the right pixels by uniform random pixels; rays and Jacobians for all."""
+    n = len(scene.pixels_left)
+    rng = np.random.default_rng(seed)
+    bad = rng.choice(n, int(round(fraction * n)), replace=False)
+    pix = scene.pixels_right.copy()
+    pix[bad] = rng.uniform([0, 0], scene.size_right, size=(len(bad), 2))
+    rays_r, jac_r = pinhole_rays(scene.K_right, pix)
+    truth = np.ones(n, bool)
+    truth[bad] = False
+    return rays_r, jac_r, truth
+
+
+def solve(scene, rays_r, jac_r, rng=0):
+    return estimate_relative_orientation(scene.rays_left, rays_r, ray_jacobian_left=scene.ray_jacobian_left,
+                                         ray_jacobian_right=jac_r, rng=rng)
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.3, 0.5, 0.7])
+def test_outlier_levels_general(fraction):
+    s = make_scene("general", n=400, sigma_px=1.0, rng=11)
+    rays_r, jac_r, truth = contaminate(s, fraction, seed=12)
+    out = solve(s, rays_r, jac_r)
+    assert out.status == "ok", out.message
+    # Errors within 5 predicted sigmas (the covariance of the weighted solve on the inliers).
+    assert np.rad2deg(geometry.rotation_angle(out.R, s.R_right_from_left)) < 5 * out.rotation_sigma_deg
+    assert np.rad2deg(geometry.direction_angle(out.t, s.t_right_from_left)) < 5 * out.baseline_sigma_deg
+    # sigma from the data: the relative standard error of a scale from n residuals is
+    # about 1 / sqrt(2 n); allow 5 of them.
+    n_in = truth.sum()
+    assert abs(out.sigma_px - 1.0) < 5 / np.sqrt(2 * n_in)
+    # At 3 sigma, 0.27 % of the inliers fall outside; outliers land inside the band by chance
+    # (a 6-sigma strip around an epipolar line is under 1 % of the image): allow 1 % + 3.
+    missed = np.sum(truth & ~out.inliers)
+    wrong = np.sum(~truth & out.inliers)
+    assert missed <= 0.01 * n_in + 3
+    assert wrong <= 0.01 * (~truth).sum() + 3
+
+
+def test_sigma_is_estimated_not_assumed():
+    # Noise of 2 px: a fixed 1 px threshold would keep a fraction of the inliers only.
+    s = make_scene("sideways", n=400, sigma_px=2.0, rng=21)
+    rays_r, jac_r, truth = contaminate(s, 0.3, seed=22)
+    out = solve(s, rays_r, jac_r)
+    assert abs(out.sigma_px - 2.0) < 2.0 * 5 / np.sqrt(2 * truth.sum())
+    assert np.sum(truth & out.inliers) >= 0.98 * truth.sum()
+
+
+def test_near_planar_is_found_and_flagged():
+    s = make_scene("near_planar", n=500, sigma_px=1.0, rng=31)
+    rays_r, jac_r, truth = contaminate(s, 0.5, seed=32)
+    out = solve(s, rays_r, jac_r)
+    assert out.status == "near_planar", out.message
+    assert out.ok
+    assert np.rad2deg(geometry.rotation_angle(out.R, s.R_right_from_left)) < 5 * out.rotation_sigma_deg
+    assert np.rad2deg(geometry.direction_angle(out.t, s.t_right_from_left)) < 5 * out.baseline_sigma_deg
+
+
+def test_pure_rotation_reports_rotation_and_no_baseline():
+    s = make_scene("general", n=300, sigma_px=0.5, rng=41)
+    # The right camera at the left centre: every right ray is the rotated left ray.
+    R = s.R_right_from_left
+    X = s.points_left @ R.T
+    rng = np.random.default_rng(42)
+    pix_r = (X @ s.K_right.T)[:, :2] / (X @ s.K_right.T)[:, 2:] + 0.5 * rng.standard_normal((300, 2))
+    rays_r, jac_r = pinhole_rays(s.K_right, pix_r)
+    out = solve(s, rays_r, jac_r)
+    assert out.status == "pure_rotation", out.message
+    assert np.all(np.isnan(out.t))
+    # The rotation of a rotation-only fit: 0.5 px over an 800 px focal length and 300 rays.
+    assert np.rad2deg(geometry.rotation_angle(out.R, R)) < 0.05
+    assert not out.ok
+
+
+def test_too_few_inliers():
+    s = make_scene("general", n=12, sigma_px=0.5, rng=51)
+    out = solve(s, s.rays_right, s.ray_jacobian_right)
+    assert out.status == "too_few_inliers"
+    assert "12" in out.message
+
+
+def test_low_parallax():
+    # Points 150 baselines away: parallax about 0.4 deg, far above the 0.1 px noise.
+    rng = np.random.default_rng(61)
+    K = np.array([[800.0, 0, 640], [0, 800, 480], [0, 0, 1]])
+    pix_l = rng.uniform([0, 0], [1280, 960], (400, 2))
+    rays_l, jac_l = pinhole_rays(K, pix_l)
+    X = rays_l * (rng.uniform(140, 160, 400) / rays_l[:, 2])[:, None]
+    R = geometry.exp_so3([0.01, -0.02, 0.005])
+    t = np.array([-1.0, 0.05, 0.02])
+    t /= np.linalg.norm(t)
+    Xr = X @ R.T + t
+    pix_r = (Xr @ K.T)[:, :2] / (Xr @ K.T)[:, 2:] + 0.1 * rng.standard_normal((400, 2))
+    rays_l, jac_l = pinhole_rays(K, pix_l + 0.1 * rng.standard_normal((400, 2)))
+    rays_r, jac_r = pinhole_rays(K, pix_r)
+    out = estimate_relative_orientation(rays_l, rays_r, ray_jacobian_left=jac_l, ray_jacobian_right=jac_r, rng=0)
+    assert out.status == "low_parallax", out.message
+    assert out.diagnostics["median_parallax_deg"] < 0.5
+
+
+def test_twisted_pair_ambiguity_is_reported():
+    # Half of the pairs turned round (both rays negated): coplanarity is unchanged, but those
+    # points triangulate behind both cameras, so cheirality cannot choose between t and -t.
+    # The inliers are the half in front of the answer; the status says the family is split.
+    s = make_scene("general", n=300, sigma_px=0.5, rng=71)
+    l, r = s.rays_left.copy(), s.rays_right.copy()
+    flip = np.arange(300) % 2 == 0
+    l[flip] *= -1
+    r[flip] *= -1
+    out = estimate_relative_orientation(l, r, ray_jacobian_left=s.ray_jacobian_left,
+                                        ray_jacobian_right=s.ray_jacobian_right, rng=0)
+    assert out.status == "ambiguous_twisted_pair", out.message
+    counts = np.sort(out.cheirality)[::-1]
+    assert counts[0] - counts[1] < 0.1 * out.inliers.sum()
+
+
+def test_every_status_is_documented():
+    assert set(STATUSES) == {"ok", "near_planar", "pure_rotation", "low_parallax", "ambiguous_twisted_pair",
+                             "too_few_inliers"}
+
+
+def test_deterministic_for_a_seed():
+    s = make_scene("forward", n=300, sigma_px=1.0, rng=81)
+    rays_r, jac_r, _ = contaminate(s, 0.4, seed=82)
+    a = solve(s, rays_r, jac_r, rng=5)
+    b = solve(s, rays_r, jac_r, rng=5)
+    np.testing.assert_array_equal(a.R, b.R)
+    np.testing.assert_array_equal(a.inliers, b.inliers)
+    assert a.sigma_px == b.sigma_px
+
+
+def test_sampson_px_matches_the_classic_pixel_formula():
+    # The classic first-order geometric error in pixels, with F = K_r^-T E K_l^-1:
+    # (x_r^T F x_l)^2 / ((F x_l)_1^2 + (F x_l)_2^2 + (F^T x_r)_1^2 + (F^T x_r)_2^2).
+    # sampson_px uses an isotropic pixel scale per ray, exact on the optical axis; in a
+    # narrow field (+-9 deg) the scale varies by under 2.5 %, so allow 5 %.
+    s = make_scene("narrow_field", n=200, sigma_px=1.0, rng=91)
+    E = geometry.essential_matrix(s.R_right_from_left, s.t_right_from_left)
+    F = np.linalg.inv(s.K_right).T @ E @ np.linalg.inv(s.K_left)
+    xl = np.c_[s.pixels_left, np.ones(200)]
+    xr = np.c_[s.pixels_right, np.ones(200)]
+    Fx = xl @ F.T
+    Ftx = xr @ F
+    classic = np.sum(xr * Fx, 1) / np.sqrt(Fx[:, 0]**2 + Fx[:, 1]**2 + Ftx[:, 0]**2 + Ftx[:, 1]**2)
+    inv = lambda J: np.sum(J**2, axis=(1, 2)) / 2.0  # 1 / pixel_scale^2
+    res = sampson_px(E[None], s.rays_left.T.copy(), s.rays_right.T.copy(), inv(s.ray_jacobian_left),
+                     inv(s.ray_jacobian_right))[0]
+    np.testing.assert_allclose(np.abs(res), np.abs(classic), rtol=0.05)
+
+
+def test_estimate_sigma_on_a_mixture():
+    rng = np.random.default_rng(101)
+    res = np.r_[1.5 * rng.standard_normal(2000), rng.uniform(-40, 40, 3000)]
+    sigma, frac = estimate_sigma(res, sigma0=1.0)
+    assert abs(sigma - 1.5) < 1.5 * 5 / np.sqrt(2 * 2000)
+    # The fraction is among the residuals it considers, |r| < 25 sigma0: 2000 inliers and
+    # 3000 * 25 / 40 outliers; binomial standard error about 0.008, allow 5 of them.
+    assert abs(frac - 2000 / (2000 + 3000 * 25 / 40)) < 0.04
+
+
+def test_bad_input():
+    s = make_scene("general", n=30, sigma_px=1.0, rng=111)
+    kw = dict(ray_jacobian_left=s.ray_jacobian_left, ray_jacobian_right=s.ray_jacobian_right)
+    with pytest.raises(InputError, match="differ in length"):
+        estimate_relative_orientation(s.rays_left, s.rays_right[:-1],
+                                      ray_jacobian_left=s.ray_jacobian_left, ray_jacobian_right=s.ray_jacobian_right[:-1])
+    bad = s.rays_left.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        estimate_relative_orientation(bad, s.rays_right, **kw)
+    with pytest.raises(InputError, match="at least 5"):
+        estimate_relative_orientation(s.rays_left[:4], s.rays_right[:4],
+                                      ray_jacobian_left=s.ray_jacobian_left[:4], ray_jacobian_right=s.ray_jacobian_right[:4])
+    with pytest.raises(InputError, match="pixel_scale_left"):
+        estimate_relative_orientation(s.rays_left, s.rays_right)
+    with pytest.raises(InputError, match="confidence"):
+        estimate_relative_orientation(s.rays_left, s.rays_right, confidence=1.5, **kw)
