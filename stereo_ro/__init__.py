@@ -8,7 +8,7 @@ The math core (``quaternion``, ``horn``, ``solver``, ``minimal``, ``robust``, ``
 OpenCV front end.
 """
 
-from .camera import Camera
+from .camera import Camera, estimate_from_pixels
 from .errors import InputError
 from .features import Matches, detect_and_match, load_matches
 from .opencv_ref import Comparison, OpenCVPose, compare, opencv_relative_pose
@@ -22,6 +22,7 @@ __all__ = [
     "Minimum",
     "InputError",
     "Camera",
+    "estimate_from_pixels",
     "Matches",
     "detect_and_match",
     "load_matches",

@@ -492,3 +492,59 @@ def _check_points(name, value, dim=2):
     if not np.all(np.isfinite(a)):
         raise InputError(f"{name}: {int(np.sum(~np.all(np.isfinite(a), axis=1)))} row(s) contain NaN or inf")
     return a
+
+
+def estimate_from_pixels(points_left, points_right, camera_left, camera_right, **options):
+    """Robust relative orientation from matched pixels and the two cameras.
+
+    Each view is undistorted with its own camera; thresholds and residuals are in the
+    pixels of each image (:func:`stereo_ro.robust.estimate_relative_orientation`, whose
+    keyword options pass through: ``threshold_px``, ``confidence``, ``rng``, ...).
+
+    Parameters
+    ----------
+    points_left, points_right : (N, 2) array_like
+        Matched pixel coordinates.
+    camera_left, camera_right : Camera
+
+    Returns
+    -------
+    stereo_ro.robust.RobustResult
+        ``inliers`` has length N; pixels where a camera model is not invertible (behind the
+        camera, past a fold of the lens) are never inliers, and their number is in
+        ``diagnostics["invalid_points"]``.
+
+    Raises
+    ------
+    InputError
+        Bad shapes, mismatched lengths, non-finite values, fewer than 5 usable pairs.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from stereo_ro.scene import make_scene
+    >>> s = make_scene("general", n=200, sigma_px=0.5, rng=3)
+    >>> cam_l = Camera(s.K_left, np.zeros(5), s.size_left)
+    >>> cam_r = Camera(s.K_right, np.zeros(5), s.size_right)
+    >>> out = estimate_from_pixels(s.pixels_left, s.pixels_right, cam_l, cam_r, rng=0)
+    >>> out.status, int(out.inliers.sum()) >= 195
+    ('ok', True)
+    """
+    from .robust import estimate_relative_orientation  # the core stays importable without the front end
+
+    pl = _check_points("points_left", points_left)
+    pr = _check_points("points_right", points_right)
+    if len(pl) != len(pr):
+        raise InputError(f"points_left and points_right differ in length ({len(pl)} != {len(pr)})")
+    rays_l, jac_l, valid_l = camera_left.pixels_to_rays(pl, return_valid=True)
+    rays_r, jac_r, valid_r = camera_right.pixels_to_rays(pr, return_valid=True)
+    valid = valid_l & valid_r
+    if valid.sum() < 5:
+        raise InputError(f"only {int(valid.sum())} of {len(pl)} pairs can be turned into rays (need 5)")
+    out = estimate_relative_orientation(rays_l[valid], rays_r[valid], ray_jacobian_left=jac_l[valid],
+                                        ray_jacobian_right=jac_r[valid], **options)
+    inliers = np.zeros(len(pl), bool)
+    inliers[np.flatnonzero(valid)] = out.inliers
+    out.inliers = inliers
+    out.diagnostics["invalid_points"] = int(np.sum(~valid))
+    return out

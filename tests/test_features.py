@@ -7,8 +7,6 @@ ORB 0.87 on seed 2. Target corners are held to 0.1 px of their projected truth
 renderer is exact and the corner refiners sub-pixel).
 """
 
-import os
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -31,14 +29,7 @@ from stereo_ro.features import (
 from stereo_ro.render import TexturedPlane, box_room, default_cameras, render_scene, render_views
 
 
-def shared_data():
-    root = Path(os.environ.get("STEREO_RO_SHARED", Path(__file__).resolve().parents[2] / "shared"))
-    return root / "data"
-
-
-CHESSBOARD = shared_data() / "chessboard_rig"
-needs_chessboard = pytest.mark.skipif(not (CHESSBOARD / "corners.npz").is_file(),
-                                      reason="shared chessboard_rig data not available")
+from shared_data import CHESSBOARD, needs_chessboard
 
 
 @pytest.fixture(scope="module")

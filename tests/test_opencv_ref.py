@@ -7,8 +7,6 @@ the OpenCV figures are measured in this file's scenes (recorded next to each bou
 cv2 5.1.0.
 """
 
-import os
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -30,14 +28,7 @@ from stereo_ro.render import render_scene
 from stereo_ro.scene import make_scene
 
 
-def shared_data():
-    root = Path(os.environ.get("STEREO_RO_SHARED", Path(__file__).resolve().parents[2] / "shared"))
-    return root / "data"
-
-
-CHESSBOARD = shared_data() / "chessboard_rig"
-needs_chessboard = pytest.mark.skipif(not (CHESSBOARD / "corners.npz").is_file(),
-                                      reason="shared chessboard_rig data not available")
+from shared_data import CHESSBOARD, needs_chessboard
 
 
 def deg(x):

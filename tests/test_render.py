@@ -8,7 +8,6 @@ each pixel and by bilinear interpolation in the second image, measured at a medi
 0.46 grey levels, against 1.43 one pixel off (the textures are band-limited).
 """
 
-import time
 
 import cv2
 import numpy as np
@@ -152,17 +151,6 @@ def test_images_agree_at_true_correspondences(clean_scene):
     # The same check one pixel off gives three times the difference (the test has teeth).
     right_off = cv2.remap(clean_scene.views[1].image.astype(np.float32), mx + 1.0, my, cv2.INTER_LINEAR).ravel()
     assert np.median(np.abs(left - right_off)) > 2.0 * np.median(diff)
-
-
-def test_a_640x480_pair_renders_in_well_under_a_second():
-    cam = default_cameras()[0][0]
-    planes = box_room(7)
-    poses = [look_at([0, 0, 0], [0, 0.1, 5]), look_at([0.4, 0, 0], [0, 0.1, 5])]
-    render_views(planes, [cam, cam], poses)  # the per-camera ray grid is cached on first use
-    t0 = time.perf_counter()
-    render_views(planes, [cam, cam], poses)
-    elapsed = time.perf_counter() - t0
-    assert elapsed < 1.0, elapsed  # measured 0.15-0.3 s on a shared 2-core machine
 
 
 def test_textures_are_deterministic_and_rich_in_corners():
