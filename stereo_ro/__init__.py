@@ -12,6 +12,8 @@ from .camera import Camera, estimate_from_pixels
 from .errors import InputError
 from .features import Matches, detect_and_match, load_matches
 from .opencv_ref import Comparison, OpenCVPose, compare, opencv_relative_pose
+from .minimal import FivePairBatch, FivePairSolutions, essential_candidates, five_pair_solutions
+from .robust import RobustResult, estimate_relative_orientation
 from .solver import Minimum, RelativeOrientation, relative_orientation
 
 __version__ = "0.1.0"
@@ -20,6 +22,12 @@ __all__ = [
     "relative_orientation",
     "RelativeOrientation",
     "Minimum",
+    "estimate_relative_orientation",
+    "five_pair_solutions",
+    "essential_candidates",
+    "FivePairSolutions",
+    "FivePairBatch",
+    "RobustResult",
     "InputError",
     "Camera",
     "estimate_from_pixels",
