@@ -42,16 +42,14 @@ import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
-import scipy.sparse  # noqa: E402
-from scipy.optimize import least_squares  # noqa: E402
 
 import stereo_ro  # noqa: E402
 from stereo_ro import relative_orientation  # noqa: E402
+from stereo_ro.bundle import two_view_bundle_adjustment  # noqa: E402
 from stereo_ro.geometry import direction_angle, rotation_angle  # noqa: E402
 from stereo_ro.scene import SCENE_KINDS, make_scene, pinhole_rays  # noqa: E402
 
@@ -74,195 +72,6 @@ POSE_ATOL = 1e-7  # ... or rotation and baseline within this many radians
 ML_RTOL = 1e-7  # two bundle-adjustment minima differ when their chi-square values differ by more
 RANSAC_THRESHOLD_PX = 1.0
 RANSAC_PROB = 0.999
-
-
-# ---------------------------------------------------------------------------
-# The accuracy limit: two-view bundle adjustment
-
-
-@dataclass
-class TwoViewBundleAdjustment:
-    """Result of :func:`two_view_bundle_adjustment`.
-
-    Attributes
-    ----------
-    R : (3, 3) ndarray
-        ``R_right_from_left``: ``X_right = R @ X_left + t``.
-    t : (3,) ndarray
-        ``t_right_from_left``, unit length.
-    points_left : (N, 3) ndarray
-        Scene points in left-camera coordinates (units of ``|t|``); infinite for a
-        point whose inverse depth came out 0, behind the camera where it is negative.
-    cost : float
-        Sum of squared reprojection errors in units of ``sigma_px`` (both images).
-    nfev : int
-        Residual evaluations of ``scipy.optimize.least_squares``.
-    status : int
-        Its termination status (> 0: converged).
-    optimality : float
-        Infinity norm of the gradient at the solution.
-    """
-
-    R: np.ndarray
-    t: np.ndarray
-    points_left: np.ndarray
-    cost: float
-    nfev: int
-    status: int
-    optimality: float
-
-
-def _skew(v):
-    """Cross-product matrices ``[v]x`` (..., 3, 3) of vectors ``v`` (..., 3)."""
-    z = np.zeros(v.shape[:-1])
-    x, y, w = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
-
-
-def _so3_exp(omega):
-    """Rotation matrix ``exp([omega]x)`` and the left Jacobian of SO(3) at ``omega`` (3,).
-
-    The left Jacobian ``J`` gives ``exp([omega + delta]x) = exp([J delta]x) exp([omega]x)``
-    to first order in ``delta``.
-    """
-    theta = float(np.linalg.norm(omega))
-    W = _skew(np.asarray(omega, dtype=np.float64))
-    if theta < 1e-5:  # Taylor series: the closed forms below lose precision
-        a = 1.0 - theta**2 / 6.0
-        b = 0.5 - theta**2 / 24.0
-        c = 1.0 / 6.0 - theta**2 / 120.0
-    else:
-        a = np.sin(theta) / theta
-        b = (1.0 - np.cos(theta)) / theta**2
-        c = (theta - np.sin(theta)) / theta**3
-    W2 = W @ W
-    return np.eye(3) + a * W + b * W2, np.eye(3) + b * W + c * W2
-
-
-def _unit_tangent_basis(v):
-    """Orthonormal basis (3, 2) of the plane orthogonal to the unit vector ``v``."""
-    helper = np.eye(3)[np.argmin(np.abs(v))]
-    e1 = np.cross(v, helper)
-    e1 /= np.linalg.norm(e1)
-    return np.stack([e1, np.cross(v, e1)], axis=1)
-
-
-def _project(K, points):
-    """Pinhole pixels (N, 2) and homogeneous image points ``K X`` (N, 3) of points (N, 3)."""
-    p = points @ K.T
-    return p[:, :2] / p[:, 2:3], p
-
-
-def _projection_jacobian(K, pixels, homogeneous):
-    """``d pixel / d X`` (N, 2, 3) of the pinhole projection at the given points."""
-    return (K[None, :2, :] - pixels[:, :, None] * K[None, 2:3, :]) / homogeneous[:, 2, None, None]
-
-
-def two_view_bundle_adjustment(pixels_left, pixels_right, K_left, K_right, R, t, points_left,
-                               *, sigma_px=1.0, tol=1e-10, max_nfev=200):
-    """Maximum-likelihood relative pose and points from two pinhole views.
-
-    Minimises the sum of squared pixel reprojection errors in both images over the
-    relative pose and the 3-D points with ``scipy.optimize.least_squares`` (``"trf"``).
-    The left camera is the origin and ``|t| = 1`` fixes the scale, which leaves
-    ``5 + 3 N`` parameters for ``4 N`` residuals:
-
-    * rotation ``R(omega) = exp([omega]x) R0`` (rotation vector ``omega``, 3 parameters);
-    * baseline direction ``t(beta) = normalize(t0 + B beta)`` with ``B`` an orthonormal
-      basis of the tangent plane of the unit sphere at ``t0`` (2 parameters);
-    * each point as ``X = (a, b, 1) / rho`` in left-camera coordinates: its normalised
-      left image coordinates and inverse depth (3 parameters). The reprojection error
-      is the same as with Euclidean ``X``, but the parameters stay finite for a point
-      whose best fit lies at or beyond infinity (``rho <= 0``): its right image point
-      is the projection of ``R (a, b, 1) + rho t``. With Euclidean points such a
-      point runs away and the optimisation crawls along it for hundreds of
-      iterations (seen in near-planar scenes).
-
-    The Jacobian is analytic and sparse (CSR): the two left residuals of a point depend
-    on that point only, its two right residuals on that point and the five pose
-    parameters. With this structure the trust-region subproblem is solved by LSMR,
-    whose tolerances are tightened so that the steps are Gauss-Newton steps to
-    machine precision (with the default tolerances the pose stops a few tenths of a
-    percent of its error away from the minimum).
-
-    Parameters
-    ----------
-    pixels_left, pixels_right : (N, 2) array_like
-        Observed pixels in each image.
-    K_left, K_right : (3, 3) array_like
-        Pinhole camera matrices (no distortion).
-    R, t : (3, 3), (3,) array_like
-        Starting pose, ``X_right = R @ X_left + t``; ``t`` is normalised.
-    points_left : (N, 3) array_like
-        Starting points in left-camera coordinates, in units of ``|t|``, in front of the
-        left camera.
-    sigma_px : float
-        Pixel noise; residuals are divided by it, so ``cost`` is a chi-square value.
-    tol : float
-        ``ftol``, ``xtol`` and ``gtol`` of ``least_squares``.
-    max_nfev : int
-        Maximum number of residual evaluations.
-
-    Returns
-    -------
-    TwoViewBundleAdjustment
-    """
-    obs = np.concatenate([np.asarray(pixels_left, float).ravel(), np.asarray(pixels_right, float).ravel()])
-    K_l = np.asarray(K_left, dtype=np.float64)
-    K_r = np.asarray(K_right, dtype=np.float64)
-    R0 = np.asarray(R, dtype=np.float64)
-    t0 = np.asarray(t, dtype=np.float64) / np.linalg.norm(t)
-    X0 = np.asarray(points_left, dtype=np.float64)
-    n = len(X0)
-    B = _unit_tangent_basis(t0)
-
-    def unpack(x):
-        R_w, J_left = _so3_exp(x[:3])
-        v = t0 + B @ x[3:5]
-        norm_v = np.linalg.norm(v)
-        abr = x[5:].reshape(n, 3)
-        m = np.c_[abr[:, :2], np.ones(n)]  # left rays (a, b, 1)
-        return R_w @ R0, v / norm_v, J_left, norm_v, m, abr[:, 2]
-
-    def residuals(x):
-        Rx, tx, _, _, m, rho = unpack(x)
-        u_l, _ = _project(K_l, m)
-        u_r, _ = _project(K_r, m @ Rx.T + rho[:, None] * tx)  # rho * X_right
-        return (np.concatenate([u_l.ravel(), u_r.ravel()]) - obs) / sigma_px
-
-    # Fixed CSR pattern. Rows 0 .. 2N-1 (left residuals): the point's (a, b) columns.
-    # Rows 2N .. 4N-1 (right residuals): the 5 pose columns, then the point's 3 columns.
-    first = 5 + 3 * np.arange(n)[:, None]
-    left_cols = np.repeat(first + np.arange(2), 2, axis=0)  # (2N, 2)
-    point_cols = np.repeat(first + np.arange(3), 2, axis=0)  # (2N, 3)
-    pose_cols = np.broadcast_to(np.arange(5), (2 * n, 5))
-    indices = np.concatenate([left_cols.ravel(), np.concatenate([pose_cols, point_cols], axis=1).ravel()])
-    indptr = np.concatenate([np.arange(0, 4 * n + 1, 2), 4 * n + 8 * np.arange(1, 2 * n + 1)])
-
-    def jacobian(x):
-        Rx, tx, J_left, norm_v, m, rho = unpack(x)
-        u_l, p_l = _project(K_l, m)
-        D_l = _projection_jacobian(K_l, u_l, p_l)[:, :, :2]  # d u_l / d (a, b), (N, 2, 2)
-        Rm = m @ Rx.T
-        u_r, p_r = _project(K_r, Rm + rho[:, None] * tx)
-        D_r = _projection_jacobian(K_r, u_r, p_r)  # (N, 2, 3)
-        d_omega = -_skew(Rm) @ J_left  # (N, 3, 3)
-        d_beta = rho[:, None, None] * ((np.eye(3) - np.outer(tx, tx)) @ B / norm_v)  # (N, 3, 2)
-        d_point = np.concatenate([np.broadcast_to(Rx[:, :2], (n, 3, 2)), np.broadcast_to(tx[:, None], (n, 3, 1))],
-                                 axis=2)  # d / d (a, b, rho), (N, 3, 3)
-        right = D_r @ np.concatenate([d_omega, d_beta, d_point], axis=2)  # (N, 2, 8)
-        data = np.concatenate([D_l.ravel(), right.ravel()]) / sigma_px
-        return scipy.sparse.csr_matrix((data, indices, indptr), shape=(4 * n, 5 + 3 * n))
-
-    x0 = np.concatenate([np.zeros(5), np.c_[X0[:, :2] / X0[:, 2:3], 1.0 / X0[:, 2]].ravel()])
-    out = least_squares(residuals, x0, jac=jacobian, method="trf", x_scale="jac", ftol=tol, xtol=tol,
-                        gtol=tol, max_nfev=max_nfev, tr_solver="lsmr",
-                        tr_options={"atol": 1e-12, "btol": 1e-12})
-    R_hat, t_hat, _, _, m, rho = unpack(out.x)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        points = m / rho[:, None]
-    return TwoViewBundleAdjustment(R=R_hat, t=t_hat, points_left=points, cost=float(out.fun @ out.fun),
-                                   nfev=int(out.nfev), status=int(out.status), optimality=float(out.optimality))
 
 
 # ---------------------------------------------------------------------------
