@@ -48,6 +48,9 @@ HOPELESS_COST_RATIO = 2.0
 # with noise from both images (Rayleigh median 1.18 * sqrt(2) sigma against 0.67 sigma).
 PLANAR_MEDIAN_RATIO = 5.0
 PLANAR_TEST_RAYS = 200
+# The robust homography is fitted only when the plain fit is within this factor of the
+# planarity threshold (outliers among the rays inflate a least-squares fit about 5x).
+PLANAR_ROBUST_GATE = 10.0
 # The refinement stops once a step is below this many standard deviations of the estimate.
 STEP_IN_SIGMAS = 1e-2
 # The search only has to tell the minima apart; the weighted refinement polishes them.
@@ -784,10 +787,14 @@ def relative_orientation(
     best_res1 = _sampson(data1, *best_pose)[0]
     best_rms = _rms(best_res1)
     best_median = float(np.median(np.abs(best_res1)))
-    # A homography on an even subset first: far from planar, that settles it cheaply.
+    # A homography on an even subset first: far from planar, that settles it cheaply; a
+    # least-squares fit that is not far off is re-weighted against outliers.
     subset = np.linspace(0, n - 1, min(n, PLANAR_TEST_RAYS)).astype(int)
-    H_fit, sin_res = geometry.robust_homography_from_rays(l[subset], r[subset])
+    H_fit, sin_res = geometry.homography_from_rays(l[subset], r[subset])
     homography_median = float(np.median(sin_res * scale_r[subset]))
+    if homography_median < PLANAR_ROBUST_GATE * PLANAR_MEDIAN_RATIO * best_median:
+        H_fit, sin_res = geometry.robust_homography_from_rays(l[subset], r[subset])
+        homography_median = float(np.median(sin_res * scale_r[subset]))
     near_planar = homography_median < PLANAR_MEDIAN_RATIO * best_median
     if near_planar and len(subset) < n and initial_pose is None:
         H_fit, sin_res = geometry.robust_homography_from_rays(l, r)
