@@ -49,8 +49,8 @@ HOPELESS_COST_RATIO = 2.0
 PLANAR_MEDIAN_RATIO = 5.0
 PLANAR_TEST_RAYS = 200
 # The robust homography is fitted only when the plain fit is within this factor of the
-# planarity threshold (outliers among the rays inflate a least-squares fit about 5x).
-PLANAR_ROBUST_GATE = 10.0
+# planarity threshold (a few outliers among the rays inflated it 5x in the tests).
+PLANAR_ROBUST_GATE = 6.0
 # The refinement stops once a step is below this many standard deviations of the estimate.
 STEP_IN_SIGMAS = 1e-2
 # The search only has to tell the minima apart; the weighted refinement polishes them.
