@@ -257,7 +257,7 @@ def estimate_relative_orientation(
     ray_jacobian_right=None,
     threshold_px=None,
     confidence=0.9999,
-    min_samples=64,
+    min_samples=BATCH,
     max_samples=5000,
     rng=None,
 ):
