@@ -36,6 +36,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import inspect  # noqa: E402
 import datetime  # noqa: E402
 import platform  # noqa: E402
 import subprocess  # noqa: E402
@@ -66,6 +67,9 @@ DEFAULT_SIGMAS = (0.5, 1.0)
 SCALING_SIZES = (100, 300, 1000, 3000, 10000)
 RATIO_TARGET = 1.10  # stereo_ro median error / bundle-adjustment median error
 SPEED_TARGET = 0.25  # stereo_ro time / OpenCV time
+_SIGNATURE = inspect.signature(relative_orientation).parameters
+DEFAULT_STARTS = _SIGNATURE["starts"].default
+DEFAULT_MAX_STARTS = _SIGNATURE["max_starts"].default
 GLOBAL_STARTS = 200  # starts of the reference call of the global-minimum check
 COST_RTOL = 1e-9  # same minimum: relative cost difference below this ...
 POSE_ATOL = 1e-7  # ... or rotation and baseline within this many radians
@@ -84,12 +88,15 @@ def trial_seed(kind, n, sigma_px, trial, base=0):
     return int(np.random.SeedSequence(key).generate_state(1)[0])
 
 
-def solve(scene, weighting="exact", rng=0, starts=32, max_starts=256):
-    """``relative_orientation`` on a scene's rays with its pixel noise and ray Jacobians."""
+def solve(scene, weighting="exact", rng=0, **options):
+    """``relative_orientation`` on a scene's rays with its pixel noise and ray Jacobians.
+
+    ``options`` (such as ``starts``) override the library's defaults, which are what is measured.
+    """
     return relative_orientation(
         scene.rays_left, scene.rays_right, sigma_left=scene.sigma_px, sigma_right=scene.sigma_px,
         ray_jacobian_left=scene.ray_jacobian_left, ray_jacobian_right=scene.ray_jacobian_right,
-        rng=rng, starts=starts, max_starts=max_starts, weighting=weighting,
+        rng=rng, weighting=weighting, **options,
     )
 
 
@@ -460,7 +467,7 @@ def accuracy_lines(rows, problems, trials):
                   f"settings.** (paper weighting: {held_paper} of {len(rows)})", ""]
 
     lines += ["## Global minimum", "",
-              f"found: trials where the default call (32 starts per batch, at most 256) reached the "
+              f"found: trials where the default call ({DEFAULT_STARTS} starts per batch, at most {DEFAULT_MAX_STARTS}) reached the "
               f"lowest cost found by a call with {GLOBAL_STARTS} starts and another seed (relative cost "
               f"difference < {COST_RTOL:g}, or the same pose within {POSE_ATOL:g} rad, or a lower cost). "
               "That check cannot see a basin the search never reaches, so each exact answer is also "

@@ -591,7 +591,7 @@ def relative_orientation(
     pixel_scale_right=None,
     ray_jacobian_left=None,
     ray_jacobian_right=None,
-    starts=32,
+    starts=16,
     start_strategy="random",
     start_d="best_fit",
     max_starts=256,
@@ -620,7 +620,10 @@ def relative_orientation(
         any camera model, and preferred over ``pixel_scale_*``.
     starts : int
         Starting rotations per batch (§2C). With ``start_strategy="group"`` the first
-        batch is the 60 rotations of the icosahedral group.
+        batch is the 60 rotations of the icosahedral group. 16 random starts plus the
+        extension rule found the global minimum in every trial of
+        ``scripts/bench_solver.py`` (docs/BENCHMARKS.md); the search costs about the
+        same per step for any number of starts, and its longest path grows with them.
     start_strategy : {"random", "group", "hemisphere"}
         §2C's three strategies; later batches are random (turned copies of the
         pattern for "group" and "hemisphere").
