@@ -829,7 +829,12 @@ def relative_orientation(
     dof = max(n - 5, 1)
     noise2 = float(res @ res) / dof
     H = J @ J.T
-    covariance = noise2 * np.linalg.pinv(H)
+    # One eigendecomposition of the symmetric normal matrix for the inverse and the condition.
+    eigval, eigvec = np.linalg.eigh(H)
+    floor = eigval[-1] * 1e-15
+    inverse = (eigvec / np.where(eigval > floor, eigval, np.inf)) @ eigvec.T
+    covariance = noise2 * inverse
+    condition = float(eigval[-1] / eigval[0]) if eigval[0] > 0 else np.inf
     rot_sigma = float(np.sqrt(max(np.trace(covariance[:3, :3]), 0.0)))
     base_sigma = float(np.sqrt(max(np.trace(covariance[3:, 3:]), 0.0)))
     rms_px = None
@@ -846,7 +851,7 @@ def relative_orientation(
         "families": len(reps),
         "weighting": weighting,
         "start_strategy": start_strategy,
-        "condition": float(np.linalg.cond(H)),
+        "condition": condition,
         "homography_median": homography_median,
         "near_planar": bool(near_planar),
         "timings": timings,
