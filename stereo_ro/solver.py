@@ -423,6 +423,15 @@ def family_members(q, d):
     return np.stack([q, q, d, d]), np.stack([d, -d, q, -q])
 
 
+def _common_sigma(sigma_left, sigma_right):
+    """The one scalar pixel sigma of both images (1 when none is given), or None."""
+    if sigma_left is None and sigma_right is None:
+        return 1.0
+    if sigma_left is None or sigma_right is None or np.ndim(sigma_left) or np.ndim(sigma_right):
+        return None
+    return float(sigma_left) if float(sigma_left) == float(sigma_right) else None
+
+
 def _rms(x):
     return float(np.sqrt(np.mean(np.square(x))))
 
@@ -692,6 +701,7 @@ def relative_orientation(
     lT, rT = np.ascontiguousarray(l.T), np.ascontiguousarray(r.T)
     data = _RayData(lT, rT, cov_l, cov_r)
     data1 = _RayData(lT, rT, cov_l1, cov_r1)  # 1 px covariances: residuals in pixels
+    common_sigma = _common_sigma(sigma_left, sigma_right)
     rng = np.random.default_rng(rng)
 
     # Global search with unit weights: every start iterates on the 16x16 moment matrix.
@@ -787,7 +797,9 @@ def relative_orientation(
     # Medians, not RMS: a few outliers among the rays must not hide a plane.
     scale_r = np.sqrt(2.0 / (cov_r1[0, 0] + cov_r1[1, 1] + cov_r1[2, 2]))  # pixels (or 1) per radian
     best_pose = best[1:3]
-    best_res1 = _sampson(data1, *best_pose)[0]
+    # With one scalar sigma for both images the pixel residuals are the normalised ones
+    # times sigma; otherwise they are evaluated with the 1 px covariances.
+    best_res1 = best[4][0] * common_sigma if common_sigma else _sampson(data1, *best_pose)[0]
     best_rms = _rms(best_res1)
     best_median = float(np.median(np.abs(best_res1)))
     # A homography on an even subset first: far from planar, that settles it cheaply; a
