@@ -1,0 +1,259 @@
+"""Rig configuration files: one YAML file naming the calibration, the feature preset and the options.
+
+The file is validated strictly: an unknown or misspelt key, a wrong type or a value out of
+range is an :class:`~stereo_ro.errors.InputError` with one line naming the file, the line
+and the key (``rig.yaml:7: features.ratio: expected a number in (0, 1], got 1.5``).
+Only ``yaml.SafeLoader`` is used (``yaml.compose``, for the line numbers).
+
+Layout (``configs/rig.example.yaml``, ``configs/README.md``)::
+
+    version: 1
+    rig:       {calibration: PATH, image_size: [W, H], baseline_mm: FLOAT}
+    features:  {preset: sift|orb|akaze, detector, max_features, ratio, mutual, matcher}
+    robust:    {threshold_px, confidence, max_samples, seed}
+    output:    {extrinsics: PATH.yml, header: "1.0"|"1.2", formats: [opencv, ros, kalibr, json]}
+
+Relative paths are relative to the folder of the configuration file. Feature options not given
+come from the preset (:data:`PRESETS`, mirrored by ``configs/presets/<name>.yaml``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from .errors import InputError
+from .io._common import read_text
+
+__all__ = ["RigConfig", "load_rig_config", "PRESETS", "SCHEMA"]
+
+PRESETS = {
+    "sift": {"detector": "sift", "max_features": 8000, "ratio": 0.8, "mutual": True, "matcher": "bf"},
+    "orb": {"detector": "orb", "max_features": 5000, "ratio": 0.8, "mutual": True, "matcher": "bf"},
+    "akaze": {"detector": "akaze", "max_features": 8000, "ratio": 0.8, "mutual": True, "matcher": "bf"},
+}
+OUTPUT_FORMATS = ("opencv", "ros", "kalibr", "json")
+
+
+def _string(v):
+    return None if isinstance(v, str) and v.strip() else "expected a non-empty string"
+
+
+def _choice(*options):
+    def check(v):
+        return None if v in options else f"expected one of {', '.join(map(repr, options))}, got {v!r}"
+    return check
+
+
+def _number(lo=None, hi=None, lo_open=True, hi_open=False, integer=False):
+    def check(v):
+        kind = "an integer" if integer else "a number"
+        ok_type = isinstance(v, int) if integer else isinstance(v, (int, float))
+        if isinstance(v, bool) or not ok_type or not math.isfinite(v):
+            return f"expected {kind}, got {v!r}"
+        bad = (lo is not None and (v <= lo if lo_open else v < lo)) or \
+              (hi is not None and (v >= hi if hi_open else v > hi))
+        if bad:
+            left = "(" if lo_open else "["
+            right = ")" if hi_open else "]"
+            rng = f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
+            return f"expected {kind} in {rng}, got {v!r}"
+        return None
+    return check
+
+
+def _bool(v):
+    return None if isinstance(v, bool) else f"expected true or false, got {v!r}"
+
+
+def _size(v):
+    if isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) and x > 0
+                                                   for x in v):
+        return None
+    return f"expected [width, height] (two positive integers), got {v!r}"
+
+
+def _detector(v):
+    from .features import available_detectors
+
+    names = available_detectors()
+    return None if v in names else f"expected a detector of this OpenCV ({', '.join(names)}), got {v!r}"
+
+
+def _formats(v):
+    if isinstance(v, list) and v and all(x in OUTPUT_FORMATS for x in v) and len(set(v)) == len(v):
+        return None
+    return f"expected a list of distinct formats from {', '.join(OUTPUT_FORMATS)}, got {v!r}"
+
+
+def _yml(v):
+    if _string(v):
+        return _string(v)
+    return None if v.endswith((".yml", ".yaml")) else f"expected a .yml or .yaml path, got {v!r}"
+
+
+# section -> key -> (check, required)
+SCHEMA = {
+    "rig": {"calibration": (_string, True), "image_size": (_size, False), "baseline_mm": (_number(0.0), False)},
+    "features": {"preset": (_choice(*PRESETS), False), "detector": (_detector, False),
+                 "max_features": (_number(0, integer=True), False), "ratio": (_number(0.0, 1.0), False),
+                 "mutual": (_bool, False), "matcher": (_choice("bf", "flann"), False)},
+    "robust": {"threshold_px": (_number(0.0), False), "confidence": (_number(0.0, 1.0, hi_open=True), False),
+               "max_samples": (_number(0, integer=True), False), "seed": (_number(-1, integer=True), False)},
+    "output": {"extrinsics": (_yml, False), "header": (_choice("1.0", "1.2"), False),
+               "formats": (_formats, False)},
+}
+REQUIRED_SECTIONS = ("rig",)
+
+
+@dataclass
+class RigConfig:
+    """A validated rig configuration.
+
+    Attributes
+    ----------
+    path : Path
+    calibration : Path
+        Absolute (relative paths resolved against the configuration's folder).
+    image_size : tuple of int or None
+    baseline_mm : float or None
+    features : dict
+        The preset's options overridden by the file's (keyword arguments of
+        :func:`stereo_ro.features.detect_and_match`, plus ``detector``).
+    robust : dict
+        Keyword arguments of :func:`stereo_ro.robust.estimate_relative_orientation`
+        (``seed`` becomes ``rng``).
+    output : dict
+        ``extrinsics`` (absolute Path or None), ``header``, ``formats``.
+    """
+
+    path: Path
+    calibration: Path
+    image_size: tuple | None = None
+    baseline_mm: float | None = None
+    features: dict = field(default_factory=dict)
+    robust: dict = field(default_factory=dict)
+    output: dict = field(default_factory=dict)
+
+    def load_calibration(self):
+        """The cameras (and pose, if any) of ``calibration``, through :func:`stereo_ro.io.read_calibration`."""
+        from .io import read_calibration
+
+        return read_calibration(self.calibration, size=self.image_size)
+
+
+def _line(node):
+    return node.start_mark.line + 1
+
+
+def _pairs(path, node, where):
+    """(key, key line, value node) of a mapping node; InputError for non-string or repeated keys."""
+    seen = {}
+    for k, v in node.value:
+        if not isinstance(k, yaml.ScalarNode) or not isinstance(k.value, str) or k.tag != "tag:yaml.org,2002:str":
+            raise InputError(f"{path}:{_line(k)}: {where}keys must be plain strings")
+        if k.value in seen:
+            raise InputError(f"{path}:{_line(k)}: {where}{k.value}: repeated key (first on line {seen[k.value]})")
+        seen[k.value] = _line(k)
+        yield k.value, _line(k), v
+
+
+def _construct(path, node, where):
+    """The Python value of a node, with the safe constructor (InputError for unsafe tags)."""
+    loader = yaml.SafeLoader("")
+    try:
+        return loader.construct_object(node, deep=True)
+    except yaml.YAMLError as exc:
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise InputError(f"{path}:{_line(node)}: {where}: {problem}") from None
+    finally:
+        loader.dispose()
+
+
+def _unknown(path, line, where, key, known):
+    import difflib
+
+    near = difflib.get_close_matches(key, known, n=1)
+    hint = f" (did you mean {near[0]!r}?)" if near else ""
+    return InputError(f"{path}:{line}: {where}{key}: unknown key{hint}; expected one of {', '.join(known)}")
+
+
+def load_rig_config(path):
+    """Read and validate a rig configuration file.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    RigConfig
+
+    Raises
+    ------
+    InputError
+        One line ``file:line: key: problem``: a missing, empty or malformed file, an unknown
+        section or key, a wrong type or range, a missing required key, an unknown version.
+    """
+    p = Path(path)
+    text = read_text(p)
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = mark.line + 1 if mark is not None else 1
+        raise InputError(f"{p}:{line}: malformed YAML ({getattr(exc, 'problem', None) or exc})") from None
+    if root is None:
+        raise InputError(f"{p}:1: file is empty")
+    if not isinstance(root, yaml.MappingNode):
+        raise InputError(f"{p}:{_line(root)}: expected a mapping of sections ({', '.join(SCHEMA)})")
+    values = {}
+    version_seen = False
+    for section, line, node in _pairs(p, root, ""):
+        if section == "version":
+            v = _construct(p, node, "version")
+            if v != 1 or isinstance(v, bool):
+                raise InputError(f"{p}:{line}: version: expected 1, got {v!r}")
+            version_seen = True
+            continue
+        if section not in SCHEMA:
+            raise _unknown(p, line, "", section, ("version",) + tuple(SCHEMA))
+        if not isinstance(node, yaml.MappingNode):
+            raise InputError(f"{p}:{line}: {section}: expected a mapping of keys ({', '.join(SCHEMA[section])})")
+        got = {}
+        for key, kline, vnode in _pairs(p, node, f"{section}."):
+            if key not in SCHEMA[section]:
+                raise _unknown(p, kline, f"{section}.", key, tuple(SCHEMA[section]))
+            value = _construct(p, vnode, f"{section}.{key}")
+            problem = SCHEMA[section][key][0](value)
+            if problem:
+                raise InputError(f"{p}:{_line(vnode)}: {section}.{key}: {problem}")
+            got[key] = value
+        for key, (_, required) in SCHEMA[section].items():
+            if required and key not in got:
+                raise InputError(f"{p}:{line}: {section}.{key}: required key missing")
+        values[section] = got
+    if not version_seen:
+        raise InputError(f"{p}:1: version: required key missing (version: 1)")
+    for section in REQUIRED_SECTIONS:
+        if section not in values:
+            raise InputError(f"{p}:1: {section}: required section missing")
+
+    base = p.resolve().parent
+    rig = values["rig"]
+    feats = dict(PRESETS[values.get("features", {}).get("preset", "sift")])
+    feats.update({k: v for k, v in values.get("features", {}).items() if k != "preset"})
+    robust = dict(values.get("robust", {}))
+    if "seed" in robust:
+        robust["rng"] = robust.pop("seed")
+    out = {"extrinsics": None, "header": "1.0", "formats": ["opencv"]}
+    out.update(values.get("output", {}))
+    if out["extrinsics"] is not None:
+        out["extrinsics"] = base / out["extrinsics"]
+    return RigConfig(path=p, calibration=base / rig["calibration"],
+                     image_size=tuple(rig["image_size"]) if "image_size" in rig else None,
+                     baseline_mm=float(rig["baseline_mm"]) if "baseline_mm" in rig else None,
+                     features=feats, robust=robust, output=out)

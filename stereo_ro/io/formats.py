@@ -1,0 +1,534 @@
+"""Calibration files of other tools: ROS camera_info, Kalibr camchain, JSON; and one reader for all.
+
+:func:`read_calibration` detects the format from the content (not the name):
+
+============================  ======================================================  ==============
+format                        recognised by                                           parsed with
+============================  ======================================================  ==============
+OpenCV FileStorage            a ``!!opencv-matrix`` tag or a ``%YAML:1.0`` header     ``cv2.FileStorage``
+                              with OpenCV keys (``M1 D1 M2 D2``, ``K1 D1 K2 D2``,
+                              ``camera_matrix`` ...), see :mod:`.opencv_yaml`
+ROS camera_info               ``camera_matrix: {rows, cols, data}``                   ``yaml.safe_load``
+Kalibr camchain               ``cam0: {intrinsics, distortion_model, ...}``           ``yaml.safe_load``
+stereo_ro JSON                ``"format": "stereo_ro.calibration"``                   ``json``
+============================  ======================================================  ==============
+
+Both ``%YAML:1.0`` (classic OpenCV, which PyYAML rejects: the header line is dropped
+``%YAML:1.0`` line is dropped before parsing) and ``%YAML 1.2`` headers, or none, are accepted.
+
+Conventions and units
+---------------------
+Every pose is ``X_right = R @ X_left + T``. ROS and Kalibr are metric in metres by definition:
+the readers return ``T_units = "m"``. The writers convert a metric ``T`` to metres, refuse a
+``T`` whose units are not known (``T_units`` None: set it first), and write a unit-length ``T``
+(no metric scale) only with an extra key ``stereo_ro_T_units: unit`` that the readers honour.
+
+- ROS: one ``camera_info`` file per camera, with the rectification ``R`` (``R1`` / ``R2`` of
+  ``cv2.stereoRectify``) and ``P``; the right ``P`` has ``Tx = P[0, 3] = -fx' * B``
+  (``B`` in metres: positive for a right camera at ``+x`` of the left one, so ``Tx`` is then
+  negative; it is OpenCV's ``P2``). :func:`read_ros_pair` recovers ``R = R2^T R1`` and
+  ``T = R2^T K'^-1 P2[:, 3]``.
+- Kalibr: ``cam1/T_cn_cnm1`` (4x4) maps ``cam0`` points into ``cam1``: it is ``[R | T]``
+  directly. Distortion ``radtan`` is OpenCV's 4-coefficient pinhole model, ``equidistant``
+  is OpenCV's fisheye model; only ``camera_model: pinhole`` is supported.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..camera import Camera
+from ..errors import InputError
+from ._common import T_UNITS, as_matrix, check_rotation, convert_length, read_text, write_text_atomic
+from .opencv_yaml import CONVENTION, read_filestorage, read_opencv_cameras, rectify
+
+__all__ = ["Calibration", "read_calibration", "detect_format", "read_ros_camera_info", "read_ros_pair",
+           "write_ros_camera_info", "RosCameraInfo", "read_kalibr", "write_kalibr", "read_json", "write_json",
+           "FORMATS"]
+
+FORMATS = ("opencv", "ros", "kalibr", "json")
+JSON_FORMAT = "stereo_ro.calibration"
+
+
+@dataclass
+class Calibration:
+    """Two cameras (or one) and, when known, the pose of the right one.
+
+    Attributes
+    ----------
+    left : Camera
+    right : Camera or None
+    R : (3, 3) ndarray or None
+    T : (3,) ndarray or None
+        ``X_right = R @ X_left + T``.
+    T_units : str or None
+        ``"unit"`` (``|T| = 1``), ``"mm"``, ``"m"``...; None when the file does not say.
+    format : str
+        One of :data:`FORMATS`.
+    path : Path or None
+    extra : dict
+        Other values of the file (OpenCV keys, rectification, statistics).
+    """
+
+    left: Camera
+    right: Camera | None = None
+    R: np.ndarray | None = None
+    T: np.ndarray | None = None
+    T_units: str | None = None
+    format: str = ""
+    path: Path | None = None
+    extra: dict = field(default_factory=dict)
+
+    def T_in(self, units):
+        """``T`` in ``units`` ("m", "mm", "cm"), converted; InputError when it has no metric scale."""
+        if self.T is None:
+            raise InputError(f"{self.path}: no translation")
+        return convert_length(self.T, self.T_units, units)
+
+
+# ---------------------------------------------------------------------------
+# Detection and the common reader
+
+
+def _yaml_load(path, text):
+    """``yaml.safe_load`` of a YAML text, accepting OpenCV's ``%YAML:1.0`` header line."""
+    lines = text.splitlines()
+    if lines and lines[0].strip().startswith("%YAML:"):
+        text = "\n".join(lines[1:]) + "\n"  # the directive (YAML 1.0 syntax) carries nothing else
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise InputError(f"{path}:{where}: malformed YAML ({problem})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a YAML mapping at the top level, got {type(data).__name__}")
+    return data
+
+
+def _classify(path, text):
+    """(format, parsed data or None) of a file's text."""
+    head = text.lstrip()
+    if head.startswith("{") and '"opencv-matrix"' in text:
+        return "opencv", None  # cv2.FileStorage's JSON
+    if head.startswith("{"):
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{path}: line {exc.lineno}: malformed JSON ({exc.msg})") from None
+        if isinstance(data, dict) and data.get("format") == JSON_FORMAT:
+            return "json", data
+        raise InputError(f"{path}: JSON but not a stereo_ro calibration (no \"format\": \"{JSON_FORMAT}\")")
+    if "!!opencv-matrix" in text or head.startswith("<?xml") or head.startswith("<opencv_storage"):
+        return "opencv", None
+    data = _yaml_load(path, text)
+    cm = data.get("camera_matrix")
+    if isinstance(cm, dict) and "data" in cm:
+        return "ros", data
+    if isinstance(data.get("cam0"), dict):
+        return "kalibr", data
+    if "%YAML:" in text.splitlines()[0]:
+        return "opencv", None
+    raise InputError(f"{path}: not a calibration file stereo_ro knows (OpenCV, ROS camera_info, Kalibr, "
+                     f"stereo_ro JSON); top-level keys: {', '.join(map(str, list(data)[:8]))}")
+
+
+def detect_format(path):
+    """The format of a calibration file, one of :data:`FORMATS` (from the content)."""
+    p = Path(path)
+    return _classify(p, read_text(p))[0]
+
+
+def read_calibration(path, *, size=None):
+    """Read cameras (and the pose, when present) from any supported calibration file.
+
+    Parameters
+    ----------
+    path : str or Path
+    size : (width, height), optional
+        Image size for OpenCV files that have none (stereo_calib's ``intrinsics.yml``).
+
+    Returns
+    -------
+    Calibration
+        A ROS camera_info file is one camera (``right`` None, the rectification in
+        ``extra``); use :func:`read_ros_pair` for a stereo pair.
+
+    Raises
+    ------
+    InputError
+        Missing, empty, malformed, unknown or incomplete file, naming it.
+    """
+    p = Path(path)
+    kind, data = _classify(p, read_text(p))
+    if kind == "opencv":
+        fields = read_filestorage(p)
+        left, right, ext = read_opencv_cameras(p, size=size, fields=fields)
+        if ext is None:
+            return Calibration(left, right, format="opencv", path=p, extra=fields)
+        return Calibration(left, right, ext.R, ext.T, ext.T_units, "opencv", p, ext.fields)
+    if kind == "ros":
+        info = _ros_from_data(p, data)
+        return Calibration(info.camera, None, format="ros", path=p,
+                           extra={"R_rect": info.R_rect, "P": info.P, "camera_name": info.name,
+                                  "T_units": info.T_units})
+    if kind == "kalibr":
+        return _kalibr_from_data(p, data)
+    return _json_from_data(p, data)
+
+
+# ---------------------------------------------------------------------------
+# ROS camera_info
+
+
+@dataclass
+class RosCameraInfo:
+    """One ROS camera_info file: the camera, its rectification rotation and projection."""
+
+    camera: Camera
+    R_rect: np.ndarray
+    P: np.ndarray
+    name: str
+    T_units: str = "m"
+
+
+_ROS_MODELS = {"plumb_bob": ("pinhole", (4, 5)), "rational_polynomial": ("pinhole", (8,)),
+               "equidistant": ("fisheye", (4,))}
+
+
+def _ros_matrix(path, data, key, shape, required=True):
+    node = data.get(key)
+    if node is None:
+        if required:
+            raise InputError(f"{path}: ROS camera_info without {key}")
+        return None
+    if not isinstance(node, dict) or "data" not in node:
+        raise InputError(f"{path}: {key} must be a mapping with rows, cols, data")
+    if shape is None:
+        return np.asarray(as_matrix(path, f"{key}/data", node["data"], (len(node["data"] or []),)))
+    return as_matrix(path, f"{key}/data", node["data"], shape)
+
+
+def _ros_from_data(path, data):
+    for key in ("image_width", "image_height"):
+        if not isinstance(data.get(key), int):
+            raise InputError(f"{path}: ROS camera_info needs an integer {key}")
+    K = _ros_matrix(path, data, "camera_matrix", (3, 3))
+    model_name = data.get("distortion_model", "plumb_bob")
+    if model_name not in _ROS_MODELS:
+        raise InputError(f"{path}: distortion_model {model_name!r} is not one of {tuple(_ROS_MODELS)}")
+    model, counts = _ROS_MODELS[model_name]
+    D = _ros_matrix(path, data, "distortion_coefficients", None)
+    if D.size not in counts and not (D.size == 0):
+        raise InputError(f"{path}: distortion_model {model_name} takes {counts} coefficients, got {D.size}")
+    try:
+        cam = Camera(K, D, (data["image_width"], data["image_height"]), model)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+    R_rect = _ros_matrix(path, data, "rectification_matrix", (3, 3), required=False)
+    P = _ros_matrix(path, data, "projection_matrix", (3, 4), required=False)
+    R_rect = np.eye(3) if R_rect is None else check_rotation(path, "rectification_matrix", R_rect)
+    P = np.c_[K, np.zeros(3)] if P is None else P
+    units = data.get("stereo_ro_T_units", "m")
+    if units not in T_UNITS:
+        raise InputError(f"{path}: stereo_ro_T_units must be one of {T_UNITS}, got {units!r}")
+    return RosCameraInfo(cam, R_rect, P, str(data.get("camera_name", "")), units)
+
+
+def read_ros_camera_info(path):
+    """Read one ROS camera_info YAML file.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    RosCameraInfo
+    """
+    p = Path(path)
+    kind, data = _classify(p, read_text(p))
+    if kind != "ros":
+        raise InputError(f"{p}: not a ROS camera_info file (it looks like {kind})")
+    return _ros_from_data(p, data)
+
+
+def read_ros_pair(path_left, path_right):
+    """Two ROS camera_info files of a rectified stereo pair: both cameras and the pose.
+
+    ``R = R2^T R1``, ``T = R2^T K'^-1 P2[:, 3]`` (module notes), in metres.
+
+    Returns
+    -------
+    Calibration
+    """
+    a, b = read_ros_camera_info(path_left), read_ros_camera_info(path_right)
+    if a.T_units != b.T_units:
+        raise InputError(f"{path_right}: stereo_ro_T_units {b.T_units!r} differs from {path_left}'s {a.T_units!r}")
+    Kp = b.P[:, :3]
+    if abs(np.linalg.det(Kp)) < 1e-12:
+        raise InputError(f"{path_right}: projection_matrix has a singular left 3x3 block")
+    T_rect = np.linalg.solve(Kp, b.P[:, 3])
+    R = b.R_rect.T @ a.R_rect
+    T = b.R_rect.T @ T_rect
+    return Calibration(a.camera, b.camera, R, T, a.T_units, "ros", Path(path_left),
+                       {"R1": a.R_rect, "R2": b.R_rect, "P1": a.P, "P2": b.P})
+
+
+def _metres_or_unit(path, c):
+    """``T`` in metres (or unit length as is) for the metric formats, and its units."""
+    if c.T_units is None:
+        raise InputError(f"{path}: the units of T are not known (T_units is None); set them ('mm', 'm' or "
+                         "'unit') before writing a metric format")
+    if c.T_units == "unit":
+        return np.asarray(c.T, dtype=np.float64), "unit"
+    return convert_length(c.T, c.T_units, "m"), "m"
+
+
+def _ros_distortion(cam, path):
+    d = np.asarray(cam.dist, dtype=float)
+    if cam.model == "fisheye":
+        return "equidistant", d
+    if d.size == 0:
+        return "plumb_bob", np.zeros(5)
+    if d.size == 4:
+        return "plumb_bob", np.r_[d, 0.0]
+    if d.size == 5:
+        return "plumb_bob", d
+    if d.size > 8 and np.any(d[8:] != 0):
+        raise InputError(f"{path}: ROS camera_info cannot hold {d.size} non-zero distortion coefficients "
+                         "(thin prism / tilt); rational_polynomial has 8")
+    return "rational_polynomial", d[:8]
+
+
+def _ros_text(cam, name, R_rect, P, units):
+    model, d = _ros_distortion(cam, name)
+
+    def mat(a, rows, cols):
+        return {"rows": rows, "cols": cols, "data": [float(x) for x in np.asarray(a, float).ravel()]}
+
+    data = {"image_width": int(cam.width), "image_height": int(cam.height), "camera_name": name,
+            "camera_matrix": mat(cam.K, 3, 3), "distortion_model": model,
+            "distortion_coefficients": mat(d, 1, d.size), "rectification_matrix": mat(R_rect, 3, 3),
+            "projection_matrix": mat(P, 3, 4)}
+    if units != "m":
+        data["stereo_ro_T_units"] = units
+    head = (f"# ROS camera_info written by stereo_ro. Stereo convention: {CONVENTION}.\n"
+            "# rectification_matrix / projection_matrix: cv2.stereoRectify's R1, P1 (left) or R2, P2 (right);\n"
+            f"# the right P[0, 3] = Tx = -fx' * B, B in {'metres' if units == 'm' else units}.\n")
+    return head + yaml.safe_dump(data, sort_keys=False, default_flow_style=None)
+
+
+def write_ros_camera_info(path_left, path_right, calibration, *, names=("left", "right"), alpha=-1.0):
+    """Write a stereo pair as two ROS camera_info YAML files (real R and P from the rectification).
+
+    Parameters
+    ----------
+    path_left, path_right : str or Path
+    calibration : Calibration
+        Both cameras, ``R`` and ``T``. A metric ``T`` is written in metres; a unit-length
+        one as is, with ``stereo_ro_T_units: unit``.
+    names : (str, str)
+        ``camera_name`` of each file.
+    alpha : float
+        ``cv2.stereoRectify``'s free scaling.
+    """
+    c = calibration
+    if c.right is None or c.R is None or c.T is None:
+        raise InputError(f"{path_left}: a ROS stereo pair needs two cameras, R and T")
+    T, units = _metres_or_unit(path_left, c)
+    rect = rectify(c.left, c.right, c.R, T, alpha=alpha)
+    if rect is None:
+        raise InputError(f"{path_left}: OpenCV cannot rectify a pinhole and a fisheye camera together")
+    write_text_atomic(path_left, _ros_text(c.left, names[0], rect["R1"], rect["P1"], units))
+    write_text_atomic(path_right, _ros_text(c.right, names[1], rect["R2"], rect["P2"], units))
+
+
+# ---------------------------------------------------------------------------
+# Kalibr camchain
+
+
+def _kalibr_camera(path, key, node):
+    if not isinstance(node, dict):
+        raise InputError(f"{path}: {key} must be a mapping")
+    if node.get("camera_model", "pinhole") != "pinhole":
+        raise InputError(f"{path}: {key}/camera_model {node.get('camera_model')!r} is not supported (pinhole only)")
+    fu, fv, pu, pv = as_matrix(path, f"{key}/intrinsics", node.get("intrinsics", []), (4,))
+    dm = node.get("distortion_model", "radtan")
+    coeffs = as_matrix(path, f"{key}/distortion_coeffs", node.get("distortion_coeffs", [0, 0, 0, 0]), (4,))
+    if dm in ("radtan", "plumb_bob"):
+        model = "pinhole"
+    elif dm in ("equidistant", "fisheye"):
+        model = "fisheye"
+    elif dm == "none":
+        model, coeffs = "pinhole", np.zeros(4)
+    else:
+        raise InputError(f"{path}: {key}/distortion_model {dm!r} is not supported (radtan, equidistant, none)")
+    res = node.get("resolution")
+    if not (isinstance(res, list) and len(res) == 2 and all(isinstance(v, int) for v in res)):
+        raise InputError(f"{path}: {key}/resolution must be [width, height], got {res!r}")
+    try:
+        return Camera([[fu, 0, pu], [0, fv, pv], [0, 0, 1]], coeffs, tuple(res), model)
+    except InputError as exc:
+        raise InputError(f"{path}: {key}: {exc}") from None
+
+
+def _kalibr_from_data(path, data):
+    left = _kalibr_camera(path, "cam0", data["cam0"])
+    if "cam1" not in data:
+        return Calibration(left, None, format="kalibr", path=path)
+    right = _kalibr_camera(path, "cam1", data["cam1"])
+    if "T_cn_cnm1" not in data["cam1"]:
+        raise InputError(f"{path}: cam1 has no T_cn_cnm1")
+    M = as_matrix(path, "cam1/T_cn_cnm1", data["cam1"]["T_cn_cnm1"], (4, 4))
+    if np.abs(M[3] - [0, 0, 0, 1]).max() > 1e-9:
+        raise InputError(f"{path}: cam1/T_cn_cnm1 last row must be [0, 0, 0, 1]")
+    R = check_rotation(path, "cam1/T_cn_cnm1 rotation", M[:3, :3])
+    units = data["cam1"].get("stereo_ro_T_units", "m")
+    if units not in T_UNITS:
+        raise InputError(f"{path}: cam1/stereo_ro_T_units must be one of {T_UNITS}, got {units!r}")
+    return Calibration(left, right, R, M[:3, 3].copy(), units, "kalibr", path)
+
+
+def read_kalibr(path):
+    """Read a Kalibr camchain YAML (``cam0``, ``cam1`` with ``T_cn_cnm1``), see the module notes.
+
+    Returns
+    -------
+    Calibration
+        ``T`` in metres (``T_units="m"``) unless the file says ``stereo_ro_T_units``.
+    """
+    p = Path(path)
+    kind, data = _classify(p, read_text(p))
+    if kind != "kalibr":
+        raise InputError(f"{p}: not a Kalibr camchain file (it looks like {kind})")
+    return _kalibr_from_data(p, data)
+
+
+def _kalibr_node(cam, path):
+    d = np.asarray(cam.dist, dtype=float)
+    if cam.model == "fisheye":
+        dm = "equidistant"
+    else:
+        dm = "radtan"
+        if d.size == 0:
+            d = np.zeros(4)
+        elif d.size > 4:
+            if np.any(d[4:] != 0):
+                raise InputError(f"{path}: Kalibr radtan has 4 coefficients (k1 k2 p1 p2); this camera has "
+                                 f"non-zero k3 or higher ({d.size} coefficients)")
+            d = d[:4]
+    return {"camera_model": "pinhole", "intrinsics": [cam.fx, cam.fy, cam.cx, cam.cy],
+            "distortion_model": dm, "distortion_coeffs": [float(x) for x in d],
+            "resolution": [int(cam.width), int(cam.height)]}
+
+
+def write_kalibr(path, calibration, *, topics=("/cam0/image_raw", "/cam1/image_raw")):
+    """Write a Kalibr camchain YAML (``T_cn_cnm1 = [R T; 0 1]``, ``T`` in metres when metric).
+
+    Parameters
+    ----------
+    path : str or Path
+    calibration : Calibration
+    topics : (str, str)
+        ``rostopic`` entries.
+    """
+    c = calibration
+    data = {"cam0": dict(_kalibr_node(c.left, path), rostopic=topics[0])}
+    if c.right is not None:
+        if c.R is None or c.T is None:
+            raise InputError(f"{path}: a Kalibr camchain with cam1 needs R and T")
+        T, units = _metres_or_unit(path, c)
+        M = np.eye(4)
+        M[:3, :3], M[:3, 3] = c.R, T
+        node = {"T_cn_cnm1": [[float(x) for x in row] for row in M]}
+        node.update(_kalibr_node(c.right, path))
+        node["rostopic"] = topics[1]
+        if units != "m":
+            node["stereo_ro_T_units"] = units
+        data["cam1"] = node
+    head = ("# Kalibr camchain written by stereo_ro. cam1/T_cn_cnm1 maps cam0 points into cam1: "
+            "X_cam1 = R X_cam0 + T (metres).\n")
+    write_text_atomic(path, head + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
+
+
+# ---------------------------------------------------------------------------
+# JSON
+
+
+def _cam_json(cam):
+    return {"model": cam.model, "K": np.asarray(cam.K).tolist(), "dist": np.asarray(cam.dist).tolist(),
+            "size": [int(cam.width), int(cam.height)]}
+
+
+def _json_number(v):
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def write_json(path, calibration, *, extra=None):
+    """Write a calibration (cameras, pose, units) as stereo_ro JSON.
+
+    Parameters
+    ----------
+    path : str or Path
+    calibration : Calibration
+    extra : dict, optional
+        More JSON-serialisable values (arrays allowed) stored under ``"extra"``.
+    """
+    c = calibration
+    data = {"format": JSON_FORMAT, "version": 1, "convention": CONVENTION,
+            "left": _cam_json(c.left), "right": None if c.right is None else _cam_json(c.right),
+            "R": None if c.R is None else np.asarray(c.R).tolist(),
+            "T": None if c.T is None else np.asarray(c.T).ravel().tolist(), "T_units": c.T_units,
+            "extra": {k: _json_number(v) for k, v in (extra or {}).items()}}
+    write_text_atomic(path, json.dumps(data, indent=2) + "\n")
+
+
+def _json_camera(path, key, node):
+    if not isinstance(node, dict):
+        raise InputError(f"{path}: {key} must be an object with model, K, dist, size")
+    try:
+        return Camera(node.get("K"), node.get("dist"), node.get("size"), node.get("model", "pinhole"))
+    except InputError as exc:
+        raise InputError(f"{path}: {key}: {exc}") from None
+
+
+def _json_from_data(path, data):
+    left = _json_camera(path, "left", data.get("left"))
+    right = None if data.get("right") is None else _json_camera(path, "right", data["right"])
+    R = T = None
+    if data.get("R") is not None:
+        R = check_rotation(path, "R", as_matrix(path, "R", data["R"], (3, 3)))
+    if data.get("T") is not None:
+        T = as_matrix(path, "T", data["T"], (3,))
+    units = data.get("T_units")
+    if units is not None and units not in T_UNITS:
+        raise InputError(f"{path}: T_units must be one of {T_UNITS}, got {units!r}")
+    return Calibration(left, right, R, T, units, "json", path, dict(data.get("extra") or {}))
+
+
+def read_json(path):
+    """Read stereo_ro JSON written by :func:`write_json`.
+
+    Returns
+    -------
+    Calibration
+    """
+    p = Path(path)
+    kind, data = _classify(p, read_text(p))
+    if kind != "json":
+        raise InputError(f"{p}: not a stereo_ro JSON calibration (it looks like {kind})")
+    return _json_from_data(p, data)

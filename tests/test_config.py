@@ -1,0 +1,105 @@
+"""Rig configuration files: the example and presets load, and every mistake is one line naming file, line and key."""
+
+import re
+from pathlib import Path
+
+import pytest
+import yaml
+
+from stereo_ro import InputError
+from stereo_ro.config import PRESETS, SCHEMA, load_rig_config
+from stereo_ro.features import available_detectors
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+GOOD = """version: 1
+rig:
+  calibration: calib/intrinsics.yml
+  image_size: [640, 512]
+features:
+  preset: orb
+  ratio: 0.7
+robust:
+  seed: 3
+output:
+  extrinsics: out/extrinsics.yml
+  header: "1.2"
+"""
+
+
+def _write(tmp_path, text):
+    path = tmp_path / "rig.yaml"
+    path.write_text(text)
+    return path
+
+
+def test_example_loads():
+    c = load_rig_config(CONFIGS / "rig.example.yaml")
+    assert c.calibration.name == "reference_calibration.yml" and c.image_size == (640, 512)
+    assert c.baseline_mm == 92.7 and c.features["detector"] == "sift"
+    assert c.output["header"] == "1.0" and c.output["formats"] == ["opencv", "json"]
+    assert c.robust["rng"] == 0
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_preset_files_mirror_the_presets(name):
+    data = yaml.safe_load((CONFIGS / "presets" / f"{name}.yaml").read_text())
+    assert data == {"features": PRESETS[name]}
+    for key, value in PRESETS[name].items():
+        assert SCHEMA["features"][key][0](value) is None
+    assert PRESETS[name]["detector"] in available_detectors()
+
+
+def test_good_config_with_overrides(tmp_path):
+    c = load_rig_config(_write(tmp_path, GOOD))
+    assert c.calibration == tmp_path.resolve() / "calib" / "intrinsics.yml"
+    assert c.features == dict(PRESETS["orb"], ratio=0.7)
+    assert c.robust == {"rng": 3}
+    assert c.output["extrinsics"] == tmp_path.resolve() / "out" / "extrinsics.yml"
+    assert c.output["header"] == "1.2" and c.baseline_mm is None
+
+
+@pytest.mark.parametrize("old, new, line, pattern", [
+    ("  ratio: 0.7", "  ratio: 1.5", 7, r"features\.ratio: expected a number in \(0\.0, 1\.0\], got 1\.5"),
+    ("  ratio: 0.7", "  ratoi: 0.7", 7, r"features\.ratoi: unknown key \(did you mean 'ratio'\?\)"),
+    ("robust:", "robusst:", 8, r"robusst: unknown key \(did you mean 'robust'\?\)"),
+    ("  header: \"1.2\"", "  header: 1.2", 12, r"output\.header: expected one of '1\.0', '1\.2', got 1\.2"),
+    ("  image_size: [640, 512]", "  image_size: [640]", 4, r"rig\.image_size: expected \[width, height\]"),
+    ("  calibration: calib/intrinsics.yml\n", "", 2, r"rig\.calibration: required key missing"),
+    ("version: 1", "version: 2", 1, r"version: expected 1, got 2"),
+    ("  seed: 3", "  seed: 3\n  seed: 4", 10, r"robust\.seed: repeated key \(first on line 9\)"),
+    ("  preset: orb", "  preset: surf3", 6, r"features\.preset: expected one of"),
+    ("  preset: orb", "  detector: nosuch", 6, r"features\.detector: expected a detector of this OpenCV"),
+    ("  seed: 3", "  seed: three", 9, r"robust\.seed: expected an integer, got 'three'"),
+    ("  extrinsics: out/extrinsics.yml", "  extrinsics: out/extrinsics.txt", 11, r"expected a \.yml or \.yaml path"),
+    ("output:\n  extrinsics: out/extrinsics.yml\n  header: \"1.2\"\n", "output: [1]\n", 10,
+     r"output: expected a mapping"),
+    ("  ratio: 0.7", "  ratio: [0.7", 8, r"malformed YAML"),
+])
+def test_errors_name_file_line_and_key(tmp_path, old, new, line, pattern):
+    assert old in GOOD
+    path = _write(tmp_path, GOOD.replace(old, new))
+    with pytest.raises(InputError) as info:
+        load_rig_config(path)
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert msg.startswith(f"{path}:{line}: "), msg
+    assert re.search(pattern, msg), msg
+
+
+def test_missing_empty_and_not_a_mapping(tmp_path):
+    with pytest.raises(InputError, match="file not found"):
+        load_rig_config(tmp_path / "none.yaml")
+    with pytest.raises(InputError, match=r"rig\.yaml: file is empty"):
+        load_rig_config(_write(tmp_path, ""))
+    with pytest.raises(InputError, match=r"rig\.yaml:1: file is empty"):
+        load_rig_config(_write(tmp_path, "# only a comment\n"))
+    with pytest.raises(InputError, match=r"rig\.yaml:1: expected a mapping of sections"):
+        load_rig_config(_write(tmp_path, "- a\n- b\n"))
+    with pytest.raises(InputError, match=r"rig\.yaml:1: rig: required section missing"):
+        load_rig_config(_write(tmp_path, "version: 1\n"))
+    with pytest.raises(InputError, match=r"rig\.yaml:1: version: required key missing"):
+        load_rig_config(_write(tmp_path, "rig:\n  calibration: a.yml\n"))
+    # No arbitrary objects: a Python tag is refused by the safe loader.
+    with pytest.raises(InputError, match=r"rig\.yaml:3: rig\.calibration: could not determine a constructor"):
+        load_rig_config(_write(tmp_path, "version: 1\nrig:\n  calibration: !!python/object/apply:os.getcwd []\n"))
