@@ -49,6 +49,8 @@ PREEMPTIVE_PAIRS = 100
 PREEMPTIVE_KEEP = 8
 # The final inliers: |Sampson residual| below this many estimated sigmas (99.7 % of a Gaussian).
 INLIER_SIGMAS = 3.0
+# Passes of inlier re-selection and re-solving, at most.
+RESELECTIONS = 4
 # Two poses closer than this (radians, rotation and baseline) are one minimum.
 SAME_POSE_RAD = 1e-4
 # Fewest inliers for a result that is not flagged.
@@ -385,20 +387,25 @@ def estimate_relative_orientation(
     jac_l = None if ray_jacobian_left is None else np.asarray(ray_jacobian_left, dtype=np.float64)
     jac_r = None if ray_jacobian_right is None else np.asarray(ray_jacobian_right, dtype=np.float64)
     start = None
-    for _ in range(4):
-        if inliers.sum() < 5:
-            break
+
+    def solve_on(inliers, start):
         camera_model = (dict(ray_jacobian_left=jac_l[inliers], ray_jacobian_right=jac_r[inliers])
                         if jac_l is not None and jac_r is not None else
                         dict(pixel_scale_left=s_l[inliers], pixel_scale_right=s_r[inliers]))
         # The global search once; after that the inliers change a little, and the pose
         # chosen last is refined on them.
-        solution = solver.relative_orientation(l[inliers], r[inliers], sigma_left=sigma, sigma_right=sigma,
-                                               rng=rng, initial_pose=start, **camera_model)
+        return solver.relative_orientation(l[inliers], r[inliers], sigma_left=sigma, sigma_right=sigma,
+                                           rng=rng, initial_pose=start, **camera_model)
+
+    for _ in range(RESELECTIONS):
+        if inliers.sum() < 5:
+            break
+        solution = solve_on(inliers, start)
         # Each refined minimum (the planar alternative among them) is judged on all the
         # pairs: a model that gathers outliers can win on its own inliers, but not once
         # the pairs it puts behind a camera count as outliers.
-        R_best, t_best = _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, INLIER_SIGMAS * sigma, inliers)
+        R_best, t_best = _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, INLIER_SIGMAS * sigma, inliers,
+                                         s_r)
         res = sampson_px(geometry.essential_matrix(R_best, t_best)[None], lT, rT, inv_l, inv_r)[0]
         sigma, _ = estimate_sigma(res, sigma)
         threshold = INLIER_SIGMAS * sigma
@@ -406,6 +413,10 @@ def estimate_relative_orientation(
         if np.array_equal(new, inliers) and R_best is solution.R:
             break
         inliers, start = new, (R_best, t_best)
+    else:
+        # Still changing after the last pass: the answer is solved on the inliers it returns.
+        if inliers.sum() >= 5:
+            solution = solve_on(inliers, start)
     timings["final"] = time.perf_counter() - t_fin
     if solution is None:
         return _failure(l, "too_few_inliers", f"only {int(inliers.sum())} inliers", samples, hypotheses, timings, t0)
@@ -469,7 +480,7 @@ def _in_front(l, r, R, t, noise_angle):
     return ((zl > 0) & (zr > 0)) | (_parallax_deg(l, r, R) < np.rad2deg(noise_angle))
 
 
-def _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, threshold, inliers):
+def _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, threshold, inliers, s_r):
     """The pose with the best MSAC score on all pairs, pairs behind a camera counted as outliers.
 
     Candidates: the refined minima of ``solution`` and, for a near-planar scene, the
@@ -478,8 +489,11 @@ def _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, threshold, inliers):
     outliers is not a minimum on that model's inliers).
     """
     poses = [(m.R, m.t) for m in solution.minima if m.cost is not None]
-    if solution.info.get("near_planar"):
-        H, _ = geometry.robust_homography_from_rays(l[inliers], r[inliers])
+    # Outliers are known to be among these pairs: the homography is always fitted robustly.
+    H, sin_res = geometry.robust_homography_from_rays(l[inliers], r[inliers])
+    planar_median = float(np.median(sin_res * s_r[inliers]))
+    pose_median = float(np.median(np.abs(solution.residuals))) * threshold / INLIER_SIGMAS
+    if solution.info.get("near_planar") or planar_median < solver.PLANAR_MEDIAN_RATIO * pose_median:
         poses += [(Rh, th / np.linalg.norm(th)) for Rh, th, _ in geometry.decompose_homography(H)
                   if np.linalg.norm(th) > 1e-12]
 
