@@ -1,0 +1,701 @@
+"""Benchmark of ``stereo_ro.robust.estimate_relative_orientation`` on correspondences with outliers.
+
+Everything is synthetic and seeded; the markdown tables go to stdout, progress (and the
+tracebacks of any exception) to stderr. Nothing is written unless ``--json`` is given.
+
+Protocol
+--------
+Scenes ``general``, ``sideways``, ``forward``, ``near_planar``, ``narrow_field`` (fx 4000 px)
+and ``unequal_cameras`` (different K and image size per view) from
+``stereo_ro.scene.make_scene``; n = 200 and 1000 correspondences in total, of which a
+fraction 0, 30, 50 or 70 % are outliers; pixel noise sigma = 1 px; 20 trials per setting.
+A trial's seed comes from ``(kind, n, outlier %, trial)`` (:func:`trial_seed`), so any trial
+can be rerun alone (``--kinds K --sizes N --outliers P --trial-ids 19``).
+
+Data: ``make_scene(kind, n, sigma_px=1, rng=seed)``; a seeded random subset of
+``n - round(n (1 - fraction))`` pairs has its right pixel replaced by a uniform random pixel
+of the right image (the left pixel is kept). Rays and ray Jacobians of every pair come from
+``stereo_ro.scene.pinhole_rays``.
+
+Methods, all on the same pairs in the same run, single-threaded
+(``OMP/OPENBLAS/MKL_NUM_THREADS=1`` before NumPy is imported, ``cv2.setNumThreads(1)``):
+
+* ``stereo_ro``: ``estimate_relative_orientation(rays_l, rays_r, ray_jacobian_left=...,
+  ray_jacobian_right=..., rng=seed)``; its time includes ``pinhole_rays`` of both images
+  (OpenCV and PoseLib get pixels). Its ``status`` is counted; a pose that is wrong is a
+  gross failure whatever the status says.
+* ``RANSAC``, ``LMEDS``, ``USAC_MAGSAC``, ``USAC_ACCURATE``:
+  ``stereo_ro.opencv_ref.opencv_relative_pose`` (each view normalised with its own K,
+  ``findEssentialMat(cameraMatrix=I, prob=0.999, threshold=1 px * rms(1/f_l, 1/f_r),
+  maxIters=1000)`` then ``recoverPose(distanceThresh=1e9)``), ``cv2.setRNGSeed(seed)``.
+  Time: ``findEssentialMat`` + ``recoverPose`` as measured inside ``opencv_relative_pose``,
+  i.e. without the wrapper's undistortion and validity checks (``call ms`` includes them).
+* ``PoseLib``: ``poselib.estimate_relative_pose(pixels_l, pixels_r, PINHOLE camera of each K
+  and size, {"max_epipolar_error": 1.0, "seed": seed}, {})`` (LO-RANSAC and its refinement,
+  other options at PoseLib's defaults). Its ``CameraPose`` maps camera-1 coordinates to
+  camera 2, ``x2 = R x1 + t``, the package's convention (checked at start-up on a noise-free
+  scene, :func:`check_poselib_convention`).
+* ``BA``: the accuracy limit, ``stereo_ro.bundle.two_view_bundle_adjustment`` on the true
+  inliers started from the true pose and points.
+
+Metrics per method and setting: median rotation error and baseline-direction error
+(degrees; a missing pose or an exception counts as an infinite error), the AUC of the pose
+error ``max(rotation, baseline)`` at 1, 2 and 5 degrees (area under the recall curve up to
+the threshold, divided by it), gross failures (rotation > 5 deg or baseline > 30 deg, or no
+pose) and the median time per pair.
+
+Targets, in every setting: stereo_ro's median rotation and baseline errors at most 1.2x the
+BA's and no larger than the best of USAC_MAGSAC, USAC_ACCURATE and PoseLib; at most 1 gross
+failure in 20 trials; median time at most 2x USAC_MAGSAC's (the goal beyond that is 1x).
+
+Diagnostics (not targets): stereo_ro's statuses, estimated sigma, samples drawn, stage
+times and ``stale`` trials (the returned pose was solved on a different number of pairs
+than the returned inliers); with ``--decompose``, untimed re-solves that split stereo_ro's
+error into inlier selection (accepted outliers) and solver (:func:`decompose`).
+
+Usage
+-----
+    python scripts/bench_robust.py                       # the full protocol (20 trials), ~8-9 min
+    python scripts/bench_robust.py --quick               # a smoke run, ~15 s
+    python scripts/bench_robust.py --trials 5 --kinds general forward --outliers 0 70 --sizes 200
+    python scripts/bench_robust.py --methods stereo_ro BA --decompose
+    python scripts/bench_robust.py --kinds sideways --sizes 1000 --outliers 70 --trial-ids 19   # one trial
+"""
+
+from __future__ import annotations
+
+import os
+
+# Single-threaded BLAS for a fair timing: this has to happen before NumPy is imported.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import collections  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import traceback  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from bench_solver import environment_lines, markdown_table  # noqa: E402
+
+from stereo_ro import relative_orientation  # noqa: E402
+from stereo_ro.bundle import two_view_bundle_adjustment  # noqa: E402
+from stereo_ro.camera import Camera  # noqa: E402
+from stereo_ro.geometry import direction_angle, rotation_angle  # noqa: E402
+from stereo_ro.opencv_ref import opencv_relative_pose  # noqa: E402
+from stereo_ro.robust import estimate_relative_orientation  # noqa: E402
+from stereo_ro.scene import SCENE_KINDS, make_scene, pinhole_rays  # noqa: E402
+
+try:  # PoseLib is an optional reference (the "bench" extra).
+    import poselib
+except ImportError:  # pragma: no cover - depends on the environment
+    poselib = None
+
+cv2.setNumThreads(1)
+
+DEFAULT_KINDS = SCENE_KINDS
+DEFAULT_OUTLIERS = (0, 30, 50, 70)  # percent
+DEFAULT_SIZES = (200, 1000)
+SIGMA_PX = 1.0
+THRESHOLD_PX = 1.0  # OpenCV and PoseLib inlier threshold
+PROB = 0.999  # OpenCV confidence
+CV_MAX_ITERS = 1000  # OpenCV's default maxIters
+OPENCV_METHODS = ("RANSAC", "LMEDS", "USAC_MAGSAC", "USAC_ACCURATE")
+METHODS = ("stereo_ro",) + OPENCV_METHODS + ("PoseLib", "BA")
+REFERENCES = ("USAC_MAGSAC", "USAC_ACCURATE", "PoseLib")  # "the best of OpenCV USAC and PoseLib"
+AUC_THRESHOLDS = (1.0, 2.0, 5.0)  # degrees
+GROSS_ROT_DEG, GROSS_TRANS_DEG = 5.0, 30.0
+BA_RATIO_TARGET = 1.2
+GROSS_TARGET = 1 / 20  # gross failures per trial
+TIME_TARGET = 2.0  # stereo_ro median time / USAC_MAGSAC median time (goal: 1.0)
+USABLE = ("ok", "near_planar")  # statuses whose pose is meant to be used (RobustResult.ok)
+
+
+# ---------------------------------------------------------------------------
+# Data
+
+
+def trial_seed(kind, n, outlier_pct, trial, base=0):
+    """Reproducible 32-bit seed of one trial, independent of which settings are run."""
+    key = [base, 1, SCENE_KINDS.index(kind), int(n), int(round(outlier_pct)), int(trial)]
+    return int(np.random.SeedSequence(key).generate_state(1)[0])
+
+
+def make_problem(kind, n, outlier_pct, seed):
+    """A seeded scene of ``n`` pairs of which ``outlier_pct`` % have a random right pixel.
+
+    Returns
+    -------
+    scene : Scene
+        The clean scene (truth, points, cameras).
+    pixels_left, pixels_right : (n, 2) ndarray
+        The pairs handed to the estimators.
+    inliers : (n,) ndarray of bool
+        The pairs whose right pixel was kept.
+    """
+    scene = make_scene(kind, n=n, sigma_px=SIGMA_PX, rng=seed)
+    rng = np.random.default_rng([seed, 1])
+    n_out = n - int(round(n * (1.0 - outlier_pct / 100.0)))
+    inliers = np.ones(n, bool)
+    inliers[rng.choice(n, n_out, replace=False)] = False
+    pr = scene.pixels_right.copy()
+    pr[~inliers] = rng.uniform([0.0, 0.0], scene.size_right, size=(n_out, 2))
+    return scene, np.ascontiguousarray(scene.pixels_left), pr, inliers
+
+
+_CAMERAS = {}
+
+
+def camera(K, size):
+    """A distortion-free :class:`Camera`, built once per ``(K, size)`` (its set-up is not timed)."""
+    key = (tuple(np.asarray(K, float).ravel()), tuple(size))
+    if key not in _CAMERAS:
+        cam = Camera(np.asarray(K, float), np.zeros(5), tuple(int(s) for s in size))
+        cam.undistort(np.array([[size[0] / 2.0, size[1] / 2.0]]))  # computes the cached fold angles
+        _CAMERAS[key] = cam
+    return _CAMERAS[key]
+
+
+def poselib_camera(K, size):
+    return {"model": "PINHOLE", "width": int(size[0]), "height": int(size[1]),
+            "params": [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])]}
+
+
+# ---------------------------------------------------------------------------
+# Methods: each returns (R, t or None, extra dict) and its time in seconds
+
+
+def run_stereo_ro(scene, pl, pr, seed):
+    t0 = time.perf_counter()
+    rays_l, jac_l = pinhole_rays(scene.K_left, pl)
+    rays_r, jac_r = pinhole_rays(scene.K_right, pr)
+    res = estimate_relative_orientation(rays_l, rays_r, ray_jacobian_left=jac_l, ray_jacobian_right=jac_r, rng=seed)
+    elapsed = time.perf_counter() - t0
+    extra = {"status": res.status, "message": res.message, "sigma_px": float(res.sigma_px),
+             "inliers": np.asarray(res.inliers, bool),
+             "timings": {k: float(v) for k, v in res.diagnostics.get("timings", {}).items()},
+             "samples": res.diagnostics.get("samples")}
+    # The returned pose should be the weighted solve on the returned inliers: a solution
+    # computed on a different number of pairs means the final re-selection loop stopped
+    # after changing the inliers without solving on them again.
+    solution = getattr(res, "solution", None)
+    depths = getattr(solution, "depths", None)
+    extra["stale"] = bool(depths is not None and len(depths) != int(np.sum(res.inliers)))
+    return res.R, res.t, extra, elapsed, elapsed
+
+
+def run_opencv(method, scene, pl, pr, seed, max_iters=CV_MAX_ITERS):
+    cv2.setRNGSeed(int(seed) % (2**31))
+    cl, cr = camera(scene.K_left, scene.size_left), camera(scene.K_right, scene.size_right)
+    t0 = time.perf_counter()
+    out = opencv_relative_pose(pl, pr, cl, cr, method=method, threshold_px=THRESHOLD_PX, prob=PROB,
+                               max_iters=max_iters)
+    call = time.perf_counter() - t0
+    core = out.info.get("time_find_s", np.nan) + out.info.get("time_recover_s", 0.0)
+    if not np.isfinite(core):
+        core = call
+    extra = {"error": out.error, "inliers": out.inliers}
+    if not out.ok:
+        return None, None, extra, core, call
+    return out.R, out.t, extra, core, call
+
+
+def run_poselib(scene, pl, pr, seed):
+    cam_l = poselib_camera(scene.K_left, scene.size_left)
+    cam_r = poselib_camera(scene.K_right, scene.size_right)
+    ransac = {"max_epipolar_error": THRESHOLD_PX, "seed": int(seed) % (2**31)}
+    t0 = time.perf_counter()
+    pose, info = poselib.estimate_relative_pose(pl, pr, cam_l, cam_r, ransac, {})
+    elapsed = time.perf_counter() - t0
+    extra = {"inliers": np.asarray(info.get("inliers", []), bool), "iterations": info.get("iterations")}
+    return np.asarray(pose.R), np.asarray(pose.t), extra, elapsed, elapsed
+
+
+def run_ba(scene, pl, pr, inliers):
+    t0 = time.perf_counter()
+    ba = two_view_bundle_adjustment(pl[inliers], pr[inliers], scene.K_left, scene.K_right, scene.R_right_from_left,
+                                    scene.t_right_from_left, scene.points_left[inliers], sigma_px=SIGMA_PX)
+    elapsed = time.perf_counter() - t0
+    extra = {"status": ba.status, "cost": ba.cost, "dof": int(inliers.sum()) - 5}
+    return ba.R, ba.t, extra, elapsed, elapsed
+
+
+def check_poselib_convention():
+    """PoseLib's relative pose against the truth of a noise-free unequal-camera scene (degrees).
+
+    Returns the rotation and baseline errors of ``(pose.R, pose.t)`` read as
+    ``X_right = R @ X_left + t``, and the rotation error of ``pose.R^T`` (large if the
+    convention were the inverse).
+    """
+    s = make_scene("unequal_cameras", n=100, sigma_px=0.0, rng=1)
+    pose, _ = poselib.estimate_relative_pose(s.pixels_left, s.pixels_right, poselib_camera(s.K_left, s.size_left),
+                                             poselib_camera(s.K_right, s.size_right),
+                                             {"max_epipolar_error": THRESHOLD_PX, "seed": 0}, {})
+    R, t = np.asarray(pose.R), np.asarray(pose.t)
+    return (float(np.rad2deg(rotation_angle(R, s.R_right_from_left))),
+            float(np.rad2deg(direction_angle(t, s.t_right_from_left))),
+            float(np.rad2deg(rotation_angle(R.T, s.R_right_from_left))))
+
+
+# ---------------------------------------------------------------------------
+# Trials and metrics
+
+
+def pose_errors_deg(R, t, scene):
+    """Rotation and baseline-direction errors in degrees; inf for a missing or non-finite pose."""
+    if R is None or not np.all(np.isfinite(R)):
+        return np.inf, np.inf
+    rot = float(np.rad2deg(rotation_angle(R, scene.R_right_from_left)))
+    if t is None or not np.all(np.isfinite(t)) or not np.linalg.norm(t) > 0:
+        return rot, np.inf
+    return rot, float(np.rad2deg(direction_angle(t, scene.t_right_from_left)))
+
+
+DECOMPOSITION = ("resolved", "minus_false_positives", "true_inliers")
+
+
+def decompose(scene, pl, pr, inliers, est, sigma, seed):
+    """Where stereo_ro's error comes from (``--decompose``; untimed).
+
+    ``relative_orientation`` (the solver stereo_ro's final stage calls) with stereo_ro's
+    estimated sigma, on: ``resolved``, stereo_ro's returned inliers (differs from stereo_ro
+    when its pose was not solved on them, see ``stale``); ``minus_false_positives``, the
+    same without the accepted outliers; ``true_inliers``, the true inliers at sigma = 1 px
+    (the solver's own accuracy; it equals the BA on clean data, ``bench_solver.py``).
+
+    Returns
+    -------
+    dict
+        name -> (rotation deg, baseline deg), and ``false_positives`` (count).
+    """
+    rays_l, jac_l = pinhole_rays(scene.K_left, pl)
+    rays_r, jac_r = pinhole_rays(scene.K_right, pr)
+    est = np.asarray(est, bool)
+    sigma = sigma if np.isfinite(sigma) and sigma > 0 else SIGMA_PX
+    out = {"false_positives": int(np.sum(est & ~inliers))}
+    for name, mask, sig in (("resolved", est, sigma), ("minus_false_positives", est & inliers, sigma),
+                            ("true_inliers", inliers, SIGMA_PX)):
+        if mask.sum() < 5:
+            out[name] = (np.inf, np.inf)
+            continue
+        ro = relative_orientation(rays_l[mask], rays_r[mask], ray_jacobian_left=jac_l[mask],
+                                  ray_jacobian_right=jac_r[mask], sigma_left=sig, sigma_right=sig, rng=seed)
+        out[name] = pose_errors_deg(ro.R, ro.t, scene)
+    return out
+
+
+def run_trial(kind, n, outlier_pct, trial, methods, base_seed=0, cv_max_iters=CV_MAX_ITERS, with_decomposition=False):
+    """Every method on one seeded problem.
+
+    Returns
+    -------
+    dict
+        ``seed``, ``tag``, ``n_inliers`` and per method a dict with ``rot``, ``trans``
+        (degrees, inf when there is no pose), ``time`` and ``call_time`` (s), ``error``
+        (exception or failure text, or None) and method-specific extras.
+    """
+    seed = trial_seed(kind, n, outlier_pct, trial, base_seed)
+    tag = f"{kind} n={n} outliers={outlier_pct}% trial={trial} seed={seed}"
+    scene, pl, pr, inliers = make_problem(kind, n, outlier_pct, seed)
+    out = {"seed": seed, "tag": tag, "trial": trial, "n_inliers": int(inliers.sum()), "methods": {}}
+    for method in methods:
+        rec = {"rot": np.inf, "trans": np.inf, "time": np.nan, "call_time": np.nan, "error": None}
+        try:
+            if method == "stereo_ro":
+                R, t, extra, tm, call = run_stereo_ro(scene, pl, pr, seed)
+            elif method in OPENCV_METHODS:
+                R, t, extra, tm, call = run_opencv(method, scene, pl, pr, seed, cv_max_iters)
+            elif method == "PoseLib":
+                R, t, extra, tm, call = run_poselib(scene, pl, pr, seed)
+            elif method == "BA":
+                R, t, extra, tm, call = run_ba(scene, pl, pr, inliers)
+            else:  # pragma: no cover - guarded by argparse
+                raise ValueError(method)
+        except Exception as exc:  # report, never hide: the benchmark goes on
+            rec["error"] = f"raised {type(exc).__name__}: {str(exc).strip().splitlines()[-1] if str(exc).strip() else ''}"
+            print(f"[{tag}] {method} {rec['error']}", file=sys.stderr, flush=True)
+            traceback.print_exc(file=sys.stderr)
+            out["methods"][method] = rec
+            continue
+        rec["rot"], rec["trans"] = pose_errors_deg(R, t, scene)
+        rec["time"], rec["call_time"] = tm, call
+        if extra.get("error"):
+            rec["error"] = extra["error"]
+        if "inliers" in extra and len(extra["inliers"]) == n:
+            est = extra["inliers"]
+            rec["recall"] = float(np.sum(est & inliers) / max(inliers.sum(), 1))
+            rec["precision"] = float(np.sum(est & inliers) / max(est.sum(), 1))
+        for key in ("status", "message", "sigma_px", "timings", "samples", "iterations", "cost", "dof", "stale"):
+            if key in extra:
+                rec[key] = extra[key]
+        if method == "stereo_ro" and with_decomposition:
+            try:
+                rec["decomposition"] = decompose(scene, pl, pr, inliers, extra["inliers"], extra["sigma_px"], seed)
+            except Exception as exc:
+                rec["decomposition_error"] = f"raised {type(exc).__name__}: {exc}"
+                print(f"[{tag}] decomposition {rec['decomposition_error']}", file=sys.stderr, flush=True)
+                traceback.print_exc(file=sys.stderr)
+        out["methods"][method] = rec
+    return out
+
+
+def gross(rec):
+    """A gross failure: no pose, rotation > 5 deg or baseline > 30 deg (NaN counts as failure)."""
+    return not (rec["rot"] <= GROSS_ROT_DEG and rec["trans"] <= GROSS_TRANS_DEG)
+
+
+def pose_auc(errors, thresholds=AUC_THRESHOLDS):
+    """Area under the recall curve of ``errors`` up to each threshold, divided by it.
+
+    The usual definition (SuperGlue, LoFTR): sort the errors, recall ``k / N`` at the
+    ``k``-th error, trapezoidal area from 0 up to the threshold. Infinite or NaN errors
+    never count as recalled.
+    """
+    e = np.asarray(errors, float)
+    e = np.sort(np.where(np.isfinite(e), e, np.inf))
+    recall = np.arange(1, len(e) + 1) / len(e)
+    e = np.r_[0.0, e]
+    recall = np.r_[0.0, recall]
+    aucs = []
+    for thr in thresholds:
+        last = int(np.searchsorted(e, thr))
+        x = np.r_[e[:last], thr]
+        y = np.r_[recall[:last], recall[last - 1]]
+        aucs.append(float(np.trapezoid(y, x) / thr))
+    return aucs
+
+
+def summarize(results, methods):
+    """Per-method statistics of one setting."""
+    stats = {}
+    for m in methods:
+        recs = [r["methods"][m] for r in results if m in r["methods"]]
+        rot = np.array([x["rot"] for x in recs], float)
+        trans = np.array([x["trans"] for x in recs], float)
+        rot = np.where(np.isnan(rot), np.inf, rot)
+        trans = np.where(np.isnan(trans), np.inf, trans)
+        times = np.array([x["time"] for x in recs], float)
+        calls = np.array([x["call_time"] for x in recs], float)
+        st = {"rot": float(np.median(rot)), "trans": float(np.median(trans)),
+              "auc": pose_auc(np.maximum(rot, trans)),
+              "gross": int(sum(gross(x) for x in recs)), "trials": len(recs),
+              "errors": int(sum(x["error"] is not None for x in recs)),
+              "time": float(np.nanmedian(times)) if np.isfinite(times).any() else np.nan,
+              "call_time": float(np.nanmedian(calls)) if np.isfinite(calls).any() else np.nan,
+              "max_time": float(np.nanmax(times)) if np.isfinite(times).any() else np.nan}
+        if np.isfinite(times).any():
+            st["slowest_seed"] = results[int(np.nanargmax(times))]["seed"]
+        for key in ("recall", "precision", "sigma_px"):
+            vals = [x[key] for x in recs if key in x]
+            st[key] = float(np.median(vals)) if vals else np.nan
+        if m == "stereo_ro":
+            st["statuses"] = collections.Counter(x.get("status", "exception") for x in recs)
+            stages = [x["timings"] for x in recs if x.get("timings")]
+            keys = sorted({k for s in stages for k in s}, key=lambda k: (k == "total", k))
+            st["stages"] = {k: float(np.median([s.get(k, 0.0) for s in stages])) for k in keys}
+            st["samples"] = float(np.median([x["samples"] for x in recs if x.get("samples") is not None] or [np.nan]))
+            st["stale"] = [r["seed"] for r in results if r["methods"].get(m, {}).get("stale")]
+            dec = [x["decomposition"] for x in recs if "decomposition" in x]
+            if dec:
+                st["decomposition"] = {k: tuple(float(v) for v in np.median(np.array([d[k] for d in dec], float), axis=0))
+                                       for k in DECOMPOSITION}
+                st["decomposition"]["false_positives"] = float(np.median([d["false_positives"] for d in dec]))
+                st["decomposition"]["trials"] = len(dec)
+        if m == "BA":
+            st["ba_converged"] = int(sum(x.get("status", 0) > 0 for x in recs))
+            chi = [x["cost"] / x["dof"] for x in recs if x.get("dof", 0) > 0]
+            st["chi2_dof"] = float(np.median(chi)) if chi else np.nan
+        stats[m] = st
+    return stats
+
+
+def targets(stats):
+    """The protocol's targets for one setting: dict of (value, holds) pairs (None when not measurable)."""
+    ro = stats.get("stereo_ro")
+    out = {}
+    if ro is None:
+        return out
+    ba = stats.get("BA")
+    if ba is not None:
+        r = (_ratio(ro["rot"], ba["rot"]), _ratio(ro["trans"], ba["trans"]))
+        out["ba"] = (r, bool(max(r) <= BA_RATIO_TARGET))
+    refs = [m for m in REFERENCES if m in stats]
+    if refs:
+        best_rot = min(stats[m]["rot"] for m in refs)
+        best_trans = min(stats[m]["trans"] for m in refs)
+        r = (_ratio(ro["rot"], best_rot), _ratio(ro["trans"], best_trans))
+        out["refs"] = (r, bool(ro["rot"] <= best_rot and ro["trans"] <= best_trans))
+    out["gross"] = ((ro["gross"], ro["trials"]), bool(ro["gross"] <= GROSS_TARGET * ro["trials"]))
+    if "USAC_MAGSAC" in stats:
+        r = _ratio(ro["time"], stats["USAC_MAGSAC"]["time"])
+        out["time"] = (r, bool(r <= TIME_TARGET))
+    return out
+
+
+def _ratio(a, b):
+    if not np.isfinite(a) and not np.isfinite(b):
+        return np.nan
+    return a / b if b > 0 else np.inf
+
+
+# ---------------------------------------------------------------------------
+# Output
+
+
+def _f(x, digits=3):
+    if x is None or (isinstance(x, float) and np.isnan(x)):
+        return "n/a"
+    if not np.isfinite(x):
+        return "inf"
+    return f"{x:.{digits}f}"
+
+
+def _yes(ok):
+    return "yes" if ok else "**NO**"
+
+
+def setting_rows(kind, n, outlier_pct, stats, methods):
+    rows = []
+    for m in methods:
+        st = stats[m]
+        rows.append([kind, n, outlier_pct, m, _f(st["rot"], 4), _f(st["trans"], 4)]
+                    + [_f(a, 3) for a in st["auc"]]
+                    + [f"{st['gross']}/{st['trials']}", st["errors"], _f(1e3 * st["time"], 1),
+                       _f(1e3 * st["call_time"], 1), _f(st["recall"], 3), _f(st["precision"], 3)])
+    return rows
+
+
+METHOD_HEADER = ["scene", "n", "out %", "method", "rot", "base", "AUC@1", "AUC@2", "AUC@5", "gross", "no pose",
+                 "ms", "call ms", "inlier recall", "inlier precision"]
+
+
+def report(settings, methods, args, elapsed, problems, convention, environment):
+    lines = ["# stereo_ro robust estimation benchmark", ""] + environment + [""]
+    lines += [f"Settings: kinds {' '.join(args.kinds)}; n {' '.join(map(str, args.sizes))}; outliers "
+              f"{' '.join(map(str, args.outliers))} %; sigma {SIGMA_PX} px; {args.trials} trials each"
+              f"{' (trial ids ' + ' '.join(map(str, args.trial_ids)) + ')' if args.trial_ids else ''}; base seed "
+              f"{args.seed}; OpenCV maxIters {args.cv_max_iters}.", ""]
+    if convention is not None:
+        lines += [f"PoseLib convention check (noise-free unequal_cameras scene, seed 1): reading `pose.R, pose.t` as "
+                  f"`X_right = R @ X_left + t` gives errors {convention[0]:.2e} / {convention[1]:.2e} deg (rotation / "
+                  f"baseline); `pose.R^T` would be {convention[2]:.2f} deg off.", ""]
+    lines += ["## Per setting", "",
+              "rot, base: median rotation and baseline-direction errors (degrees; a missing pose counts as "
+              "infinite). AUC@k: area under the recall curve of max(rot, base) up to k degrees, normalised. "
+              f"gross: rotation > {GROSS_ROT_DEG:g} deg or baseline > {GROSS_TRANS_DEG:g} deg or no pose. no pose: "
+              "trials where the method raised or returned no pose (also counted as gross). ms: median time per "
+              "pair (stereo_ro: pinhole_rays + estimate_relative_orientation; OpenCV: findEssentialMat + "
+              "recoverPose; PoseLib: estimate_relative_pose; BA: on the true inliers from the truth); call ms: "
+              "the whole call, for OpenCV with opencv_ref's per-camera undistortion and validity checks. inlier "
+              "recall / precision: medians against the true inliers.", ""]
+    by_kind = collections.defaultdict(list)
+    for s in settings:
+        by_kind[s["kind"]].append(s)
+    for kind, group in by_kind.items():
+        lines += [f"### {kind}", ""]
+        rows = []
+        for s in group:
+            rows += setting_rows(kind, s["n"], s["outliers"], s["stats"], methods)
+        lines += markdown_table(METHOD_HEADER, rows) + [""]
+
+    if "stereo_ro" in methods:
+        lines += ["## stereo_ro diagnostics", "",
+                  "statuses: counts of `RobustResult.status`; sigma: median estimated noise (true 1 px); samples: "
+                  "median five-pair samples drawn; stages: median ms of `diagnostics['timings']`; max ms with the "
+                  "seed of the slowest trial; stale: trials whose returned pose was solved on a different number of "
+                  "pairs than the returned inliers (`len(solution.depths) != inliers.sum()`: the final re-selection "
+                  "loop ended after changing the inliers), with up to 3 seeds.", ""]
+        rows = []
+        for s in settings:
+            st = s["stats"]["stereo_ro"]
+            statuses = ", ".join(f"{k} {v}" for k, v in sorted(st["statuses"].items(), key=lambda kv: -kv[1]))
+            stages = ", ".join(f"{k} {1e3 * v:.1f}" for k, v in st["stages"].items())
+            stale = st["stale"]
+            stale_txt = f"{len(stale)}" + (f" ({', '.join(map(str, stale[:3]))}{', ...' if len(stale) > 3 else ''})"
+                                           if stale else "")
+            rows.append([s["kind"], s["n"], s["outliers"], statuses, _f(st["sigma_px"], 3), _f(st["samples"], 0),
+                         stages, f"{_f(1e3 * st['max_time'], 1)} ({st.get('slowest_seed', '')})", stale_txt])
+        lines += markdown_table(["scene", "n", "out %", "statuses", "sigma px", "samples", "stages ms",
+                                 "max ms (seed)", "stale"], rows) + [""]
+
+    if any("decomposition" in s["stats"].get("stereo_ro", {}) for s in settings):
+        lines += ["## Where stereo_ro's error comes from (--decompose)", "",
+                  "Median errors (rotation / baseline, degrees) and their ratio to the BA's. stereo_ro: as above. "
+                  "Then `relative_orientation` (the solver of stereo_ro's final stage) at stereo_ro's sigma on: "
+                  "re-solved, stereo_ro's returned inliers; minus FP, those without the accepted outliers; "
+                  "true inliers, the true inliers at sigma = 1 px. FP: median accepted outliers per pair.", ""]
+        rows = []
+        for s in settings:
+            st, ba = s["stats"]["stereo_ro"], s["stats"].get("BA")
+            d = st.get("decomposition")
+            if d is None:
+                continue
+
+            def cell(rot, trans):
+                if ba is None:
+                    return f"{_f(rot, 4)} / {_f(trans, 4)}"
+                return (f"{_f(rot, 4)} / {_f(trans, 4)} ({_f(_ratio(rot, ba['rot']), 2)} / "
+                        f"{_f(_ratio(trans, ba['trans']), 2)})")
+            rows.append([s["kind"], s["n"], s["outliers"], cell(st["rot"], st["trans"])]
+                        + [cell(*d[k]) for k in DECOMPOSITION]
+                        + [f"{_f(ba['rot'], 4)} / {_f(ba['trans'], 4)}" if ba else "n/a", _f(d["false_positives"], 0),
+                           len(st["stale"])])
+        lines += markdown_table(["scene", "n", "out %", "stereo_ro", "re-solved", "minus FP", "true inliers", "BA",
+                                 "FP", "stale"], rows) + [""]
+
+    if "stereo_ro" in methods:
+        lines += ["## Targets", "",
+                  f"BA: stereo_ro median error / BA median error, rotation / baseline (target <= {BA_RATIO_TARGET}). "
+                  "refs: stereo_ro median error / the best median error of "
+                  f"{', '.join(m for m in REFERENCES if m in methods)} (each error separately; target <= 1). "
+                  f"gross: stereo_ro gross failures (target <= {GROSS_TARGET * 20:g} in 20). time: stereo_ro median "
+                  f"time / USAC_MAGSAC median time (target <= {TIME_TARGET:g}; goal 1).", ""]
+        rows, held = [], collections.Counter()
+        for s in settings:
+            tg = s["targets"]
+            row = [s["kind"], s["n"], s["outliers"]]
+            for key in ("ba", "refs"):
+                if key in tg:
+                    (a, b), ok = tg[key]
+                    row += [f"{_f(a, 2)} / {_f(b, 2)}", _yes(ok)]
+                    held[key] += ok
+                else:
+                    row += ["n/a", "n/a"]
+            (g, tr), ok = tg["gross"]
+            row += [f"{g}/{tr}", _yes(ok)]
+            held["gross"] += ok
+            if "time" in tg:
+                r, ok = tg["time"]
+                row += [_f(r, 2), _yes(ok)]
+                held["time"] += ok
+                held["time1"] += bool(r <= 1.0)
+            else:
+                row += ["n/a", "n/a"]
+            allok = all(v[1] for v in tg.values())
+            held["all"] += allok
+            row.append(_yes(allok))
+            rows.append(row)
+        lines += markdown_table(["scene", "n", "out %", "BA ratio", "<= 1.2", "refs ratio", "<= best", "gross",
+                                 "<= 1/20", "time / MAGSAC", "<= 2", "all"], rows)
+        k = len(settings)
+        lines += ["", f"**Targets held in {k} settings: BA ratio {held['ba']}/{k}, no worse than the best reference "
+                      f"{held['refs']}/{k}, gross failures {held['gross']}/{k}, time <= 2x USAC_MAGSAC "
+                      f"{held['time']}/{k} (<= 1x: {held['time1']}/{k}); all four {held['all']}/{k}.**", ""]
+
+    lines += ["## Problems", "",
+              "Exceptions and missing poses of every method, and every stereo_ro gross failure or status other "
+              f"than {' / '.join(USABLE)} (counted in the diagnostics table), with the seed of the trial.", ""]
+    lines += [f"- {p}" for p in problems] if problems else ["None."]
+    lines += ["", f"Total benchmark time: {elapsed:.0f} s."]
+    return lines
+
+
+def problems_of(results, methods):
+    out = []
+    for r in results:
+        for m in methods:
+            rec = r["methods"].get(m)
+            if rec is None:
+                continue
+            if rec["error"] is not None:
+                out.append(f"{r['tag']}: {m}: {rec['error']}")
+            if m == "stereo_ro" and (gross(rec) or rec.get("status", "ok") not in USABLE) and rec["error"] is None:
+                out.append(f"{r['tag']}: stereo_ro status {rec.get('status')!r}"
+                           f"{' GROSS' if gross(rec) else ''}: errors {_f(rec['rot'], 3)} / {_f(rec['trans'], 3)} deg, "
+                           f"{1e3 * rec['time']:.1f} ms; {rec.get('message', '')}")
+    return out
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return None  # inlier masks: not kept
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if np.isfinite(obj) else str(float(obj))
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    return obj
+
+
+def warm_up(methods):
+    """One untimed run of every method (imports, caches, first-call costs)."""
+    run_trial("general", 200, 30, 0, methods, base_seed=987654)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--trials", type=int, default=20, help="trials per setting (default 20)")
+    parser.add_argument("--trial-ids", nargs="+", type=int,
+                        help="run only these trial indices (0-based; overrides --trials)")
+    parser.add_argument("--kinds", nargs="+", choices=SCENE_KINDS, default=list(DEFAULT_KINDS))
+    parser.add_argument("--outliers", nargs="+", type=int, default=list(DEFAULT_OUTLIERS),
+                        help="outlier percentages (default 0 30 50 70)")
+    parser.add_argument("--sizes", nargs="+", type=int, default=list(DEFAULT_SIZES),
+                        help="correspondences per pair, outliers included (default 200 1000)")
+    parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
+    parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    parser.add_argument("--cv-max-iters", type=int, default=CV_MAX_ITERS,
+                        help="OpenCV maxIters (default 1000, OpenCV's default)")
+    parser.add_argument("--json", help="also write the per-trial records to this file")
+    parser.add_argument("--decompose", action="store_true",
+                        help="also solve (untimed) on stereo_ro's inliers, without its false positives and on the "
+                             "true inliers, to split its error into inlier selection and solver")
+    parser.add_argument("--quick", action="store_true",
+                        help="smoke run: every kind, n = 200, outliers 0 and 70 %%, 2 trials")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.trials, args.sizes, args.outliers = 2, [200], [0, 70]
+    trial_ids = list(args.trial_ids) if args.trial_ids else list(range(args.trials))
+    args.trials = len(trial_ids)
+    methods = [m for m in METHODS if m in args.methods]
+    if poselib is None and "PoseLib" in methods:
+        print("PoseLib is not installed: its rows are left out", file=sys.stderr)
+        methods.remove("PoseLib")
+
+    # Date, commit and load at the start: the code under test is the one imported now.
+    environment = environment_lines()
+    t_start = time.perf_counter()
+    convention = check_poselib_convention() if "PoseLib" in methods else None
+    warm_up(methods)
+    settings, problems, records = [], [], []
+    total = len(args.kinds) * len(args.sizes) * len(args.outliers)
+    for kind in args.kinds:
+        for n in args.sizes:
+            for outlier_pct in args.outliers:
+                t0 = time.perf_counter()
+                results = [run_trial(kind, n, outlier_pct, k, methods, args.seed, args.cv_max_iters, args.decompose)
+                           for k in trial_ids]
+                stats = summarize(results, methods)
+                settings.append({"kind": kind, "n": n, "outliers": outlier_pct, "stats": stats,
+                                 "targets": targets(stats)})
+                problems += problems_of(results, methods)
+                records += results
+                done = len(settings)
+                spent = time.perf_counter() - t_start
+                msg = ""
+                if "stereo_ro" in stats:
+                    ro = stats["stereo_ro"]
+                    msg = (f" stereo_ro {ro['rot']:.3f}/{ro['trans']:.3f} deg gross {ro['gross']} "
+                           f"{1e3 * ro['time']:.0f} ms")
+                print(f"[{done}/{total}] {kind:>15s} n={n:<5d} out={outlier_pct:>2d}% {args.trials} trials in "
+                      f"{time.perf_counter() - t0:6.1f} s{msg}; ETA {spent / done * (total - done):5.0f} s",
+                      file=sys.stderr, flush=True)
+    elapsed = time.perf_counter() - t_start
+    print("\n".join(report(settings, methods, args, elapsed, problems, convention, environment)))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(_jsonable({"args": vars(args), "settings": [{k: v for k, v in s.items()} for s in settings],
+                                 "trials": records}), fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
