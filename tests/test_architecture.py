@@ -1,0 +1,34 @@
+"""The math core never imports OpenCV, click or PyYAML (the brief's layering rule)."""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+import stereo_ro
+
+CORE = ["quaternion", "horn", "solver", "minimal", "robust", "geometry", "scene", "bundle", "errors"]
+FORBIDDEN = {"cv2", "click", "yaml"}
+
+
+def imported_modules(path):
+    tree = ast.parse(Path(path).read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield alias.name.split(".")[0]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            yield node.module.split(".")[0]
+
+
+@pytest.mark.parametrize("name", CORE)
+def test_convention_math_core_imports_no_front_end(name):
+    path = Path(stereo_ro.__file__).parent / f"{name}.py"
+    assert path.is_file(), path
+    bad = FORBIDDEN & set(imported_modules(path))
+    assert not bad, f"stereo_ro/{name}.py imports {sorted(bad)}"
+
+
+def test_the_check_sees_an_import():
+    # The rule has teeth: camera.py (front end) does import cv2.
+    assert "cv2" in set(imported_modules(Path(stereo_ro.__file__).parent / "camera.py"))
