@@ -28,6 +28,7 @@ __all__ = [
     "exp_so3",
     "triangulate_midpoint",
     "cheirality_counts",
+    "baseline_from_known_distance",
     "homography_from_rays",
     "robust_homography_from_rays",
     "decompose_homography",
@@ -331,3 +332,49 @@ def decompose_homography(H):
         out.append((R, t, n))
         out.append((R, -t, -n))
     return out
+
+
+def baseline_from_known_distance(rays_left, rays_right, R, t, pair_a, pair_b, distance):
+    """The baseline length that makes two triangulated scene points ``distance`` apart.
+
+    With a unit baseline the scene is known up to scale; a known distance between two
+    scene points (two ray pairs) fixes it: ``|T| = distance / |X_a - X_b|`` with the
+    points triangulated at ``|t| = 1``.
+
+    Parameters
+    ----------
+    rays_left, rays_right : (N, 3) array_like
+        Unit rays.
+    R, t : (3, 3), (3,) array_like
+        ``X_right = R @ X_left + t``; ``t`` is normalised first.
+    pair_a, pair_b : int
+        Indices of the two ray pairs that see the two points.
+    distance : float
+        Their distance, in the unit wanted for the baseline (for example millimetres).
+
+    Returns
+    -------
+    float
+        The baseline length in the unit of ``distance``.
+
+    Raises
+    ------
+    ValueError
+        The same pair twice, a non-positive distance, or points that do not triangulate
+        in front of both cameras (then they fix no scale).
+    """
+    a, b = int(pair_a), int(pair_b)
+    if a == b:
+        raise ValueError("pair_a and pair_b must be two different ray pairs")
+    if not (np.isfinite(distance) and distance > 0):
+        raise ValueError(f"distance must be positive, got {distance}")
+    t = np.asarray(t, dtype=np.float64)
+    t = t / np.linalg.norm(t)
+    idx = [a, b]
+    points, zl, zr = triangulate_midpoint(np.asarray(rays_left, float)[idx], np.asarray(rays_right, float)[idx], R, t)
+    if not (np.all(np.isfinite(points)) and np.all(zl > 0) and np.all(zr > 0)):
+        raise ValueError("the two points do not triangulate in front of both cameras")
+    separation = float(np.linalg.norm(points[0] - points[1]))
+    if separation <= 0:
+        raise ValueError("the two points coincide")
+    return float(distance) / separation

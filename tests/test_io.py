@@ -591,3 +591,17 @@ def test_extrinsics_from_a_robust_result(tmp_path):
     assert f.fields["sigma_px"] == pytest.approx(out.sigma_px, rel=1e-15)
     np.testing.assert_allclose(f.fields["covariance"], out.solution.covariance, rtol=1e-15)
     np.testing.assert_allclose(f.T, 100.0 * out.t, rtol=1e-14)
+
+
+def test_extrinsics_carry_the_rectification_quality(tmp_path):
+    t = T_RIG_MM / np.linalg.norm(T_RIG_MM)
+    path = tmp_path / "extrinsics.yml"
+    quality = {"median_px": 0.042, "p95_px": 0.17, "n": 812}
+    write_extrinsics(path, (R_RIG, t), CAM_L, CAM_R, rectification_quality=quality)
+    ext = read_extrinsics(path)
+    assert ext.fields["vertical_disparity_median_px"] == pytest.approx(0.042)
+    assert ext.fields["vertical_disparity_p95_px"] == pytest.approx(0.17)
+    assert ext.fields["vertical_disparity_matches"] == 812
+    # Without it, no such keys.
+    write_extrinsics(tmp_path / "plain.yml", (R_RIG, t), CAM_L, CAM_R)
+    assert "vertical_disparity_median_px" not in read_extrinsics(tmp_path / "plain.yml").fields

@@ -663,3 +663,21 @@ def test_input_ray_jacobian_wrong_shape(good):
     J_nan[0, 0, 0] = np.nan
     with pytest.raises(InputError, match=r"ray_jacobian_left: expected finite"):
         relative_orientation(l, r, ray_jacobian_left=J_nan)
+
+
+def test_baseline_from_known_distance_recovers_the_metric_scale():
+    # A scene with a 120 mm baseline; two points whose distance is known fix the scale.
+    s = make_scene("general", n=50, sigma_px=0.0, rng=131)
+    baseline_mm = 120.0
+    X = s.points_left * baseline_mm  # the scene in millimetres (make_scene's baseline is 1)
+    d = float(np.linalg.norm(X[3] - X[17]))
+    got = geometry.baseline_from_known_distance(s.rays_left, s.rays_right, s.R_right_from_left,
+                                                s.t_right_from_left, 3, 17, d)
+    # Noise-free rays: exact up to rounding.
+    assert abs(got - baseline_mm) < 1e-9 * baseline_mm
+    with pytest.raises(ValueError, match="different"):
+        geometry.baseline_from_known_distance(s.rays_left, s.rays_right, s.R_right_from_left,
+                                              s.t_right_from_left, 3, 3, d)
+    with pytest.raises(ValueError, match="in front"):
+        geometry.baseline_from_known_distance(s.rays_left, s.rays_right, s.R_right_from_left,
+                                              -s.t_right_from_left, 3, 17, d)

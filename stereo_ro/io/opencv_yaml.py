@@ -241,7 +241,7 @@ def _result_fields(result):
 
 
 def write_extrinsics(path, result, camera_left, camera_right, *, baseline_mm=None, header="1.0",
-                     method="stereo_ro Horn relative orientation", alpha=-1.0):
+                     method="stereo_ro Horn relative orientation", alpha=-1.0, rectification_quality=None):
     """Write ``extrinsics.yml`` (OpenCV stereo_calib keys plus the estimate's uncertainty).
 
     Parameters
@@ -262,6 +262,9 @@ def write_extrinsics(path, result, camera_left, camera_right, *, baseline_mm=Non
         Free text written as ``method``.
     alpha : float
         ``cv2.stereoRectify``'s free scaling parameter.
+    rectification_quality : dict, optional
+        :func:`stereo_ro.rectify.vertical_disparity` of the inliers (``median_px``,
+        ``p95_px``, ``n``), written as ``vertical_disparity_*``.
 
     Returns
     -------
@@ -321,6 +324,11 @@ def write_extrinsics(path, result, camera_left, camera_right, *, baseline_mm=Non
     for key in ("rotation_sigma_deg", "baseline_sigma_deg", "rms_px", "sigma_px", "inliers", "status"):
         if key in stats:
             items.append((key, stats[key]))
+    if rectification_quality is not None:
+        items += [("#", "Rectification quality: |y_left - y_right| of the inlier matches after rectification, px."),
+                  ("vertical_disparity_median_px", float(rectification_quality["median_px"])),
+                  ("vertical_disparity_p95_px", float(rectification_quality["p95_px"])),
+                  ("vertical_disparity_matches", int(rectification_quality["n"]))]
     items += [("method", str(method)), ("stereo_ro_version", str(__version__)),
               ("opencv_version", str(cv2.__version__))]
     _write_filestorage(path, items, header)
