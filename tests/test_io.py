@@ -605,3 +605,23 @@ def test_extrinsics_carry_the_rectification_quality(tmp_path):
     # Without it, no such keys.
     write_extrinsics(tmp_path / "plain.yml", (R_RIG, t), CAM_L, CAM_R)
     assert "vertical_disparity_median_px" not in read_extrinsics(tmp_path / "plain.yml").fields
+
+
+@needs_chessboard
+def test_convention_written_extrinsics_agree_with_stereo_calibrate(tmp_path):
+    """stereo_ro's answer on the chessboard rig, written and read back, has the rotation and the
+    direction and sign of T of the reference (cv2.stereoCalibrate with fixed intrinsics)."""
+    from stereo_ro import estimate_from_pixels
+    from stereo_ro.geometry import direction_angle
+
+    ref = read_calibration(CHESSBOARD / "reference_calibration.yml", size=(640, 512))
+    z = np.load(CHESSBOARD / "corners.npz")
+    out = estimate_from_pixels(z["left"].reshape(-1, 2), z["right"].reshape(-1, 2), ref.left, ref.right, rng=0)
+    path = tmp_path / "extrinsics.yml"
+    write_extrinsics(path, out, ref.left, ref.right, baseline_mm=float(np.linalg.norm(ref.T)))
+    ext = read_extrinsics(path)
+    # The reference itself is uncertain by about 0.3 deg (rotation) and 0.5-1 deg (T direction).
+    assert np.rad2deg(rotation_angle(ext.R, ref.R)) < 0.3
+    assert np.rad2deg(direction_angle(ext.T, ref.T)) < 1.0
+    assert np.array_equal(np.sign(ext.T), np.sign(ref.T))  # T_x > 0: the right camera at -x
+    assert ext.T_units == "mm"
