@@ -8,6 +8,11 @@ rig:
   image_size: [640, 512]      # only for OpenCV files that carry no size
   baseline_mm: 92.7           # optional: the metric length of T (else |T| = 1, T_units "unit")
 
+images:
+  left: images/left           # a folder or a glob
+  right: images/right
+  pairing: same_names         # same_names | subfolders | frame_number | suffix
+
 features:
   preset: sift                # sift | orb | akaze (configs/presets/<name>.yaml); keys below override it
   max_features: 8000

@@ -8,11 +8,14 @@ Only ``yaml.SafeLoader`` is used (``yaml.compose``, for the line numbers).
 Layout (``configs/rig.example.yaml``, ``configs/README.md``)::
 
     version: 1
-    rig:       {calibration: PATH, image_size: [W, H], baseline_mm: FLOAT}
+    rig:       {calibration: PATH | left: CAMERA + right: CAMERA, image_size: [W, H], baseline_mm: FLOAT}
+    images:    {left: FOLDER|GLOB, right: FOLDER|GLOB, pairing: same_names|subfolders|frame_number|suffix}
     features:  {preset: sift|orb|akaze, detector, max_features, ratio, mutual, matcher}
     robust:    {threshold_px, confidence, max_samples, seed}
     output:    {extrinsics: PATH.yml, header: "1.0"|"1.2", formats: [opencv, ros, kalibr, json]}
 
+A CAMERA given inline is ``{K: [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dist: [k1, k2, p1, p2, ...],
+size: [W, H], model: pinhole|fisheye}``; ``rig`` names either ``calibration`` or both cameras.
 Relative paths are relative to the folder of the configuration file. Feature options not given
 come from the preset (:data:`PRESETS`, mirrored by ``configs/presets/<name>.yaml``).
 """
@@ -28,7 +31,7 @@ import yaml
 from .errors import InputError
 from .io._common import read_text
 
-__all__ = ["RigConfig", "load_rig_config", "PRESETS", "SCHEMA"]
+__all__ = ["RigConfig", "load_rig_config", "PRESETS", "SCHEMA", "PAIRINGS"]
 
 PRESETS = {
     "sift": {"detector": "sift", "max_features": 8000, "ratio": 0.8, "mutual": True, "matcher": "bf"},
@@ -89,6 +92,23 @@ def _formats(v):
     return f"expected a list of distinct formats from {', '.join(OUTPUT_FORMATS)}, got {v!r}"
 
 
+PAIRINGS = ("same_names", "subfolders", "frame_number", "suffix")
+
+
+def _camera(v):
+    """An inline camera: the fields of :class:`stereo_ro.camera.Camera`, checked by it."""
+    if not isinstance(v, dict) or not {"K", "size"} <= set(v) or not set(v) <= {"K", "dist", "size", "model"}:
+        return "expected {K: 3x3, dist: [...], size: [W, H], model: pinhole|fisheye}"
+    from .camera import Camera
+    from .errors import InputError as _InputError
+
+    try:
+        Camera(v["K"], v.get("dist", []), tuple(v["size"]), v.get("model", "pinhole"))
+    except (_InputError, TypeError, ValueError) as exc:
+        return str(exc)
+    return None
+
+
 def _yml(v):
     if _string(v):
         return _string(v)
@@ -97,7 +117,9 @@ def _yml(v):
 
 # section -> key -> (check, required)
 SCHEMA = {
-    "rig": {"calibration": (_string, True), "image_size": (_size, False), "baseline_mm": (_number(0.0), False)},
+    "rig": {"calibration": (_string, False), "left": (_camera, False), "right": (_camera, False),
+            "image_size": (_size, False), "baseline_mm": (_number(0.0), False)},
+    "images": {"left": (_string, True), "right": (_string, False), "pairing": (_choice(*PAIRINGS), False)},
     "features": {"preset": (_choice(*PRESETS), False), "detector": (_detector, False),
                  "max_features": (_number(0, integer=True), False), "ratio": (_number(0.0, 1.0), False),
                  "mutual": (_bool, False), "matcher": (_choice("bf", "flann"), False)},
@@ -116,8 +138,13 @@ class RigConfig:
     Attributes
     ----------
     path : Path
-    calibration : Path
-        Absolute (relative paths resolved against the configuration's folder).
+    calibration : Path or None
+        Absolute (relative paths resolved against the configuration's folder); None when
+        the cameras are given inline.
+    cameras : dict or None
+        ``{"left": {...}, "right": {...}}``, the inline camera fields.
+    images : dict or None
+        ``left``, ``right`` (absolute folders or globs) and ``pairing``.
     image_size : tuple of int or None
     baseline_mm : float or None
     features : dict
@@ -131,7 +158,9 @@ class RigConfig:
     """
 
     path: Path
-    calibration: Path
+    calibration: Path | None
+    cameras: dict | None = None
+    images: dict | None = None
     image_size: tuple | None = None
     baseline_mm: float | None = None
     features: dict = field(default_factory=dict)
@@ -140,9 +169,14 @@ class RigConfig:
 
     def load_calibration(self):
         """The cameras (and pose, if any) of ``calibration``, through :func:`stereo_ro.io.read_calibration`."""
-        from .io import read_calibration
+        from .camera import Camera
+        from .io import Calibration, read_calibration
 
-        return read_calibration(self.calibration, size=self.image_size)
+        if self.calibration is not None:
+            return read_calibration(self.calibration, size=self.image_size)
+        left, right = (Camera(c["K"], c.get("dist", []), tuple(c["size"]), c.get("model", "pinhole"))
+                       for c in (self.cameras["left"], self.cameras["right"]))
+        return Calibration(left=left, right=right, format="inline", path=self.path)
 
 
 def _line(node):
@@ -211,6 +245,7 @@ def load_rig_config(path):
     if not isinstance(root, yaml.MappingNode):
         raise InputError(f"{p}:{_line(root)}: expected a mapping of sections ({', '.join(SCHEMA)})")
     values = {}
+    lines = {}
     version_seen = False
     for section, line, node in _pairs(p, root, ""):
         if section == "version":
@@ -236,6 +271,7 @@ def load_rig_config(path):
             if required and key not in got:
                 raise InputError(f"{p}:{line}: {section}.{key}: required key missing")
         values[section] = got
+        lines[section] = line
     if not version_seen:
         raise InputError(f"{p}:1: version: required key missing (version: 1)")
     for section in REQUIRED_SECTIONS:
@@ -244,6 +280,18 @@ def load_rig_config(path):
 
     base = p.resolve().parent
     rig = values["rig"]
+    inline = [k for k in ("left", "right") if k in rig]
+    if "calibration" in rig and inline:
+        raise InputError(f"{p}:{lines['rig']}: rig: give either calibration or the cameras inline, not both")
+    if "calibration" not in rig and len(inline) != 2:
+        raise InputError(f"{p}:{lines['rig']}: rig.calibration: required key missing "
+                         "(or give rig.left and rig.right inline)")
+    images = values.get("images")
+    if images is not None:
+        images = {"pairing": "same_names", **images}
+        images["left"] = str(base / images["left"])
+        if "right" in images:
+            images["right"] = str(base / images["right"])
     feats = dict(PRESETS[values.get("features", {}).get("preset", "sift")])
     feats.update({k: v for k, v in values.get("features", {}).items() if k != "preset"})
     robust = dict(values.get("robust", {}))
@@ -253,7 +301,8 @@ def load_rig_config(path):
     out.update(values.get("output", {}))
     if out["extrinsics"] is not None:
         out["extrinsics"] = base / out["extrinsics"]
-    return RigConfig(path=p, calibration=base / rig["calibration"],
+    return RigConfig(path=p, calibration=base / rig["calibration"] if "calibration" in rig else None,
+                     cameras={k: rig[k] for k in inline} or None, images=images,
                      image_size=tuple(rig["image_size"]) if "image_size" in rig else None,
                      baseline_mm=float(rig["baseline_mm"]) if "baseline_mm" in rig else None,
                      features=feats, robust=robust, output=out)

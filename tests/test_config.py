@@ -103,3 +103,39 @@ def test_missing_empty_and_not_a_mapping(tmp_path):
     # No arbitrary objects: a Python tag is refused by the safe loader.
     with pytest.raises(InputError, match=r"rig\.yaml:3: rig\.calibration: could not determine a constructor"):
         load_rig_config(_write(tmp_path, "version: 1\nrig:\n  calibration: !!python/object/apply:os.getcwd []\n"))
+
+
+def test_inline_cameras_and_images(tmp_path):
+    path = _write(tmp_path, """version: 1
+rig:
+  left:  {K: [[800, 0, 320], [0, 800, 240], [0, 0, 1]], dist: [0.1, -0.05, 0, 0, 0], size: [640, 480]}
+  right: {K: [[810, 0, 330], [0, 810, 250], [0, 0, 1]], size: [800, 600], model: pinhole}
+images: {left: pairs/left, right: pairs/right, pairing: same_names}
+""")
+    cfg = load_rig_config(path)
+    assert cfg.calibration is None
+    cal = cfg.load_calibration()
+    assert cal.left.size == (640, 480) and cal.right.size == (800, 600)
+    assert cal.left.K[0, 0] == 800 and cal.right.K[0, 2] == 330
+    assert cfg.images["pairing"] == "same_names"
+    assert cfg.images["left"] == str(tmp_path.resolve() / "pairs/left")
+
+
+@pytest.mark.parametrize("rig, line, pattern", [
+    ("rig:\n  left: {K: [[800, 0, 320], [0, 800, 240], [0, 0, 1]], size: [640, 480]}\n", 2,
+     r"rig\.calibration: required key missing"),
+    ("rig:\n  left: {K: [[0, 0, 320], [0, 800, 240], [0, 0, 1]], size: [640, 480]}\n"
+     "  right: {K: [[800, 0, 320], [0, 800, 240], [0, 0, 1]], size: [640, 480]}\n", 3, r"rig\.left: .*"),
+    ("rig:\n  calibration: c.yml\n  left: {K: [[800, 0, 320], [0, 800, 240], [0, 0, 1]], size: [640, 480]}\n"
+     "  right: {K: [[800, 0, 320], [0, 800, 240], [0, 0, 1]], size: [640, 480]}\n", 2, r"not both"),
+])
+def test_inline_camera_errors(tmp_path, rig, line, pattern):
+    path = _write(tmp_path, "version: 1\n" + rig)
+    with pytest.raises(InputError, match=rf"rig\.yaml:{line}: .*{pattern}"):
+        load_rig_config(path)
+
+
+def test_images_pairing_is_validated(tmp_path):
+    path = _write(tmp_path, "version: 1\nrig: {calibration: c.yml}\nimages: {left: l, pairing: zip}\n")
+    with pytest.raises(InputError, match=r"rig\.yaml:3: images\.pairing: expected one of"):
+        load_rig_config(path)
