@@ -12,6 +12,7 @@ Layout (``configs/rig.example.yaml``, ``configs/README.md``)::
     images:    {left: FOLDER|GLOB, right: FOLDER|GLOB, pairing: same_names|subfolders|frame_number|suffix}
     features:  {preset: sift|orb|akaze, detector, max_features, ratio, mutual, matcher}
     robust:    {threshold_px, confidence, max_samples, seed}
+    solver:    {starts, max_starts, start_strategy: random|group|hemisphere, weighting: exact|paper|none}
     output:    {extrinsics: PATH.yml, header: "1.0"|"1.2", formats: [opencv, ros, kalibr, json]}
 
 A CAMERA given inline is ``{K: [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dist: [k1, k2, p1, p2, ...],
@@ -125,6 +126,9 @@ SCHEMA = {
                  "mutual": (_bool, False), "matcher": (_choice("bf", "flann"), False)},
     "robust": {"threshold_px": (_number(0.0), False), "confidence": (_number(0.0, 1.0, hi_open=True), False),
                "max_samples": (_number(0, integer=True), False), "seed": (_number(-1, integer=True), False)},
+    "solver": {"starts": (_number(0, integer=True), False), "max_starts": (_number(0, integer=True), False),
+               "start_strategy": (_choice("random", "group", "hemisphere"), False),
+               "weighting": (_choice("exact", "paper", "none"), False)},
     "output": {"extrinsics": (_yml, False), "header": (_choice("1.0", "1.2"), False),
                "formats": (_formats, False)},
 }
@@ -153,6 +157,8 @@ class RigConfig:
     robust : dict
         Keyword arguments of :func:`stereo_ro.robust.estimate_relative_orientation`
         (``seed`` becomes ``rng``).
+    solver : dict
+        Keyword arguments of :func:`stereo_ro.relative_orientation` (Horn's solve on the inliers).
     output : dict
         ``extrinsics`` (absolute Path or None), ``header``, ``formats``.
     """
@@ -165,6 +171,7 @@ class RigConfig:
     baseline_mm: float | None = None
     features: dict = field(default_factory=dict)
     robust: dict = field(default_factory=dict)
+    solver: dict = field(default_factory=dict)
     output: dict = field(default_factory=dict)
 
     def load_calibration(self):
@@ -305,4 +312,4 @@ def load_rig_config(path):
                      cameras={k: rig[k] for k in inline} or None, images=images,
                      image_size=tuple(rig["image_size"]) if "image_size" in rig else None,
                      baseline_mm=float(rig["baseline_mm"]) if "baseline_mm" in rig else None,
-                     features=feats, robust=robust, output=out)
+                     features=feats, robust=robust, solver=dict(values.get("solver", {})), output=out)

@@ -139,3 +139,11 @@ def test_images_pairing_is_validated(tmp_path):
     path = _write(tmp_path, "version: 1\nrig: {calibration: c.yml}\nimages: {left: l, pairing: zip}\n")
     with pytest.raises(InputError, match=r"rig\.yaml:3: images\.pairing: expected one of"):
         load_rig_config(path)
+
+
+def test_solver_section(tmp_path):
+    path = _write(tmp_path, "version: 1\nrig: {calibration: c.yml}\nsolver: {starts: 24, weighting: paper}\n")
+    assert load_rig_config(path).solver == {"starts": 24, "weighting": "paper"}
+    bad = _write(tmp_path, "version: 1\nrig: {calibration: c.yml}\nsolver: {weighting: fast}\n")
+    with pytest.raises(InputError, match=r"rig\.yaml:3: solver\.weighting: expected one of"):
+        load_rig_config(bad)
