@@ -488,12 +488,17 @@ def _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, threshold, inliers, s_
     inliers among all pairs (the planar alternative of a model that has gathered
     outliers is not a minimum on that model's inliers).
     """
-    poses = [(m.R, m.t) for m in solution.minima if m.cost is not None]
-    # Outliers are known to be among these pairs: the homography is always fitted robustly.
-    H, sin_res = geometry.robust_homography_from_rays(l[inliers], r[inliers])
-    planar_median = float(np.median(sin_res * s_r[inliers]))
-    pose_median = float(np.median(np.abs(solution.residuals))) * threshold / INLIER_SIGMAS
-    if solution.info.get("near_planar") or planar_median < solver.PLANAR_MEDIAN_RATIO * pose_median:
+    poses = [(m.R, m.t) for m in solution.minima if m.cost is not None and m.R is not solution.R]
+    # Outliers are known to be among these pairs: the homography is always fitted robustly,
+    # on an even subset for the test and on all the inliers for the decomposition.
+    idx = np.flatnonzero(inliers)
+    sub = idx[np.linspace(0, len(idx) - 1, min(len(idx), solver.PLANAR_TEST_RAYS)).astype(int)]
+    _, sin_res = geometry.robust_homography_from_rays(l[sub], r[sub])
+    sigma = threshold / INLIER_SIGMAS  # the solution's residuals are in units of sigma
+    planar = float(np.median(sin_res * s_r[sub])) < solver.PLANAR_MEDIAN_RATIO * sigma * float(
+        np.median(np.abs(solution.residuals)))
+    if solution.info.get("near_planar") or planar:
+        H, _ = geometry.robust_homography_from_rays(l[idx], r[idx])
         poses += [(Rh, th / np.linalg.norm(th)) for Rh, th, _ in geometry.decompose_homography(H)
                   if np.linalg.norm(th) > 1e-12]
 
@@ -507,7 +512,7 @@ def _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, threshold, inliers, s_
         score, good = judge(R, t)
         if good.sum() >= 6 and not any(R is m.R for m in solution.minima):
             R, b = _refine_on(l[good], r[good], inv_l[good], inv_r[good], R, -t)
-            R, t = R, -b
+            t = -b
             score, _ = judge(R, t)
         # The solution's own minimum reached again (to within the refinements' different
         # weights) is not a different candidate.
