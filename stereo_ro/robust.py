@@ -335,7 +335,7 @@ def estimate_relative_orientation(
         return np.sum(np.minimum(res * res, T2), axis=-1)
 
     # --- hypothesise, score, optimise locally ---
-    best_cost, best_E, best_pose = np.inf, None, None
+    best_cost, best_E = np.inf, None
     samples = hypotheses = lo_runs = 0
     needed = max_samples
     t_lo = 0.0
@@ -354,7 +354,7 @@ def estimate_relative_orientation(
         k = int(top[np.argmin(costs)])
         if costs.min() >= best_cost:
             continue
-        best_cost, best_E, best_pose = float(costs.min()), E[k], None
+        best_cost, best_E = float(costs.min()), E[k]
         # Local optimisation: the weighted least-squares pose on this model's inliers.
         t_start_lo = time.perf_counter()
         lo_runs += 1
@@ -366,7 +366,7 @@ def estimate_relative_orientation(
             E1 = geometry.essential_matrix(R1, -b1)
             cost1 = float(score(sampson_px(E1[None], lT, rT, inv_l, inv_r))[0])
             if cost1 < best_cost:
-                best_cost, best_E, best_pose = cost1, E1, (R1, -b1)
+                best_cost, best_E = cost1, E1
         t_lo += time.perf_counter() - t_start_lo
         w = np.mean(np.abs(sampson_px(best_E[None], lT, rT, inv_l, inv_r)[0]) < T)
         needed = _samples_needed(w, confidence)
