@@ -1074,7 +1074,6 @@ def _in_front(l, r, R, t):
 
 def _assemble(l, r, F, pid, q, d, status, message, info, stats):
     """Result arrays from one solution per essential matrix (polished, unique)."""
-    P = len(l)
     n = len(pid)
     members_q = np.stack([q, q, d, d], axis=1)  # (q, d), (q, -d), (d, q), (d, -q) (§1B)
     members_d = np.stack([d, -d, q, -q], axis=1)
