@@ -185,7 +185,7 @@ class Camera:
         try:
             size = tuple(int(s) for s in self.size)
             same = np.allclose(np.asarray(self.size, dtype=float), size)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise InputError(f"size: expected (width, height), got {self.size!r}") from None
         if len(size) != 2 or not same or min(size) <= 0:
             raise InputError(f"size: expected two positive integers (width, height), got {self.size!r}")

@@ -56,8 +56,12 @@ def _number(lo=None, hi=None, lo_open=True, hi_open=False, integer=False):
     def check(v):
         kind = "an integer" if integer else "a number"
         ok_type = isinstance(v, int) if integer else isinstance(v, (int, float))
-        if isinstance(v, bool) or not ok_type or not math.isfinite(v):
-            return f"expected {kind}, got {v!r}"
+        try:  # an integer beyond the float range is not a usable number either
+            finite = ok_type and math.isfinite(v)
+        except OverflowError:
+            finite = False
+        if isinstance(v, bool) or not finite:
+            return f"expected {kind}, got {_short(v)}"
         bad = (lo is not None and (v <= lo if lo_open else v < lo)) or \
               (hi is not None and (v >= hi if hi_open else v > hi))
         if bad:
@@ -67,6 +71,12 @@ def _number(lo=None, hi=None, lo_open=True, hi_open=False, integer=False):
             return f"expected {kind} in {rng}, got {v!r}"
         return None
     return check
+
+
+def _short(v, limit=40):
+    """``repr(v)``, shortened for one error line."""
+    text = repr(v)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _bool(v):
@@ -105,7 +115,7 @@ def _camera(v):
 
     try:
         Camera(v["K"], v.get("dist", []), tuple(v["size"]), v.get("model", "pinhole"))
-    except (_InputError, TypeError, ValueError) as exc:
+    except (_InputError, TypeError, ValueError, OverflowError) as exc:
         return str(exc)
     return None
 
@@ -246,7 +256,8 @@ def load_rig_config(path):
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = mark.line + 1 if mark is not None else 1
-        raise InputError(f"{p}:{line}: malformed YAML ({getattr(exc, 'problem', None) or exc})") from None
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise InputError(f"{p}:{line}: malformed YAML ({problem})") from None
     if root is None:
         raise InputError(f"{p}:1: file is empty")
     if not isinstance(root, yaml.MappingNode):

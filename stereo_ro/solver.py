@@ -186,10 +186,13 @@ def _check_rays(name, rays):
     if not np.all(np.isfinite(a)):
         bad = int(np.sum(~np.all(np.isfinite(a), axis=1)))
         raise InputError(f"{name}: {bad} ray(s) contain NaN or inf")
-    norm = np.linalg.norm(a, axis=1)
-    if np.any(norm <= 1e-300):
-        raise InputError(f"{name}: {int(np.sum(norm <= 1e-300))} zero-length ray(s)")
-    return a / norm[:, None]
+    # Scale each ray by its largest component first: the norm of a finite ray can overflow
+    # (components above ~1e154) or underflow (below ~1e-154).
+    peak = np.max(np.abs(a), axis=1)
+    if np.any(peak == 0):
+        raise InputError(f"{name}: {int(np.sum(peak == 0))} zero-length ray(s)")
+    a = a / peak[:, None]
+    return a / np.linalg.norm(a, axis=1)[:, None]
 
 
 def _count_distinct_pairs(l, r):
