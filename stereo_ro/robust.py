@@ -400,7 +400,11 @@ def estimate_relative_orientation(
     for _ in range(RESELECTIONS):
         if inliers.sum() < 5:
             break
-        solution = solve_on(inliers, start)
+        try:
+            solution = solve_on(inliers, start)
+        except InputError as exc:  # e.g. fewer than 5 distinct pairs among the inliers
+            return _failure(l, "too_few_inliers", f"the inliers do not determine a pose: {exc}",
+                            samples, hypotheses, timings, t0)
         # Each refined minimum (the planar alternative among them) is judged on all the
         # pairs: a model that gathers outliers can win on its own inliers, but not once
         # the pairs it puts behind a camera count as outliers.
@@ -416,7 +420,11 @@ def estimate_relative_orientation(
     else:
         # Still changing after the last pass: the answer is solved on the inliers it returns.
         if inliers.sum() >= 5:
-            solution = solve_on(inliers, start)
+            try:
+                solution = solve_on(inliers, start)
+            except InputError as exc:
+                return _failure(l, "too_few_inliers", f"the inliers do not determine a pose: {exc}",
+                                samples, hypotheses, timings, t0)
     timings["final"] = time.perf_counter() - t_fin
     if solution is None:
         return _failure(l, "too_few_inliers", f"only {int(inliers.sum())} inliers", samples, hypotheses, timings, t0)

@@ -185,3 +185,15 @@ def test_bad_input():
         estimate_relative_orientation(s.rays_left, s.rays_right)
     with pytest.raises(InputError, match="confidence"):
         estimate_relative_orientation(s.rays_left, s.rays_right, confidence=1.5, **kw)
+
+
+def test_mostly_duplicate_pairs_give_a_status_not_an_exception():
+    # 4 distinct pairs repeated: no pose can be determined, and that is a status.
+    s = make_scene("general", n=4, sigma_px=0.0, rng=121)
+    l = np.repeat(s.rays_left, 10, axis=0)
+    r = np.repeat(s.rays_right, 10, axis=0)
+    J_l = np.repeat(s.ray_jacobian_left, 10, axis=0)
+    J_r = np.repeat(s.ray_jacobian_right, 10, axis=0)
+    out = estimate_relative_orientation(l, r, ray_jacobian_left=J_l, ray_jacobian_right=J_r, rng=0)
+    assert out.status == "too_few_inliers"
+    assert not out.ok
