@@ -29,3 +29,10 @@ def demo(kind, n, sigma_px, seed):
     from ..demo import synthetic_demo
 
     click.echo(synthetic_demo(kind=kind, n=n, sigma_px=sigma_px, seed=seed))
+
+
+from .pair import pair
+from .solve import solve
+
+main.add_command(solve)
+main.add_command(pair)

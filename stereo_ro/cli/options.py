@@ -1,0 +1,84 @@
+"""Options shared by the ``stereo-ro`` commands, and the one place that turns errors into exit codes.
+
+Exit codes: 0 success; 2 bad input (one line ``stereo-ro: error: <file>: <problem>`` on
+stderr, the traceback only with ``-v``); 3 the estimate failed or is degenerate (one line with
+the status and the reason; ``result.json`` is still written).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import traceback
+
+import click
+
+from ..errors import InputError
+
+EXIT_OK, EXIT_INPUT, EXIT_DEGENERATE = 0, 2, 3
+
+intrinsics_option = click.option(
+    "--intrinsics", "intrinsics", required=True, type=click.Path(dir_okay=False),
+    help="Calibration of the two cameras: OpenCV intrinsics.yml (M1 D1 M2 D2), ROS camera_info, Kalibr or "
+         "stereo_ro JSON (one camera is used for both views).")
+out_option = click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+                          help="Output folder (default: <input name>_ro beside the input).")
+baseline_option = click.option("--baseline-mm", type=click.FloatRange(min=0.0, min_open=True), default=None,
+                               help="Metric baseline length; extrinsics.yml then has T in mm (else |T| = 1).")
+overwrite_option = click.option("--overwrite", is_flag=True, help="Replace the results of an earlier run.")
+seed_option = click.option("--seed", type=int, default=0, show_default=True, help="Seed of the robust search.")
+
+
+def verbosity_options(f):
+    """``-v/--verbose`` and ``-q/--quiet`` (counted), combined into ``verbosity``."""
+    f = click.option("-q", "--quiet", count=True, help="Print less (only errors).")(f)
+    f = click.option("-v", "--verbose", count=True, help="Print more (-v: tracebacks and debug logging).")(f)
+
+    @functools.wraps(f)
+    def wrapper(*args, verbose=0, quiet=0, **kwargs):
+        verbosity = verbose - quiet
+        logging.basicConfig(level=max(10, 30 - 10 * verbosity))
+        return f(*args, verbosity=verbosity, **kwargs)
+
+    return wrapper
+
+
+def run_pipeline(call, verbosity):
+    """Run ``call()``; InputError/OSError exit 2 with one line, a degenerate status exits 3."""
+    try:
+        result = call()
+    except (InputError, OSError) as exc:
+        if verbosity > 0:
+            click.echo(traceback.format_exc(), err=True, nl=False)
+        text = " ".join(str(exc).split()) if isinstance(exc, InputError) else f"{exc.filename}: {exc.strerror}"
+        click.echo(f"stereo-ro: error: {text}", err=True)
+        raise SystemExit(EXIT_INPUT)
+    if result["status"] not in ("ok", "near_planar"):
+        click.echo(f"stereo-ro: {result['status']}: {result['message']} (see {result['out_dir']}/result.json)",
+                   err=True)
+        raise SystemExit(EXIT_DEGENERATE)
+    if verbosity >= 0:
+        click.echo(summary(result))
+    return result
+
+
+def summary(result):
+    """A few lines for the terminal."""
+    import numpy as np
+
+    from ..geometry import rotation_angle
+
+    R = np.asarray(result["R"], float)
+    lines = [f"status: {result['status']} ({result['message']})",
+             f"rotation: {np.rad2deg(rotation_angle(R, np.eye(3))):.4f} deg +- {result['rotation_sigma_deg']:.3g}",
+             f"t: {np.round(result['t'], 6).tolist()} (baseline +- {result['baseline_sigma_deg']:.3g} deg)",
+             (f"inliers: {result['inliers']} of {result['matches']}, rms {result['rms_px']:.3g} px, "
+              f"sigma {result['sigma_px']:.3g} px")]
+    cv = result.get("opencv") or {}
+    if cv.get("ok") and cv.get("rotation_angle_deg") is not None:
+        lines.append(f"opencv ({cv.get('method')}): rotation {cv['rotation_angle_deg']:.3g} deg, "
+                     f"baseline {cv['baseline_angle_deg']:.3g} deg from stereo_ro")
+    else:
+        lines.append(f"opencv: {cv.get('error')}")
+    lines.append(f"written: {', '.join(result['files'])} in {result['out_dir']}")
+    return "\n".join(lines)

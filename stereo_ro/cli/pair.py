@@ -1,0 +1,48 @@
+"""``stereo-ro pair``: relative orientation from two images (features matched here)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from .options import (
+    baseline_option,
+    intrinsics_option,
+    out_option,
+    overwrite_option,
+    run_pipeline,
+    seed_option,
+    verbosity_options,
+)
+
+
+@click.command(short_help="Relative orientation from two images.")
+@click.argument("left", type=click.Path(dir_okay=False))
+@click.argument("right", type=click.Path(dir_okay=False))
+@intrinsics_option
+@out_option
+@baseline_option
+@click.option("--detector", default="sift", show_default=True,
+              help="Feature detector (stereo_ro.features.available_detectors()).")
+@click.option("--max-features", type=click.IntRange(5, None), default=8000, show_default=True,
+              help="Keypoints kept per image.")
+@overwrite_option
+@seed_option
+@verbosity_options
+def pair(left, right, intrinsics, out_dir, baseline_mm, detector, max_features, overwrite, seed, verbosity):
+    """Match LEFT and RIGHT, estimate R, t and write extrinsics.yml and result.json.
+
+    \b
+    Example:
+        stereo-ro pair left.png right.png --intrinsics intrinsics.yml --out run1 --detector sift
+
+    Exit status: 0 success, 2 bad input, 3 a degenerate or failed estimate (result.json
+    is still written).
+    """
+    from ..pipeline import solve_pair
+
+    out = out_dir if out_dir is not None else str(Path(left).with_suffix("")) + "_ro"
+    run_pipeline(lambda: solve_pair(left, right, intrinsics, out_dir=out, detector=detector,
+                                    max_features=max_features, baseline_mm=baseline_mm, rng=seed,
+                                    overwrite=overwrite), verbosity)

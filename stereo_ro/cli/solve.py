@@ -1,0 +1,45 @@
+"""``stereo-ro solve``: relative orientation from a matches file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from .options import (
+    baseline_option,
+    intrinsics_option,
+    out_option,
+    overwrite_option,
+    run_pipeline,
+    seed_option,
+    verbosity_options,
+)
+
+
+@click.command(short_help="Relative orientation from a matches file.")
+@click.argument("matches", type=click.Path(dir_okay=False))
+@intrinsics_option
+@out_option
+@baseline_option
+@overwrite_option
+@seed_option
+@verbosity_options
+def solve(matches, intrinsics, out_dir, baseline_mm, overwrite, seed, verbosity):
+    """Estimate R, t of the right camera from MATCHES and write extrinsics.yml and result.json.
+
+    MATCHES is a CSV with the header x_left,y_left,x_right,y_right (a score column is
+    kept), four whitespace-separated columns, or an .npz with points_left and points_right.
+
+    \b
+    Example:
+        stereo-ro solve matches.csv --intrinsics intrinsics.yml --out run1 --baseline-mm 120
+
+    Exit status: 0 success, 2 bad input, 3 a degenerate or failed estimate (e.g. a pure
+    rotation; result.json is still written).
+    """
+    from ..pipeline import solve_matches_file
+
+    out = out_dir if out_dir is not None else str(Path(matches).with_suffix("")) + "_ro"
+    run_pipeline(lambda: solve_matches_file(matches, intrinsics, out_dir=out, baseline_mm=baseline_mm, rng=seed,
+                                            overwrite=overwrite), verbosity)

@@ -1,0 +1,369 @@
+"""The glue of the command line: matches or an image pair -> an output folder of results.
+
+:func:`solve_matches` (pixels already matched) and :func:`solve_pair` (two images, matched
+here with :func:`stereo_ro.features.detect_and_match`) run
+
+1. :func:`stereo_ro.camera.estimate_from_pixels` (LO-RANSAC around Horn's solver),
+2. the OpenCV baseline on the same points (:func:`stereo_ro.opencv_ref.opencv_relative_pose`
+   + :func:`~stereo_ro.opencv_ref.compare`); an OpenCV failure is recorded, never raised,
+3. and write into ``out_dir``:
+
+   - ``extrinsics.yml`` (:func:`stereo_ro.io.write_extrinsics`), only when the result has a
+     rotation and a baseline direction (not for ``pure_rotation`` or a failed search: then
+     ``result.json`` says why under ``warnings``);
+   - ``result.json``: status, message, ``R``, ``t`` (``X_right = R @ X_left + t``, ``|t| = 1``),
+     ``q`` (w, x, y, z), inlier count, RMS, sigmas, the OpenCV comparison, timings, versions.
+
+No partial outputs: every file is first written into a temporary folder beside ``out_dir``
+and moved into place only after all of them were written; ``result.json`` is moved last.
+A folder that already holds results is refused unless ``overwrite=True``. Input errors
+(:class:`~stereo_ro.errors.InputError`, one line naming the file) are raised before anything
+is created. A degenerate or failed estimate is *not* an error: its status is in the returned
+dict and in ``result.json`` (callers decide, the CLI exits with 3).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .camera import Camera, estimate_from_pixels
+from .errors import InputError
+
+__all__ = [
+    "OUTPUT_FILES",
+    "USABLE_STATUSES",
+    "load_calibration",
+    "solve_matches",
+    "solve_matches_file",
+    "solve_pair",
+]
+
+# The files a run writes; result.json last (it marks a complete run).
+OUTPUT_FILES = ("extrinsics.yml", "result.json")
+# Statuses whose pose can be used as it is (RobustResult.ok).
+USABLE_STATUSES = ("ok", "near_planar")
+
+
+# ---------------------------------------------------------------------------
+# Inputs
+
+
+def load_calibration(calibration):
+    """``(camera_left, camera_right, source)`` from a calibration file, a Calibration or two Cameras.
+
+    A single-camera file (one ``camera_matrix``, a ROS camera_info) is used for both views.
+    """
+    from .io import Calibration, read_calibration
+
+    if isinstance(calibration, (tuple, list)) and len(calibration) == 2 and all(
+            isinstance(c, Camera) for c in calibration):
+        return calibration[0], calibration[1], None
+    if isinstance(calibration, Camera):
+        return calibration, calibration, None
+    if not isinstance(calibration, Calibration):
+        calibration = read_calibration(calibration)
+    right = calibration.right if calibration.right is not None else calibration.left
+    return calibration.left, right, None if calibration.path is None else str(calibration.path)
+
+
+def _check_baseline(baseline_mm):
+    if baseline_mm is None:
+        return None
+    try:
+        b = float(baseline_mm)
+    except (TypeError, ValueError):
+        raise InputError(f"baseline_mm: expected a positive length in mm, got {baseline_mm!r}") from None
+    if not math.isfinite(b) or b <= 0:
+        raise InputError(f"baseline_mm: expected a positive length in mm, got {baseline_mm!r}")
+    return b
+
+
+def _check_out_dir(out_dir, overwrite):
+    """The output folder as a Path; InputError if it is a file or holds results (without overwrite)."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    if out.is_dir() and not overwrite:
+        present = [f for f in OUTPUT_FILES if (out / f).exists()]
+        if present:
+            raise InputError(f"{out}: already holds results ({', '.join(present)}); use --overwrite to replace them")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"{out}: parent folder {parent} does not exist")
+    return out
+
+
+def _read_image(path):
+    import cv2
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: no such file")
+    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(f"{p}: not an image OpenCV can read")
+    return img
+
+
+# ---------------------------------------------------------------------------
+# Output
+
+
+def _plain(v):
+    """JSON-safe plain types; NaN and inf become None."""
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _plain(v.tolist())
+    if isinstance(v, (np.bool_, bool)):
+        return bool(v)
+    if isinstance(v, (np.integer, int)):
+        return int(v)
+    if isinstance(v, (np.floating, float)):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    if v is None or isinstance(v, str):
+        return v
+    return str(v)
+
+
+def _versions():
+    import cv2
+    import scipy
+
+    from . import __version__
+
+    return {"stereo_ro": __version__, "opencv": cv2.__version__, "numpy": np.__version__,
+            "scipy": scipy.__version__, "python": platform.python_version()}
+
+
+def _commit(tmp, out):
+    """Move the files of the temporary folder ``tmp`` into ``out`` (result.json last)."""
+    if not out.exists():
+        try:
+            os.rename(tmp, out)
+            return
+        except OSError:
+            out.mkdir(exist_ok=True)  # created meanwhile: fall through to per-file moves
+    for name in OUTPUT_FILES:
+        src = tmp / name
+        if src.exists():
+            os.replace(src, out / name)
+        elif (out / name).exists():
+            (out / name).unlink()  # a stale file of an earlier run (overwrite)
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _opencv_record(result, pl, pr, cam_l, cam_r):
+    """The OpenCV comparison as a dict; an error is recorded, never raised."""
+    from .opencv_ref import compare, opencv_relative_pose
+
+    try:
+        cvp = opencv_relative_pose(pl, pr, cam_l, cam_r)
+    except Exception as exc:  # noqa: BLE001  (any OpenCV or input problem: the comparison is optional)
+        return {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+    pose_ok = np.all(np.isfinite(result.R)) and np.all(np.isfinite(result.t))
+    if not pose_ok:
+        return {"ok": bool(cvp.ok), "method": cvp.method, "error": cvp.error,
+                "note": f"no comparison: stereo_ro's result ({result.status}) has no full pose",
+                "R": cvp.R, "t": cvp.t, "inliers": cvp.n_inliers, "time_s": cvp.time_s, "cv_version": cvp.cv_version}
+    try:
+        total = result.diagnostics.get("timings", {}).get("total")
+        return compare(result.R, result.t, cvp, pl, pr, cam_l, cam_r, inliers=result.inliers,
+                       time_s=total).as_dict()
+    except Exception as exc:  # noqa: BLE001  (the comparison never stops a run)
+        return {"ok": False, "method": cvp.method, "error": f"compare: {type(exc).__name__}: {exc}"}
+
+
+def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, timings, extra=None):
+    from .io import write_extrinsics
+
+    t0 = time.perf_counter()
+    baseline_mm = _check_baseline(baseline_mm)
+    out = _check_out_dir(out_dir, overwrite)
+    result = estimate_from_pixels(pl, pr, cam_l, cam_r, rng=rng)
+    timings["estimate_s"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    opencv = _opencv_record(result, pl, pr, cam_l, cam_r)
+    timings["opencv_s"] = time.perf_counter() - t1
+    timings["stereo_ro"] = result.diagnostics.get("timings", {})
+
+    warnings = []
+    has_pose = bool(np.all(np.isfinite(result.R)) and np.all(np.isfinite(result.t)))
+    if not has_pose:
+        warnings.append(f"extrinsics.yml not written: status {result.status} has no baseline direction")
+    elif result.status not in USABLE_STATUSES:
+        warnings.append(f"status {result.status}: the pose in extrinsics.yml is not to be trusted")
+    record = {
+        "format": "stereo_ro.result", "version": 1,
+        "convention": "X_right = R @ X_left + t, |t| = 1; q = (w, x, y, z); baseline b = -t",
+        "status": result.status, "message": result.message, "ok": result.status in USABLE_STATUSES,
+        "R": result.R, "t": result.t, "q": result.q,
+        "inliers": int(np.sum(result.inliers)), "matches": len(pl),
+        "rms_px": result.rms_px, "sigma_px": result.sigma_px, "threshold_px": result.threshold_px,
+        "rotation_sigma_deg": result.rotation_sigma_deg, "baseline_sigma_deg": result.baseline_sigma_deg,
+        "baseline_mm": baseline_mm, "T_units": "unit" if baseline_mm is None else "mm",
+        "diagnostics": {k: v for k, v in result.diagnostics.items() if k != "timings"},
+        "opencv": opencv, "inputs": inputs, "cameras": {"left": repr(cam_l), "right": repr(cam_r)},
+        "warnings": warnings, "files": [], "timings": timings, "versions": _versions(),
+    }
+    if extra:
+        record.update(extra)
+
+    out_parent = out.parent if str(out.parent) else Path(".")
+    tmp = Path(tempfile.mkdtemp(dir=out_parent, prefix=f".{out.name}.tmp-"))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp's 0700 would become out_dir's mode on rename
+    try:
+        if has_pose:
+            write_extrinsics(tmp / "extrinsics.yml", result, cam_l, cam_r, baseline_mm=baseline_mm)
+            record["files"].append("extrinsics.yml")
+        record["files"].append("result.json")
+        timings["total_s"] = time.perf_counter() - t0 + timings.get("matching_s", 0.0)
+        text = json.dumps(_plain(record), indent=2, allow_nan=False) + "\n"
+        with open(tmp / "result.json", "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        _commit(tmp, out)
+    except OSError as exc:
+        raise InputError(f"{out}: cannot write the results ({exc.strerror or exc})") from None
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    record = _plain(record)
+    record["out_dir"] = str(out)
+    return record
+
+
+# ---------------------------------------------------------------------------
+# Public entry points
+
+
+def solve_matches(points_left, points_right, calibration, *, out_dir, baseline_mm=None, rng=0, overwrite=False,
+                  inputs=None):
+    """Relative orientation of matched pixels, written into ``out_dir``.
+
+    Parameters
+    ----------
+    points_left, points_right : (N, 2) array_like
+        Matched pixels ``(u, v)``.
+    calibration : path, stereo_ro.io.Calibration, Camera or (Camera, Camera)
+        The intrinsics; a single camera is used for both views.
+    out_dir : path
+        Created (atomically, with all its files) when the run succeeds.
+    baseline_mm : float, optional
+        Metric baseline length: ``extrinsics.yml`` then has ``T`` in mm.
+    rng : int or numpy.random.Generator
+        Seed of the robust search.
+    overwrite : bool
+        Replace the results of an earlier run in ``out_dir``.
+    inputs : dict, optional
+        Provenance recorded in ``result.json`` (file names).
+
+    Returns
+    -------
+    dict
+        The contents of ``result.json`` plus ``out_dir``. ``status`` outside
+        :data:`USABLE_STATUSES` means a degenerate or failed estimate (still written).
+
+    Raises
+    ------
+    InputError
+        Bad calibration, points, baseline or output folder; fewer than 5 usable pairs.
+        Nothing is written then.
+    """
+    cam_l, cam_r, source = load_calibration(calibration)
+    timings = {}
+    info = dict(inputs or {})
+    if source is not None:
+        info.setdefault("intrinsics", source)
+    return _run(points_left, points_right, cam_l, cam_r, out_dir=out_dir, baseline_mm=baseline_mm, rng=rng,
+                overwrite=overwrite, inputs=info, timings=timings)
+
+
+def solve_matches_file(matches, calibration, *, out_dir, baseline_mm=None, rng=0, overwrite=False):
+    """:func:`solve_matches` on a matches file (:func:`stereo_ro.features.load_matches`).
+
+    InputError messages of the estimate name the file.
+    """
+    from .features import MIN_MATCHES, load_matches
+
+    cam_l, cam_r, source = load_calibration(calibration)
+    m = load_matches(matches, min_rows=MIN_MATCHES)
+    _check_baseline(baseline_mm)
+    _check_out_dir(out_dir, overwrite)
+    try:
+        return solve_matches(m.points_left, m.points_right, (cam_l, cam_r), out_dir=out_dir,
+                             baseline_mm=baseline_mm, rng=rng, overwrite=overwrite,
+                             inputs={"matches": str(matches), "intrinsics": source})
+    except InputError as exc:
+        text = str(exc)
+        if text.startswith((str(Path(out_dir)), "baseline_mm")):
+            raise
+        raise InputError(f"{matches}: {text}") from None
+
+
+def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift", max_features=8000, ratio=0.8,
+               baseline_mm=None, rng=0, overwrite=False):
+    """Match two images (:func:`stereo_ro.features.detect_and_match`) and solve as :func:`solve_matches`.
+
+    Parameters
+    ----------
+    image_left, image_right : path
+    calibration, out_dir, baseline_mm, rng, overwrite
+        As for :func:`solve_matches`.
+    detector, max_features, ratio
+        Passed to ``detect_and_match``.
+
+    Returns
+    -------
+    dict
+        As :func:`solve_matches`, with ``features`` (the matching counts).
+
+    Raises
+    ------
+    InputError
+        Unreadable images or calibration, an image whose size differs from its camera's,
+        an unknown detector, fewer than 5 matches (naming the left image), a bad output
+        folder. Nothing is written then.
+    """
+    from .features import MIN_MATCHES, detect_and_match
+
+    cam_l, cam_r, source = load_calibration(calibration)
+    _check_baseline(baseline_mm)
+    _check_out_dir(out_dir, overwrite)
+    images = []
+    for path, cam in ((image_left, cam_l), (image_right, cam_r)):
+        img = _read_image(path)
+        h, w = img.shape[:2]
+        if (w, h) != tuple(cam.size):
+            raise InputError(f"{path}: image is {w}x{h} but the intrinsics say {cam.size[0]}x{cam.size[1]}")
+        images.append(img)
+    t0 = time.perf_counter()
+    m = detect_and_match(images[0], images[1], detector, max_features=max_features, ratio=ratio)
+    timings = {"matching_s": time.perf_counter() - t0}
+    if len(m) < MIN_MATCHES:
+        raise InputError(f"{image_left}: only {len(m)} matches with {image_right} (need {MIN_MATCHES})")
+    features = {k: _plain(v) for k, v in m.info.items()}
+    inputs = {"left": str(image_left), "right": str(image_right), "intrinsics": source}
+    try:
+        return _run(m.points_left, m.points_right, cam_l, cam_r, out_dir=out_dir, baseline_mm=baseline_mm, rng=rng,
+                    overwrite=overwrite, inputs=inputs, timings=timings, extra={"features": features})
+    except InputError as exc:
+        text = str(exc)
+        if text.startswith(str(Path(out_dir))):
+            raise
+        raise InputError(f"{image_left}: {text}") from None
