@@ -354,7 +354,7 @@ def iterate(
     if weights_update is not None:
         P = weights_update(q, d)
     cost = moment_cost(P, q, d)
-    active = np.ones(S, bool)
+    converged = np.zeros(S, bool)  # the merge targets, kept beside the status strings
     slow = np.zeros(S, int)
     iterations = np.zeros(S, int)
     status = np.full(S, "max_iterations", dtype=object)
@@ -373,10 +373,11 @@ def iterate(
         slow[ia] = np.where((progress < min_progress) & (step > abandon_step), slow[ia] + 1, 0)
         given_up = ~done & (slow[ia] >= patience)
         status[ia[done]] = "converged"
+        converged[ia[done]] = True
         status[ia[given_up]] = "abandoned"
         keep = ~(done | given_up)
-        if merge_tolerance is not None and keep.any() and (status == "converged").any():
-            conv = np.flatnonzero(status == "converged")
+        if merge_tolerance is not None and keep.any() and converged.any():
+            conv = np.flatnonzero(converged)
             run = ia[keep]
             qq = np.abs(q[run] @ q[conv].T)
             dd = np.abs(d[run] @ d[conv].T)
@@ -389,7 +390,6 @@ def iterate(
             merged_into[run[joined]] = conv[np.argmax(near[joined], axis=1)]
             keep[np.flatnonzero(keep)[joined]] = False
         if not keep.all():
-            active[ia[~keep]] = False
             ia = ia[keep]
         if ia.size == 0:
             break
