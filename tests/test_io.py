@@ -625,3 +625,15 @@ def test_convention_written_extrinsics_agree_with_stereo_calibrate(tmp_path):
     assert np.rad2deg(direction_angle(ext.T, ref.T)) < 1.0
     assert np.array_equal(np.sign(ext.T), np.sign(ref.T))  # T_x > 0: the right camera at -x
     assert ext.T_units == "mm"
+
+
+def test_atomic_writes_get_the_usual_file_mode(tmp_path):
+    # mkstemp creates 0600 files; an atomically written file must look like one open() made.
+    import os
+
+    t = T_RIG_MM / np.linalg.norm(T_RIG_MM)
+    path = tmp_path / "extrinsics.yml"
+    write_extrinsics(path, (R_RIG, t), CAM_L, CAM_R)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (path.stat().st_mode & 0o777) == (0o666 & ~umask)
