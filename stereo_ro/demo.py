@@ -1,12 +1,16 @@
-"""The synthetic demo: a seeded scene with ground truth, solved and reported against the truth.
+"""The demos: the shipped sample image pair through the whole pipeline, and a synthetic scene.
 
-Until image pairs can be calibrated from the command line (``stereo-ro calibrate``), this is the
-main job on data the project makes itself.
+Both are reported against their ground truth. The sample pair (``stereo_ro/sample_data``) is
+rendered by ``scripts/make_sample_data.py`` with the project's own renderer.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+import json
+from importlib import resources
+from pathlib import Path
 
 from .geometry import direction_angle, rotation_angle
 from .scene import make_scene
@@ -57,4 +61,51 @@ def synthetic_demo(kind="general", n=500, sigma_px=1.0, seed=0):
         f"starts: {ro.info['starts']}, distinct minima: {len(ro.minima)}, "
         f"time: {ro.info['timings']['total'] * 1e3:.1f} ms",
     ]
+    return "\n".join(lines)
+
+
+def sample_data_dir():
+    """The folder of the shipped sample pair: ``left.png``, ``right.png``, ``intrinsics.yml``, ``truth.json``."""
+    return Path(str(resources.files("stereo_ro") / "sample_data"))
+
+
+def sample_demo(out_dir, *, seed=0):
+    """Calibrate the shipped sample pair with :func:`stereo_ro.pipeline.solve_pair` and describe it.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Where ``extrinsics.yml`` and ``result.json`` go (replaced if present).
+    seed : int
+
+    Returns
+    -------
+    str
+        A multi-line report: status, pose against the truth, OpenCV's pose, the files written.
+    """
+    from .pipeline import solve_pair
+
+    data = sample_data_dir()
+    truth = json.loads((data / "truth.json").read_text())
+    record = solve_pair(data / "left.png", data / "right.png", data / "intrinsics.yml", out_dir=out_dir,
+                        rng=seed, overwrite=True)
+    lines = [f"sample pair: {data} (rendered; truth in truth.json)",
+             f"status: {record['status']}: {record['message']}"]
+    if record.get("t") is not None:
+        R, t = np.asarray(record["R"]), np.asarray(record["t"])
+        R_true, t_true = np.asarray(truth["R"]), np.asarray(truth["t_m"])
+        lines += [
+            f"rotation error:           {np.rad2deg(rotation_angle(R, R_true)):.4f} deg "
+            f"(predicted 1-sigma {record['rotation_sigma_deg']:.4f} deg)",
+            f"baseline direction error: {np.rad2deg(direction_angle(t, t_true)):.4f} deg "
+            f"(predicted 1-sigma {record['baseline_sigma_deg']:.4f} deg)",
+            f"inliers: {record['inliers']}, noise {record['sigma_px']:.3f} px, Sampson RMS {record['rms_px']:.3f} px",
+        ]
+    cv = record.get("opencv") or {}
+    if cv.get("ok"):
+        lines.append(f"OpenCV ({cv.get('method', 'USAC_MAGSAC')}) differs by {cv['rotation_angle_deg']:.4f} deg "
+                     f"(rotation) and {cv['baseline_angle_deg']:.4f} deg (baseline)")
+    elif cv:
+        lines.append(f"OpenCV: {cv.get('error', 'no result')}")
+    lines.append(f"wrote {', '.join(record['files'])} in {record['out_dir']}")
     return "\n".join(lines)

@@ -15,20 +15,32 @@ def main():
 
 
 @main.command()
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default="stereo_ro_demo", show_default=True,
+              help="Where the sample pair's extrinsics.yml and result.json go (replaced if present).")
+@click.option("--synthetic", is_flag=True, help="Solve a synthetic scene of rays instead (no images).")
 @click.option("--kind", type=click.Choice(SCENE_KINDS), default="general", show_default=True,
-              help="Synthetic scene kind.")
-@click.option("--n", "n", type=click.IntRange(5, None), default=500, show_default=True, help="Ray pairs.")
+              help="With --synthetic: the scene kind.")
+@click.option("--n", "n", type=click.IntRange(5, None), default=500, show_default=True,
+              help="With --synthetic: ray pairs.")
 @click.option("--sigma-px", type=click.FloatRange(0.0, None), default=1.0, show_default=True,
-              help="Pixel noise, standard deviation per coordinate.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the scene and the starts.")
-def demo(kind, n, sigma_px, seed):
-    """Solve a seeded synthetic scene and print the result against its truth.
+              help="With --synthetic: pixel noise, standard deviation per coordinate.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the starts (and the scene).")
+def demo(out_dir, synthetic, kind, n, sigma_px, seed):
+    """Calibrate the shipped sample image pair and print the result against its truth.
 
-    Example: stereo-ro demo --kind narrow_field --n 1000 --sigma-px 0.5
+    The pair (stereo_ro/sample_data, rendered by scripts/make_sample_data.py) goes through the
+    whole pipeline: SIFT matching, rays from the cameras, the robust Horn solve, the OpenCV
+    comparison, extrinsics.yml and result.json.
+
+    Examples: stereo-ro demo --out /tmp/demo
+              stereo-ro demo --synthetic --kind narrow_field --n 1000 --sigma-px 0.5
     """
-    from ..demo import synthetic_demo
+    from ..demo import sample_demo, synthetic_demo
 
-    click.echo(synthetic_demo(kind=kind, n=n, sigma_px=sigma_px, seed=seed))
+    if synthetic:
+        click.echo(synthetic_demo(kind=kind, n=n, sigma_px=sigma_px, seed=seed))
+    else:
+        click.echo(sample_demo(out_dir, seed=seed))
 
 
 from .pair import pair
