@@ -197,13 +197,17 @@ def create_detector(name="sift", max_features=8000):
 
 
 def load_image(path, name="image"):
-    """Read an image file unchanged (8/16-bit, grey/colour); InputError naming the file if it cannot."""
+    """Read an image file unchanged (8/16-bit, grey/colour); InputError naming the file if it cannot.
+
+    ``name`` prefixes the message (the argument it came from); None leaves just the file.
+    """
     p = Path(path)
+    where = f"{p}" if name is None else f"{name}: {p}"
     if not p.is_file():
-        raise InputError(f"{name}: {p}: no such file")
+        raise InputError(f"{where}: no such file")
     img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise InputError(f"{name}: {p}: not an image OpenCV can read")
+        raise InputError(f"{where}: not an image OpenCV can read")
     return img
 
 

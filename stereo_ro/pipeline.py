@@ -102,18 +102,6 @@ def _check_out_dir(out_dir, overwrite):
     return out
 
 
-def _read_image(path):
-    import cv2
-
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(f"{p}: no such file")
-    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise InputError(f"{p}: not an image OpenCV can read")
-    return img
-
-
 # ---------------------------------------------------------------------------
 # Output
 
@@ -340,14 +328,14 @@ def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift"
         an unknown detector, fewer than 5 matches (naming the left image), a bad output
         folder. Nothing is written then.
     """
-    from .features import MIN_MATCHES, detect_and_match
+    from .features import MIN_MATCHES, detect_and_match, load_image
 
     cam_l, cam_r, source = load_calibration(calibration)
     _check_baseline(baseline_mm)
     _check_out_dir(out_dir, overwrite)
     images = []
     for path, cam in ((image_left, cam_l), (image_right, cam_r)):
-        img = _read_image(path)
+        img = load_image(path, name=None)
         h, w = img.shape[:2]
         if (w, h) != tuple(cam.size):
             raise InputError(f"{path}: image is {w}x{h} but the intrinsics say {cam.size[0]}x{cam.size[1]}")
