@@ -17,10 +17,14 @@ Stages
 4. Stopping: the usual bound ``log(1 - confidence) / log(1 - w^5)`` on the best inlier
    ratio ``w``, between ``min_samples`` and ``max_samples``.
 5. Noise scale: a two-component mixture (Gaussian inliers, uniform outliers) fitted by
-   EM to the residuals of the best model; final inliers within ``3 sigma``. A fixed
-   1 px threshold at sigma = 1 px would drop a third of the inliers.
-6. The answer: Horn's global weighted solve on the final inliers, re-selecting the
-   inliers and re-estimating sigma until the set is stable.
+   EM to the residuals of the best model. A fixed 1 px threshold at sigma = 1 px would
+   drop a third of the inliers.
+6. The answer: Horn's global weighted solve on the pairs within ``3 sigma``, its minima
+   (and a homography's poses) judged on all pairs; then EM on the mixture: each pair
+   weighted by its posterior inlier probability in a weighted Horn refinement, until the
+   weights settle. The final inliers are the pairs more likely inliers than not, in front
+   of both cameras and without a parallax far beyond the others' (near-epipolar random
+   matches that triangulate far too near, the outliers with the largest pull).
 7. Degeneracy: pure rotation (a rotation-only model explains the inliers), near-planar
    scenes (a homography does), too few inliers or too little parallax, and a close
    twisted-pair ambiguity (cheirality margin), each with a ``status`` and a message.
@@ -47,10 +51,25 @@ BATCH = 32
 # a batch's hypotheses are then scored on all pairs.
 PREEMPTIVE_PAIRS = 100
 PREEMPTIVE_KEEP = 8
-# The final inliers: |Sampson residual| below this many estimated sigmas (99.7 % of a Gaussian).
+# The set of Horn's global search: |Sampson residual| below this many estimated sigmas
+# (99.7 % of a Gaussian).
 INLIER_SIGMAS = 3.0
-# Passes of inlier re-selection and re-solving, at most.
-RESELECTIONS = 4
+# The final inliers: posterior inlier probability above 1/2 under the Gaussian-plus-uniform
+# mixture, i.e. |residual| below a cut that depends on the outlier density; the cut is
+# kept between these many sigmas (below 2 the noise model itself would be in doubt; above
+# 5 a Gaussian has nothing left: 6e-7).
+MIN_CUT_SIGMAS, MAX_CUT_SIGMAS = 2.0, 5.0
+# Parallax far beyond the inliers' own: a pair whose parallax exceeds this factor times the
+# 95th percentile of the inliers' (plus the noise) triangulates much nearer than the scene;
+# a random match near the epipolar line does that, and its near depth gives it the largest
+# pull on the baseline. Dropped only while they are at most this fraction of the inliers
+# (more than that is a real foreground, not outliers).
+PARALLAX_TAIL_RATIO = 1.5
+PARALLAX_TAIL_MAX_FRACTION = 0.02
+# Passes of soft re-weighting (EM on the mixture, a weighted Horn refinement each), at most,
+# and the largest change of a posterior weight that counts as converged.
+SOFT_PASSES = 4
+SOFT_WEIGHT_TOL = 0.02
 # Two poses closer than this (radians, rotation and baseline) are one minimum.
 SAME_POSE_RAD = 1e-4
 # Fewest inliers for a result that is not flagged.
@@ -82,12 +101,18 @@ class RobustResult:
     q : (4,) ndarray
         ``(w, x, y, z)``.
     inliers : (N,) ndarray of bool
+        Pairs with posterior inlier probability above 1/2 (``|Sampson| < threshold_px``),
+        in front of both cameras, without an outlying parallax.
     sigma_px : float
         Estimated noise, pixels per coordinate (from the mixture fit).
     threshold_px : float
-        The inlier threshold used at the end (``INLIER_SIGMAS * sigma_px``).
+        The final inlier cut on the Sampson distance, pixels: where the posterior is 1/2,
+        between ``MIN_CUT_SIGMAS`` and ``MAX_CUT_SIGMAS`` times ``sigma_px`` (about 3.5
+        sigma at 50 % outliers, 5 without outliers).
     solution : stereo_ro.RelativeOrientation or None
-        The weighted Horn solution on the final inliers (covariance, minima, depths...).
+        The weighted Horn solution on the final inliers, each weighted by its posterior
+        probability (its ``sigma`` is ``sigma_px / sqrt(weight)``): covariance, minima,
+        depths (one per inlier)...
     rotation_sigma_deg, baseline_sigma_deg : float
     rms_px : float
         Sampson RMS of the final inliers, pixels.
@@ -225,6 +250,39 @@ def estimate_sigma(residuals, sigma0, iterations=30):
         if converged:
             break
     return sigma, pi
+
+
+def inlier_posterior(residuals, sigma, fraction, half_width):
+    """Posterior probability of being an inlier under the mixture of :func:`estimate_sigma`.
+
+    Parameters
+    ----------
+    residuals : (N,) array_like
+        Sampson distances, pixels.
+    sigma : float
+        Inlier noise, pixels.
+    fraction : float
+        Inlier fraction among the residuals below ``half_width``.
+    half_width : float
+        Outliers are uniform on ``[-half_width, half_width]``, pixels.
+
+    Returns
+    -------
+    (N,) ndarray
+        In ``[0, 1]``; 1/2 at :func:`_posterior_cut`.
+    """
+    r = np.asarray(residuals, dtype=np.float64)
+    g = fraction * np.exp(-0.5 * (r / sigma) ** 2) / (np.sqrt(2.0 * np.pi) * sigma)
+    u = (1.0 - fraction) / (2.0 * half_width)
+    return g / np.maximum(g + u, 1e-300)
+
+
+def _posterior_cut(sigma, fraction, half_width):
+    """The |residual| (pixels) where :func:`inlier_posterior` is 1/2, within the cut bounds."""
+    u = (1.0 - fraction) / (2.0 * half_width)
+    ratio = fraction / (np.sqrt(2.0 * np.pi) * sigma * max(u, 1e-300))
+    k = np.sqrt(2.0 * np.log(ratio)) if ratio > 1.0 else 0.0
+    return float(np.clip(k, MIN_CUT_SIGMAS, MAX_CUT_SIGMAS) * sigma)
 
 
 # ---------------------------------------------------------------------------
@@ -377,57 +435,63 @@ def estimate_relative_orientation(
         return _failure(l, "too_few_inliers", "no sample gave an essential matrix: the rays are degenerate",
                         samples, hypotheses, timings, t0)
 
-    # --- noise scale and final inliers, then Horn's weighted solve on them ---
+    # --- noise scale, then Horn's weighted solve: global on the 3-sigma set, soft after ---
     t_fin = time.perf_counter()
     res = sampson_px(best_E[None], lT, rT, inv_l, inv_r)[0]
     sigma0 = max(float(np.median(np.abs(res[np.abs(res) < T]))) / 0.6745, 1e-3) if np.any(np.abs(res) < T) else T / 3
     sigma, _ = estimate_sigma(res, sigma0)
     inliers = np.abs(res) < INLIER_SIGMAS * sigma
-    solution = None
     jac_l = None if ray_jacobian_left is None else np.asarray(ray_jacobian_left, dtype=np.float64)
     jac_r = None if ray_jacobian_right is None else np.asarray(ray_jacobian_right, dtype=np.float64)
-    start = None
 
-    def solve_on(inliers, start):
-        camera_model = (dict(ray_jacobian_left=jac_l[inliers], ray_jacobian_right=jac_r[inliers])
+    def solve_on(mask, start, sigma_pairs):
+        camera_model = (dict(ray_jacobian_left=jac_l[mask], ray_jacobian_right=jac_r[mask])
                         if jac_l is not None and jac_r is not None else
-                        dict(pixel_scale_left=s_l[inliers], pixel_scale_right=s_r[inliers]))
-        # The global search once; after that the inliers change a little, and the pose
-        # chosen last is refined on them.
-        return solver.relative_orientation(l[inliers], r[inliers], sigma_left=sigma, sigma_right=sigma,
+                        dict(pixel_scale_left=s_l[mask], pixel_scale_right=s_r[mask]))
+        return solver.relative_orientation(l[mask], r[mask], sigma_left=sigma_pairs, sigma_right=sigma_pairs,
                                            rng=rng, initial_pose=start, **camera_model)
 
-    for _ in range(RESELECTIONS):
-        if inliers.sum() < 5:
-            break
-        try:
-            solution = solve_on(inliers, start)
-        except InputError as exc:  # e.g. fewer than 5 distinct pairs among the inliers
-            return _failure(l, "too_few_inliers", f"the inliers do not determine a pose: {exc}",
-                            samples, hypotheses, timings, t0)
-        # Each refined minimum (the planar alternative among them) is judged on all the
-        # pairs: a model that gathers outliers can win on its own inliers, but not once
-        # the pairs it puts behind a camera count as outliers.
-        R_best, t_best = _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, INLIER_SIGMAS * sigma, inliers,
-                                         s_r)
-        res = sampson_px(geometry.essential_matrix(R_best, t_best)[None], lT, rT, inv_l, inv_r)[0]
-        sigma, _ = estimate_sigma(res, sigma)
-        threshold = INLIER_SIGMAS * sigma
-        new = (np.abs(res) < threshold) & _in_front(l, r, R_best, t_best, threshold * np.sqrt(inv_r))
-        if np.array_equal(new, inliers) and R_best is solution.R:
-            break
-        inliers, start = new, (R_best, t_best)
-    else:
-        # Still changing after the last pass: the answer is solved on the inliers it returns.
-        if inliers.sum() >= 5:
-            try:
-                solution = solve_on(inliers, start)
-            except InputError as exc:
-                return _failure(l, "too_few_inliers", f"the inliers do not determine a pose: {exc}",
-                                samples, hypotheses, timings, t0)
-    timings["final"] = time.perf_counter() - t_fin
-    if solution is None:
+    if inliers.sum() < 5:
+        timings["final"] = time.perf_counter() - t_fin
         return _failure(l, "too_few_inliers", f"only {int(inliers.sum())} inliers", samples, hypotheses, timings, t0)
+    try:
+        # Horn's global search once, on the hard 3-sigma set: every minimum (the planar
+        # alternatives among them) is then judged on all the pairs, where a model that
+        # gathers outliers loses the pairs it puts behind a camera.
+        solution = solve_on(inliers, None, sigma)
+        pose = _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, INLIER_SIGMAS * sigma, inliers, s_r)
+        # Then the maximum-likelihood pose of the Gaussian-plus-uniform mixture (EM): each
+        # pair weighted by its posterior probability of being an inlier, refined from the
+        # pose above. Without outliers that is least squares on all the pairs (a hard
+        # 3-sigma cut drops the largest true residuals and loses 4-13 %); with them, the
+        # outliers that happen to lie near the epipolar geometry count for less.
+        weights = None
+        for _ in range(SOFT_PASSES):
+            E_pose = geometry.essential_matrix(*pose)
+            res = sampson_px(E_pose[None], lT, rT, inv_l, inv_r)[0]
+            sigma, fraction = estimate_sigma(res, sigma)
+            cut = _posterior_cut(sigma, fraction, 25.0 * sigma)
+            new_weights = inlier_posterior(res, sigma, fraction, 25.0 * sigma)
+            new = (np.abs(res) < cut) & _in_front(l, r, *pose, cut * np.sqrt(inv_r))
+            new &= ~_parallax_outliers(l, r, pose[0], new, cut * np.sqrt(inv_r))
+            if new.sum() < 5:
+                break
+            converged = (weights is not None and np.array_equal(new, inliers)
+                         and np.max(np.abs(new_weights - weights)) < SOFT_WEIGHT_TOL)
+            inliers, weights = new, new_weights
+            if converged:
+                break
+            solution = solve_on(inliers, pose, sigma / np.sqrt(np.maximum(weights[inliers], 1e-12)))
+            pose = (solution.R, solution.t)
+    except InputError as exc:  # e.g. fewer than 5 distinct pairs among the inliers
+        return _failure(l, "too_few_inliers", f"the inliers do not determine a pose: {exc}",
+                        samples, hypotheses, timings, t0)
+    if pose[0] is not solution.R:  # no soft pass ran: the candidate chosen above is solved on its set
+        res = sampson_px(geometry.essential_matrix(*pose)[None], lT, rT, inv_l, inv_r)[0]
+        inliers = (np.abs(res) < INLIER_SIGMAS * sigma) & _in_front(l, r, *pose, INLIER_SIGMAS * sigma * np.sqrt(inv_r))
+        cut = INLIER_SIGMAS * sigma
+        solution = solve_on(inliers, pose, sigma)
+    timings["final"] = time.perf_counter() - t_fin
 
     # --- degeneracy ---
     li, ri = l[inliers], r[inliers]
@@ -437,10 +501,10 @@ def estimate_relative_orientation(
     # Cheirality of the four members over every pair the epipolar geometry explains (the
     # inlier mask has already dropped the pairs behind a camera for the chosen member).
     res_final = sampson_px(geometry.essential_matrix(solution.R, solution.t)[None], lT, rT, inv_l, inv_r)[0]
-    epipolar = np.abs(res_final) < INLIER_SIGMAS * sigma
+    epipolar = np.abs(res_final) < cut
     counts = solver._cheirality_counts(l[epipolar], r[epipolar], *solver.family_members(solution.q, solution.d))
     best_count, second = int(counts[0]), int(np.max(counts[1:]))
-    status, message = "ok", f"{n_in} of {len(l)} pairs are inliers at {INLIER_SIGMAS:g} sigma = {sigma:.3g} px"
+    status, message = "ok", f"{n_in} of {len(l)} pairs are inliers (within {cut:.3g} px, sigma = {sigma:.3g} px)"
     R, t = solution.R, solution.t
     if n_in < MIN_INLIERS:
         status, message = "too_few_inliers", f"only {n_in} inliers (at least {MIN_INLIERS} needed)"
@@ -465,7 +529,7 @@ def estimate_relative_orientation(
     timings["total"] = time.perf_counter() - t0
     return RobustResult(
         status=status, message=message, R=R, t=t, q=q, inliers=inliers, sigma_px=float(sigma),
-        threshold_px=float(INLIER_SIGMAS * sigma), solution=solution,
+        threshold_px=float(cut), solution=solution,
         rotation_sigma_deg=solution.rotation_sigma_deg, baseline_sigma_deg=solution.baseline_sigma_deg,
         rms_px=float(solution.rms_px), cheirality=counts,
         diagnostics={
@@ -486,6 +550,34 @@ def _in_front(l, r, R, t, noise_angle):
     """
     _, zl, zr = geometry.triangulate_midpoint(l, r, R, t)
     return ((zl > 0) & (zr > 0)) | (_parallax_deg(l, r, R) < np.rad2deg(noise_angle))
+
+
+def _parallax_outliers(l, r, R, inliers, noise_angle):
+    """Inliers whose parallax is far beyond the inliers' own (see ``PARALLAX_TAIL_RATIO``).
+
+    Parameters
+    ----------
+    l, r : (N, 3) ndarray
+        Unit rays.
+    R : (3, 3) ndarray
+    inliers : (N,) ndarray of bool
+    noise_angle : (N,) ndarray
+        Radians: the epipolar cut as an angle in the right image.
+
+    Returns
+    -------
+    (N,) ndarray of bool
+        All False when none, or too many to be outliers.
+    """
+    out = np.zeros(len(l), bool)
+    if inliers.sum() < 20:  # a percentile of a handful says nothing
+        return out
+    par = _parallax_deg(l, r, R)
+    limit = PARALLAX_TAIL_RATIO * np.percentile(par[inliers], 95) + np.rad2deg(noise_angle)
+    tail = inliers & (par > limit)
+    if tail.sum() <= max(2, PARALLAX_TAIL_MAX_FRACTION * inliers.sum()):
+        out = tail
+    return out
 
 
 def _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, threshold, inliers, s_r):
