@@ -54,6 +54,7 @@ MAX_REPORT_BYTES = 10_000_000
 
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 _GREEN, _RED, _WHITE, _GREY = (60, 200, 60), (40, 40, 230), (255, 255, 255), (160, 160, 160)
+_YELLOW = (0, 220, 255)
 
 
 @dataclass
@@ -351,12 +352,12 @@ def _text(img, text, org, scale=0.45, colour=_WHITE, thickness=1, outline=True, 
 
 
 def _side_by_side(left, right, max_width):
-    """Both images at one height, side by side, at most ``max_width`` wide.
+    """Both images at one height (the lower one's: never scaled up), side by side, at most ``max_width`` wide.
 
     Returns the canvas, the scale of each image and the x offset of the right one.
     """
     a, b = _to_bgr8(left), _to_bgr8(right)
-    h = max(a.shape[0], b.shape[0])
+    h = min(a.shape[0], b.shape[0])
     sa, sb = h / a.shape[0], h / b.shape[0]
     width = a.shape[1] * sa + b.shape[1] * sb
     k = min(1.0, max_width / width)
@@ -399,14 +400,18 @@ def _fig_matches(view, pl, pr, inl, max_width):
     mask = np.ones(n, bool) if inl is None else inl
     thick = 1
     for i in sorted(order, key=lambda i: bool(mask[i])):  # inliers drawn last (on top)
-        colour = _GREEN if mask[i] else _RED
+        colour = _YELLOW if inl is None else (_GREEN if mask[i] else _RED)
         p = pl[i] * sa
         q = pr[i] * sb + [ox, 0]
         _line(canvas, p, q, colour, thick)
         _circle(canvas, p, 2, colour, 1)
         _circle(canvas, q, 2, colour, 1)
-    k_in = int(mask.sum())
-    _text(canvas, f"{k_in} inliers / {n} matches (showing {len(order)})", (8, 20), box=True)
+    if inl is None:
+        _text(canvas, f"{n} matches (showing {len(order)}), no inlier classification", (8, 20), box=True)
+        caption = (f"Left and right images side by side; yellow: matches, not classified (no pose and no inlier "
+                   f"mask) ({len(order)} of {n} drawn, chosen at random with seed 0).")
+        return canvas, caption
+    _text(canvas, f"{int(mask.sum())} inliers / {n} matches (showing {len(order)})", (8, 20), box=True)
     caption = (f"Left and right images side by side; green: inliers, red: outliers "
                f"({len(order)} of {n} matches drawn, chosen at random with seed 0).")
     return canvas, caption
@@ -522,11 +527,14 @@ def _fig_inlier_map(view, pl, res, inl, threshold, max_width):
     base = _to_bgr8(view.image_left)
     h, w = base.shape[:2]
     bar_w = 70
-    scale = min(1.0, (max_width - bar_w) / w)
+    scale = min(1.0, max(max_width - bar_w, 40) / w)
     img = (_resize(base, scale).astype(np.float32) * 0.45).astype(np.uint8)
     img = cv2.cvtColor(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
     H, W = img.shape[:2]
-    thr = _num(threshold) or (float(np.nanmax(np.abs(res[inl]))) if inl.any() else 1.0)
+    thr = _num(threshold)
+    if thr is None or thr <= 0:
+        finite = np.abs(res[inl & np.isfinite(res)])
+        thr = float(finite.max()) if len(finite) and finite.max() > 0 else 1.0
     # Coverage: cells of an 8 x 6 grid without inliers are hatched.
     gx, gy = 8, 6
     cells = np.zeros((gy, gx), int)
@@ -602,6 +610,17 @@ def _build(view, max_width=960):
     pose = _pose(view.record)
     have_images = view.image_left is not None and view.image_right is not None
     have_cams = view.camera_left is not None and view.camera_right is not None
+    fits = {}  # each image that is there and has its camera's size
+    for side, img, cam in (("left", view.image_left, view.camera_left), ("right", view.image_right,
+                                                                         view.camera_right)):
+        fits[side] = img is not None
+        if img is not None and cam is not None:
+            h, w = np.asarray(img).shape[:2]
+            if (w, h) != tuple(cam.size):
+                fits[side] = False
+                notes.append(f"the {side} image is {w}x{h} but its camera is {cam.size[0]}x{cam.size[1]}: "
+                             f"the figures drawn with the camera on this image are left out")
+    have_images_for_cams = fits["left"] and fits["right"]
     res = None
     if pl is not None and len(pl) and pose is not None and have_cams:
         res = sampson_residuals_px(pl, pr, view.camera_left, view.camera_right, *pose)
@@ -624,17 +643,17 @@ def _build(view, max_width=960):
 
     if have_images and pl is not None and len(pl):
         attempt("matches", lambda: _fig_matches(view, pl, pr, inl, max_width))
-    if have_images and pl is not None and len(pl) and pose is not None and have_cams:
+    if have_images_for_cams and pl is not None and len(pl) and pose is not None and have_cams:
         attempt("epipolar", lambda: _fig_epipolar(view, pl, pr, inl, pose, max_width))
     if res is not None:
         attempt("residuals", lambda: _fig_residuals(res, inl, view.record.get("sigma_px"),
                                                     view.record.get("threshold_px"), width=min(640, max_width)))
-        if view.image_left is not None:
+        if fits["left"]:
             out = attempt("inlier_map", lambda: _fig_inlier_map(view, pl, res, inl, view.record.get("threshold_px"),
                                                                 max_width))
             if out:
                 stats["cells_covered"] = out[2]
-    if have_images and have_cams and pose is not None:
+    if have_images_for_cams and have_cams and pose is not None:
         if view.camera_left.model == view.camera_right.model:
             out = attempt("rectified", lambda: _fig_rectified(view, pl, pr, inl, pose, max_width))
             if out and out[2]:

@@ -12,7 +12,8 @@ import pytest
 
 from stereo_ro.errors import InputError
 from stereo_ro.pipeline import solve_matches
-from stereo_ro.render import render_scene
+from stereo_ro.camera import Camera
+from stereo_ro.render import default_cameras, render_scene
 from stereo_ro.report import FIGURES, PairView, epipolar_curves, pair_figures, sampson_residuals_px, write_report
 
 NOISE_PX = 0.5  # injected pixel noise per coordinate
@@ -21,14 +22,21 @@ OUTLIERS = 60
 
 @pytest.fixture(scope="module")
 def scene_pair(tmp_path_factory):
-    """A rendered pair (two different distorted cameras), noisy matches with outliers, and its record."""
-    scene = render_scene(seed=1)
+    """A rendered pair (two different distorted cameras), noisy matches with outliers, and its record.
+
+    The default rig of :func:`render_scene` at half resolution (320x240 and 400x300: the same
+    lenses and fields of view, a quarter of the rendering time).
+    """
+    cameras, poses = default_cameras()
+    half = [Camera(np.array([[c.fx / 2, 0, (c.cx + 0.5) / 2 - 0.5], [0, c.fy / 2, (c.cy + 0.5) / 2 - 0.5], [0, 0, 1]]),
+                   c.dist, (c.size[0] // 2, c.size[1] // 2)) for c in cameras]
+    scene = render_scene(seed=1, cameras=half, poses=poses)
     pl_true, pr_true, _, _ = scene.correspondences(0, 1, n=400, rng=0)
     rng = np.random.default_rng(0)
     pl = pl_true + rng.normal(0.0, NOISE_PX, pl_true.shape)
     pr = pr_true + rng.normal(0.0, NOISE_PX, pr_true.shape)
     bad = rng.choice(len(pl), OUTLIERS, replace=False)
-    pr[bad] = rng.uniform([0.0, 0.0], [799.0, 599.0], (OUTLIERS, 2))
+    pr[bad] = rng.uniform([0.0, 0.0], [399.0, 299.0], (OUTLIERS, 2))
     cams = (scene.views[0].camera, scene.views[1].camera)
     record = solve_matches(pl, pr, cams, out_dir=tmp_path_factory.mktemp("run") / "out", rng=0)
     assert record["status"] == "ok"
@@ -107,15 +115,16 @@ def test_figures_exist_with_expected_shapes(scene_pair):
     for name, img in figs.items():
         assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3, name
         assert img.shape[1] <= 960, name
-    # Side-by-side figures: both images at one height (480 rows of the 640x480 left image
-    # and the 800x600 right one at 0.8), 640 + 800 * 0.8 = 1280 px wide, scaled to 960.
-    assert figs["matches"].shape == (360, 960, 3)
-    assert figs["epipolar"].shape == (360, 960, 3)
-    assert figs["rectified"].shape == (360, 960, 3)  # preview of 2 x 640 x 480, scaled to 960
+    # Side-by-side figures: both images at one height (240 rows of the 320x240 left image and
+    # the 400x300 right one at 0.8), 320 + 400 * 0.8 = 640 px wide: not scaled up to 960.
+    assert figs["matches"].shape == (240, 640, 3)
+    assert figs["epipolar"].shape == (240, 640, 3)
+    assert figs["rectified"].shape == (240, 640, 3)  # preview of 2 x 320 x 240
     assert figs["residuals"].shape == (360, 640, 3)
-    assert figs["inlier_map"].shape[0] == 480
+    assert figs["inlier_map"].shape == (240, 320 + 70, 3)  # the left image and the colour bar
     small = pair_figures(view_of(scene_pair), max_width=480)
     assert all(img.shape[1] <= 480 for img in small.values())
+    assert small["matches"].shape == (180, 480, 3)
     # The match lines: green and red pixels both present.
     m = figs["matches"].astype(int)
     green = (m[..., 1] > 150) & (m[..., 0] < 120) & (m[..., 2] < 120)
@@ -193,6 +202,15 @@ def test_sixteen_bit_images(scene_pair):
     figs = pair_figures(view_of(d, image_left=im16[0], image_right=im16[1]))
     assert set(figs) == set(FIGURES)
     assert all(f.dtype == np.uint8 for f in figs.values())
+
+
+def test_an_image_of_the_wrong_size_skips_the_camera_figures(scene_pair, tmp_path):
+    d = scene_pair
+    small = cv2.resize(d["scene"].views[0].image, (160, 120))
+    view = view_of(d, image_left=small)
+    assert set(pair_figures(view)) == {"matches", "residuals"}
+    text = write_report(tmp_path / "r.html", [view]).read_text(encoding="utf-8")
+    assert "the left image is 160x120 but its camera is 320x240" in text
 
 
 def test_residuals_reproduce_the_robust_inliers(scene_pair):
