@@ -594,8 +594,16 @@ def _fig_rectified(view, pl, pr, inl, pose, max_width):
     img = _resize(img, scale)
     q = rect.quality
     extra = ""
+    filled = min(float(np.mean(np.asarray(im).reshape(im.shape[0], im.shape[1], -1).any(axis=2)))
+                 for im in (rect.left, rect.right))
+    if filled < 0.2:
+        extra = (f" Warning: only {100 * filled:.0f}% of a rectified image holds image content: OpenCV's "
+                 f"rectification of this pair (the R1, P1, R2, P2 written to extrinsics.yml) maps most of the "
+                 f"view outside the image; check them before using the rectified pair.")
+        _text(img, f"rectified images {100 * filled:.0f}% filled", (8, img.shape[0] - 10), box=True,
+              colour=(0, 200, 255))
     if q and q.get("n"):
-        extra = (f" Vertical disparity of {q['n']} inliers after rectification: median {q['median_px']:.3g} px, "
+        extra += (f" Vertical disparity of {q['n']} inliers after rectification: median {q['median_px']:.3g} px, "
                  f"95% {q['p95_px']:.3g} px, max {q['max_px']:.3g} px (rectified pixels, axis {q['axis']}).")
         _text(img, f"|dy| median {q['median_px']:.2g} px, 95% {q['p95_px']:.2g} px", (8, 20), box=True)
     caption = ("Both images rectified with the reported pose (cv2.stereoRectify, as in extrinsics.yml); green: "
