@@ -45,8 +45,11 @@ __all__ = ["estimate_relative_orientation", "RobustResult", "STATUSES"]
 
 STATUSES = ("ok", "near_planar", "pure_rotation", "low_parallax", "ambiguous_twisted_pair", "too_few_inliers")
 
-# Samples drawn per batch: one call of the batched five-point solver.
+# Samples drawn per batch: one call of the batched five-point solver. The first batch is
+# smaller: without outliers the stopping bound is met after a handful of samples
+# (4 at 99 % inliers), and a full batch would cost as much as the final solve.
 BATCH = 32
+FIRST_BATCH = 8
 # Preemptive scoring: pairs in the subset every hypothesis is scored on, and how many of
 # a batch's hypotheses are then scored on all pairs.
 PREEMPTIVE_PAIRS = 100
@@ -66,6 +69,9 @@ MIN_CUT_SIGMAS, MAX_CUT_SIGMAS = 2.0, 5.0
 # (more than that is a real foreground, not outliers).
 PARALLAX_TAIL_RATIO = 1.5
 PARALLAX_TAIL_MAX_FRACTION = 0.02
+# The gate of the fast final path (:func:`_maybe_planar`).
+PLANAR_GATE_RAYS = 100
+PLANAR_GATE_RATIO = 3.0
 # Passes of soft re-weighting (EM on the mixture, a weighted Horn refinement each), at most,
 # and the largest change of a posterior weight that counts as converged.
 SOFT_PASSES = 4
@@ -317,7 +323,7 @@ def estimate_relative_orientation(
     ray_jacobian_right=None,
     threshold_px=None,
     confidence=0.9999,
-    min_samples=BATCH,
+    min_samples=FIRST_BATCH,
     max_samples=5000,
     rng=None,
 ):
@@ -398,8 +404,9 @@ def estimate_relative_orientation(
     needed = max_samples
     t_lo = 0.0
     while samples < min(needed, max_samples) or samples < min_samples:
-        idx = _draw_samples(rng, n, BATCH)
-        samples += BATCH
+        size = FIRST_BATCH if samples == 0 else BATCH
+        idx = _draw_samples(rng, n, size)
+        samples += size
         _, E = minimal.essential_candidates(l[idx], r[idx])
         if len(E) == 0:
             continue
@@ -454,43 +461,68 @@ def estimate_relative_orientation(
     if inliers.sum() < 5:
         timings["final"] = time.perf_counter() - t_fin
         return _failure(l, "too_few_inliers", f"only {int(inliers.sum())} inliers", samples, hypotheses, timings, t0)
-    try:
-        # Horn's global search once, on the hard 3-sigma set: every minimum (the planar
-        # alternatives among them) is then judged on all the pairs, where a model that
-        # gathers outliers loses the pairs it puts behind a camera.
-        solution = solve_on(inliers, None, sigma)
-        pose = _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, INLIER_SIGMAS * sigma, inliers, s_r)
-        # Then the maximum-likelihood pose of the Gaussian-plus-uniform mixture (EM): each
-        # pair weighted by its posterior probability of being an inlier, refined from the
-        # pose above. Without outliers that is least squares on all the pairs (a hard
-        # 3-sigma cut drops the largest true residuals and loses 4-13 %); with them, the
-        # outliers that happen to lie near the epipolar geometry count for less.
+    def soft(pose, inliers, sigma, solution):
+        """The maximum-likelihood pose of the Gaussian-plus-uniform mixture (EM), from ``pose``.
+
+        Each pair weighted by its posterior probability of being an inlier in a weighted
+        refinement, until the weights settle; then the weighted Horn solve on the pairs
+        more likely inliers than not. Without outliers that is least squares on all the
+        pairs (a hard 3-sigma cut drops the largest true residuals and loses 4-13 %); with
+        them, the outliers that happen to lie near the epipolar geometry count for less.
+        Returns ``solution, inliers, sigma, cut``.
+        """
         weights = None
+        cut = INLIER_SIGMAS * sigma
         for _ in range(SOFT_PASSES):
-            E_pose = geometry.essential_matrix(*pose)
-            res = sampson_px(E_pose[None], lT, rT, inv_l, inv_r)[0]
-            sigma, fraction = estimate_sigma(res, sigma)
-            cut = _posterior_cut(sigma, fraction, 25.0 * sigma)
-            new_weights = inlier_posterior(res, sigma, fraction, 25.0 * sigma)
-            new = (np.abs(res) < cut) & _in_front(l, r, *pose, cut * np.sqrt(inv_r))
-            new &= ~_parallax_outliers(l, r, pose[0], new, cut * np.sqrt(inv_r))
-            if new.sum() < 5:
+            res = sampson_px(geometry.essential_matrix(*pose)[None], lT, rT, inv_l, inv_r)[0]
+            new_sigma, fraction = estimate_sigma(res, sigma)
+            new_cut = _posterior_cut(new_sigma, fraction, 25.0 * new_sigma)
+            new_weights = inlier_posterior(res, new_sigma, fraction, 25.0 * new_sigma)
+            new = (np.abs(res) < new_cut) & _in_front(l, r, *pose, new_cut * np.sqrt(inv_r))
+            new &= ~_parallax_outliers(l, r, pose[0], new, new_cut * np.sqrt(inv_r))
+            if new.sum() < 6:
                 break
             converged = (weights is not None and np.array_equal(new, inliers)
                          and np.max(np.abs(new_weights - weights)) < SOFT_WEIGHT_TOL)
-            inliers, weights = new, new_weights
+            inliers, weights, sigma, cut = new, new_weights, new_sigma, new_cut
             if converged:
                 break
-            solution = solve_on(inliers, pose, sigma / np.sqrt(np.maximum(weights[inliers], 1e-12)))
-            pose = (solution.R, solution.t)
+            # The passes use the cheap isotropic-scale refinement; the final solve below
+            # is the full weighted Horn solution with the camera model's Jacobians.
+            w = np.maximum(weights[inliers], 1e-12)
+            R1, b1 = _refine_on(l[inliers], r[inliers], inv_l[inliers] / w, inv_r[inliers] / w, pose[0], -pose[1])
+            pose = (R1, -b1)
+        if weights is not None:
+            return solve_on(inliers, pose, sigma / np.sqrt(np.maximum(weights[inliers], 1e-12))), inliers, sigma, cut
+        if solution is None or pose[0] is not solution.R:  # no soft pass: the pose on its 3-sigma set
+            res = sampson_px(geometry.essential_matrix(*pose)[None], lT, rT, inv_l, inv_r)[0]
+            inliers = (np.abs(res) < cut) & _in_front(l, r, *pose, cut * np.sqrt(inv_r))
+            solution = solve_on(inliers, pose, sigma)
+        return solution, inliers, sigma, cut
+
+    try:
+        solution = None
+        # Fast path, far from planar: the RANSAC model is in the basin of the global minimum
+        # and refining it is the weighted Horn solution (Horn's global search and the
+        # candidates' judgement cost 40 % of the time without outliers). Near planarity has
+        # several minima close together: the full path below.
+        if not _maybe_planar(l, r, inliers, res, s_r):
+            R0, t0_ = _pose_from_essential(best_E, l, r)
+            solution, inl_fast, sigma_fast, cut = soft((R0, t0_), inliers, sigma, None)
+            if not solution.info.get("near_planar"):
+                inliers, sigma = inl_fast, sigma_fast
+            else:
+                solution = None
+        if solution is None:
+            # Horn's global search once, on the hard 3-sigma set: every minimum (the planar
+            # alternatives among them) is then judged on all the pairs, where a model that
+            # gathers outliers loses the pairs it puts behind a camera.
+            solution = solve_on(inliers, None, sigma)
+            pose = _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, INLIER_SIGMAS * sigma, inliers, s_r)
+            solution, inliers, sigma, cut = soft(pose, inliers, sigma, solution)
     except InputError as exc:  # e.g. fewer than 5 distinct pairs among the inliers
         return _failure(l, "too_few_inliers", f"the inliers do not determine a pose: {exc}",
                         samples, hypotheses, timings, t0)
-    if pose[0] is not solution.R:  # no soft pass ran: the candidate chosen above is solved on its set
-        res = sampson_px(geometry.essential_matrix(*pose)[None], lT, rT, inv_l, inv_r)[0]
-        inliers = (np.abs(res) < INLIER_SIGMAS * sigma) & _in_front(l, r, *pose, INLIER_SIGMAS * sigma * np.sqrt(inv_r))
-        cut = INLIER_SIGMAS * sigma
-        solution = solve_on(inliers, pose, sigma)
     timings["final"] = time.perf_counter() - t_fin
 
     # --- degeneracy ---
@@ -552,6 +584,21 @@ def _in_front(l, r, R, t, noise_angle):
     return ((zl > 0) & (zr > 0)) | (_parallax_deg(l, r, R) < np.rad2deg(noise_angle))
 
 
+def _maybe_planar(l, r, inliers, res, s_r):
+    """Whether a homography might explain the inliers: the gate of the fast final path.
+
+    A Cauchy-reweighted homography (two passes) on an even subset of at most
+    ``PLANAR_GATE_RAYS`` inliers, against ``PLANAR_GATE_RATIO`` times the solver's planarity
+    threshold (``PLANAR_MEDIAN_RATIO`` times the median |Sampson distance|): generous, since
+    a wrong "far from planar" costs a minimum and a wrong "maybe" only time.
+    """
+    idx = np.flatnonzero(inliers)
+    sub = idx[np.linspace(0, len(idx) - 1, min(len(idx), PLANAR_GATE_RAYS)).astype(int)]
+    _, sin_res = geometry.robust_homography_from_rays(l[sub], r[sub], iterations=2)
+    limit = solver.PLANAR_MEDIAN_RATIO * float(np.median(np.abs(res[sub])))
+    return float(np.median(sin_res * s_r[sub])) < PLANAR_GATE_RATIO * limit
+
+
 def _parallax_outliers(l, r, R, inliers, noise_angle):
     """Inliers whose parallax is far beyond the inliers' own (see ``PARALLAX_TAIL_RATIO``).
 
@@ -595,6 +642,8 @@ def _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, threshold, inliers, s_
     sub = idx[np.linspace(0, len(idx) - 1, min(len(idx), solver.PLANAR_TEST_RAYS)).astype(int)]
     _, sin_res = geometry.robust_homography_from_rays(l[sub], r[sub])
     sigma = threshold / INLIER_SIGMAS  # the solution's residuals are in units of sigma
+    # Always the robust fit: a plain one, gated as in the solver, misses planes here (the
+    # set of a wrong minimum holds outliers; measured: 2 of 10 near-planar trials at 50 %).
     planar = float(np.median(sin_res * s_r[sub])) < solver.PLANAR_MEDIAN_RATIO * sigma * float(
         np.median(np.abs(solution.residuals)))
     if solution.info.get("near_planar") or planar:

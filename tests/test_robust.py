@@ -197,3 +197,74 @@ def test_mostly_duplicate_pairs_give_a_status_not_an_exception():
     out = estimate_relative_orientation(l, r, ray_jacobian_left=J_l, ray_jacobian_right=J_r, rng=0)
     assert out.status == "too_few_inliers"
     assert not out.ok
+
+
+# ---------------------------------------------------------------------------
+# The final stage: soft (posterior) weights, the parallax tail, the fast path
+
+
+def test_without_outliers_the_answer_is_least_squares_on_all_pairs():
+    # No outliers: the mixture's posterior is about 1 for every pair, so the answer is the
+    # weighted Horn solution on all of them (a hard 3-sigma cut would drop the largest
+    # true residuals). Same pose as the solver on all pairs to a small fraction of its sigma.
+    from stereo_ro import relative_orientation
+    s = make_scene("general", n=400, sigma_px=1.0, rng=131)
+    out = solve(s, s.rays_right, s.ray_jacobian_right)
+    assert out.status == "ok", out.message
+    assert out.inliers.sum() >= 399
+    assert out.threshold_px >= 4.0 * out.sigma_px
+    ref = relative_orientation(s.rays_left, s.rays_right, ray_jacobian_left=s.ray_jacobian_left,
+                               ray_jacobian_right=s.ray_jacobian_right, sigma_left=1.0, sigma_right=1.0, rng=0)
+    assert np.rad2deg(geometry.rotation_angle(out.R, ref.R)) < 0.1 * out.rotation_sigma_deg
+    assert np.rad2deg(geometry.direction_angle(out.t, ref.t)) < 0.1 * out.baseline_sigma_deg
+
+
+def test_inlier_posterior_and_its_cut():
+    from stereo_ro.robust import MAX_CUT_SIGMAS, MIN_CUT_SIGMAS, _posterior_cut, inlier_posterior
+    sigma, frac, half = 1.3, 0.6, 25.0 * 1.3
+    cut = _posterior_cut(sigma, frac, half)
+    assert MIN_CUT_SIGMAS * sigma <= cut <= MAX_CUT_SIGMAS * sigma
+    np.testing.assert_allclose(inlier_posterior([cut], sigma, frac, half), [0.5], rtol=1e-12)
+    w = inlier_posterior(np.linspace(0, 10, 50), sigma, frac, half)
+    assert np.all(np.diff(w) < 0) and w[0] < 1 and w[-1] > 0
+    # Hardly any outliers: the cut goes to its upper bound; overwhelming ones, to the lower.
+    assert _posterior_cut(sigma, 1 - 1e-9, half) == MAX_CUT_SIGMAS * sigma
+    assert _posterior_cut(sigma, 1e-6, half) == MIN_CUT_SIGMAS * sigma
+
+
+def test_a_match_on_the_epipolar_line_far_too_near_is_not_an_inlier():
+    # One pair's right ray moved along its epipolar line to the image of a point 2.5x nearer
+    # than the nearest scene point: no epipolar test can reject it (Sampson distance 0),
+    # but its parallax is far beyond every other pair's, and such a match pulls the
+    # baseline hardest.
+    s = make_scene("general", n=300, sigma_px=1.0, rng=141)
+    rays_r, jac_r, truth = contaminate(s, 0.3, seed=142)
+    R, t = s.R_right_from_left, s.t_right_from_left
+    near = np.linalg.norm(s.points_left, axis=1).min()
+    for k in np.flatnonzero(truth):
+        X = s.rays_left[k] * (near / 2.5)  # on the (noisy) left ray: exactly epipolar
+        x = s.K_right @ (R @ X + t)
+        if x[2] > 0 and np.all((x[:2] / x[2] > 0) & (x[:2] / x[2] < s.size_right)):
+            break
+    r0, j0 = pinhole_rays(s.K_right, (x[:2] / x[2])[None])
+    rays_r[k], jac_r[k] = r0[0], j0[0]
+    assert abs(float(rays_r[k] @ geometry.essential_matrix(R, t) @ s.rays_left[k])) < 1e-9
+    out = solve(s, rays_r, jac_r)
+    assert out.status == "ok", out.message
+    assert not out.inliers[k]
+    assert out.inliers[truth].mean() > 0.99
+
+
+def test_fast_path_finds_the_global_search_minimum(monkeypatch):
+    # Far from planar the final stage refines the RANSAC model instead of running Horn's
+    # global search; forcing the search must give the same pose (within 5 % of its sigma).
+    import stereo_ro.robust as robust
+    s = make_scene("sideways", n=400, sigma_px=1.0, rng=151)
+    rays_r, jac_r, truth = contaminate(s, 0.5, seed=152)
+    fast = solve(s, rays_r, jac_r)
+    monkeypatch.setattr(robust, "_maybe_planar", lambda *a: True)
+    full = solve(s, rays_r, jac_r)
+    assert fast.status == full.status == "ok"
+    assert np.rad2deg(geometry.rotation_angle(fast.R, full.R)) < 0.05 * full.rotation_sigma_deg
+    assert np.rad2deg(geometry.direction_angle(fast.t, full.t)) < 0.05 * full.baseline_sigma_deg
+    assert np.sum(fast.inliers != full.inliers) <= 2
