@@ -260,48 +260,163 @@ class IterationResult:
 
 
 HALVINGS = 8
+# The halvings 1/2 ... 1/128 of a step that raised the error (§2B), tried together.
+_ALPHAS = 0.5 ** np.arange(1, HALVINGS)
 
 
-def _step(P, q, d, cost):
-    """One Gauss-Newton step of eq. 28 with step halving (§2B), for a batch of starts.
+def _generator_tables():
+    """Constant tables of :func:`tangent_system`, from the antisymmetric 4x4 matrices ``E_k``.
 
-    The full step is tried for every start; the starts where it raises the error
-    then try 1/2, 1/4, ... at once, keeping the first that lowers it.
+    ``E_k = (e_a e_b^T - e_b e_a^T) / sqrt 2`` for the six pairs ``a < b``: an
+    orthonormal basis of so(4). ``(dq, dd) = (Omega q, Omega d)`` with ``Omega = sum c_k
+    E_k`` moves along the constraint surface, and ``z = d (x) q`` changes by ``A_k z``,
+    ``A_k = I (x) E_k + E_k (x) I``.
 
     Returns
     -------
-    q, d, cost : the accepted values (unchanged where nothing helped)
+    lift : (16, 112) ndarray
+        ``(z @ lift).reshape(7, 16)`` stacks ``z`` and the six ``A_k z``.
+    omega : (6, 16) ndarray
+        ``(c @ omega).reshape(4, 4)`` is ``Omega``.
+    kernel : (16, 6) ndarray
+        ``z @ kernel`` are the coordinates of ``*(q ^ d)``, the one ``Omega`` that fixes
+        both ``q`` and ``d`` (a turn of the complementary plane), unit for orthonormal ``q, d``.
+    """
+    pairs = list(itertools.combinations(range(4), 2))
+    E = np.zeros((6, 4, 4))
+    for k, (a, b) in enumerate(pairs):
+        E[k, a, b], E[k, b, a] = np.sqrt(0.5), -np.sqrt(0.5)
+    eye = np.eye(4)
+    A = np.stack([np.kron(eye, e) + np.kron(e, eye) for e in E])
+    lift = np.concatenate([np.eye(16)[None], np.swapaxes(A, 1, 2)]).transpose(1, 0, 2).reshape(16, 112)
+    eps = np.zeros((4, 4, 4, 4))
+    for p in itertools.permutations(range(4)):
+        eps[p] = 1.0 - 2.0 * _parity(p)
+    # (*(q ^ d))_ab = sum_kl eps_abkl q_k d_l, and z[4 l + k] = d_l q_k
+    kernel = np.stack([eps[a, b].T.reshape(16) for a, b in pairs], axis=1)
+    return lift, E.reshape(6, 16), kernel
+
+
+def tangent_system(P, q, d):
+    """The step of eq. 28 as a 6 x 6 system ``H c = -g`` on generators, instead of the 11 x 11 bordered one.
+
+    At orthonormal ``(q, d)`` every step that keeps the constraints to first order
+    (the null space of the constraint rows of eq. 28) is ``(dq, dd) = (Omega q, Omega d)``
+    for an antisymmetric ``Omega = sum c_k E_k`` (:func:`_generator_tables`), and
+    ``z = d (x) q`` then changes by ``sum c_k A_k z``. With ``W`` the rows ``A_k z``, the
+    Gauss-Newton step of eq. 28 minimises ``c^T (W Phi W^T) c + 2 c^T W Phi z``. One
+    ``Omega``, ``*(q ^ d)``, moves neither ``q`` nor ``d``; its unit coordinates ``n``
+    are added as ``n n^T`` to ``H``, so that the system is regular and its solution has
+    no part along ``n`` (``g`` has none either). The step ``(Omega q, Omega d)`` is then
+    the solution of the bordered system.
+
+    Parameters
+    ----------
+    P : (4, 4, 4, 4) ndarray
+    q, d : (S, 4) ndarray
+        Orthonormal.
+
+    Returns
+    -------
+    H : (S, 6, 6) ndarray
+    g : (S, 6) ndarray
+    cost : (S,) ndarray
+        ``z^T Phi z``.
+    """
+    H, g, cost, _ = _tangent(_root(P), np.stack([q, d], axis=1))
+    return H, g[:, :, 0], cost
+
+
+def _root(P):
+    """``L`` (16, 16) with ``L L^T = Phi``, from the eigendecomposition (negative rounding clipped).
+
+    The iteration evaluates ``z^T Phi z`` as ``|L^T z|^2``: a sum of squares, accurate
+    relative to itself, where ``z^T Phi z`` computed directly is only resolved to about
+    ``eps * trace(Phi)``. Near an exact fit that is what lets step halving still see
+    the error go down (§2B, "limitations of computer arithmetic").
+    """
+    w, U = np.linalg.eigh(P.reshape(16, 16))
+    return U * np.sqrt(np.maximum(w, 0.0))
+
+
+def _tangent(L, X):
+    """:func:`tangent_system` for pairs stacked as rows, ``X = (q, d)`` (S, 2, 4), with ``L`` of :func:`_root`.
+
+    Returns ``H, g, cost, z`` with ``g`` as (S, 6, 1).
+    """
+    S = X.shape[0]
+    z = (X[:, 1, :, None] * X[:, 0, None, :]).reshape(S, 16)
+    W = (z @ _LIFT).reshape(S, 7, 16)  # z and the six A_k z
+    Y = W @ L
+    G = Y @ Y.transpose(0, 2, 1)  # W Phi W^T
+    n = z @ _KERNEL
+    H = G[:, 1:, 1:] + n[:, :, None] * n[:, None, :]
+    return H, G[:, 1:, :1], G[:, 0, 0], z
+
+
+def _orthogonalize_rows(X):
+    """:func:`orthogonalize` (eq. 35-36) for pairs stacked as rows, ``X[..., 0, :] = q'``, ``X[..., 1, :] = d'``."""
+    nn = np.vecdot(X, X)
+    p = np.vecdot(X[..., 0, :], X[..., 1, :])
+    S = nn[..., 0] + nn[..., 1]
+    k = -2.0 * p / (S + np.sqrt(np.maximum(S * S - 4.0 * p * p, 0.0)))
+    X2 = X + k[..., None, None] * X[..., ::-1, :]  # (q' + k d', d' + k q')
+    return X2 / np.sqrt(np.vecdot(X2, X2))[..., None]
+
+
+def _cost_rows(L, X):
+    """:func:`moment_cost` for pairs stacked as rows, as ``|L^T z|^2`` (:func:`_root`)."""
+    y = (X[..., 1, :, None] * X[..., 0, None, :]).reshape(X.shape[:-2] + (16,)) @ L
+    return np.vecdot(y, y)
+
+
+def _step(L, X, cost):
+    """One Gauss-Newton step of eq. 28 with step halving (§2B), for a batch of starts.
+
+    The step is solved on generators (:func:`tangent_system`, the same step as the
+    bordered system). The full step is tried for every start; the starts where it
+    raises the error then try 1/2, 1/4, ... at once, keeping the first that lowers it.
+
+    Parameters
+    ----------
+    L : (16, 16) ndarray
+        ``L L^T = Phi`` (:func:`_root`).
+    X : (S, 2, 4) ndarray
+        Orthonormal ``(q, d)`` as rows.
+    cost : (S,) ndarray
+
+    Returns
+    -------
+    X, cost : the accepted values (unchanged where nothing helped)
     found : (S,) bool, whether some step lowered the error
     step : (S,) float, the length of the accepted step
     """
-    A, B, C, s, t = normal_blocks(P, q, d)
-    K, rhs = bordered_system(A, B, C, s, t, q, d)
+    S = X.shape[0]
+    H, g, _, _ = _tangent(L, X)
     try:
-        sol = np.linalg.solve(K, rhs[..., None])[..., 0]
+        c = np.linalg.solve(H, g)[:, :, 0]
     except np.linalg.LinAlgError:
-        sol = np.stack([np.linalg.lstsq(k, r, rcond=None)[0] for k, r in zip(K, rhs)])
-    dq, dd = sol[:, :4], sol[:, 4:8]
-    length = np.sqrt(np.einsum("ij,ij->i", dq, dq) + np.einsum("ij,ij->i", dd, dd))
-    qn, dn = orthogonalize(q + dq, d + dd)
-    cn = moment_cost(P, qn, dn)
+        c = np.stack([np.linalg.lstsq(h, x[:, 0], rcond=None)[0] for h, x in zip(H, g)])
+    delta = X @ (c @ _OMEGA_NEG).reshape(S, 4, 4).transpose(0, 2, 1)  # rows Omega q, Omega d
+    flat = delta.reshape(S, 8)
+    length = np.sqrt(np.vecdot(flat, flat))
+    Xn = _orthogonalize_rows(X + delta)
+    cn = _cost_rows(L, Xn)
     found = cn < cost
-    step = length.copy()
-    retry = np.flatnonzero(~found)
-    if retry.size:
-        alpha = 0.5 ** np.arange(1, HALVINGS)
-        qc, dc = orthogonalize(q[retry, None] + alpha[:, None] * dq[retry, None],
-                               d[retry, None] + alpha[:, None] * dd[retry, None])
-        cc = moment_cost(P, qc, dc)
+    step = length
+    if not found.all():
+        retry = np.flatnonzero(~found)
+        Xc = _orthogonalize_rows(X[retry, None] + _ALPHAS[:, None, None] * delta[retry, None])
+        cc = _cost_rows(L, Xc)
         better = cc < cost[retry, None]
         ok = better.any(axis=1)
         k = np.argmax(better, axis=1)
         rows = np.arange(retry.size)
-        qn[retry] = np.where(ok[:, None], qc[rows, k], q[retry])
-        dn[retry] = np.where(ok[:, None], dc[rows, k], d[retry])
+        Xn[retry] = np.where(ok[:, None, None], Xc[rows, k], X[retry])
         cn[retry] = np.where(ok, cc[rows, k], cost[retry])
-        step[retry] = np.where(ok, alpha[k] * length[retry], 0.0)
+        step[retry] = np.where(ok, _ALPHAS[k] * length[retry], 0.0)
         found[retry] = ok
-    return qn, dn, cn, found, step
+    return Xn, cn, found, step
 
 
 def iterate(
@@ -353,47 +468,66 @@ def iterate(
     S = q.shape[0]
     if weights_update is not None:
         P = weights_update(q, d)
-    cost = moment_cost(P, q, d)
+    X = np.stack([q, d], axis=1)  # the output, (q, d) as rows
+    L = _root(P)
+    cost = _cost_rows(L, X)
     converged = np.zeros(S, bool)  # the merge targets, kept beside the status strings
-    slow = np.zeros(S, int)
     iterations = np.zeros(S, int)
     status = np.full(S, "max_iterations", dtype=object)
     merged_into = np.full(S, -1)
+    # The running starts are kept compact (Xa, ca, slow; ia their rows in the output) and
+    # written out when they stop: the step is NumPy call overhead, not arithmetic, so
+    # every call saved in the loop counts.
     ia = np.arange(S)
-    for _ in range(max_iterations):
+    Xa, ca = X.copy(), cost.copy()
+    slow = np.zeros(S, int)
+    tol = None if merge_tolerance is None else 1.0 - merge_tolerance
+    tiny = np.finfo(float).tiny
+    it = 0
+    for it in range(1, max_iterations + 1):
         if weights_update is not None:
-            P = weights_update(q[ia], d[ia])
-            cost[ia] = moment_cost(P, q[ia], d[ia])
-        qn, dn, cn, found, step = _step(P, q[ia], d[ia], cost[ia])
-        iterations[ia] += 1
-        progress = (cost[ia] - cn) / np.maximum(cost[ia], np.finfo(float).tiny)
-        q[ia], d[ia], cost[ia] = qn, dn, cn
+            L = _root(weights_update(Xa[:, 0], Xa[:, 1]))
+            ca = _cost_rows(L, Xa)
+        Xn, cn, found, step = _step(L, Xa, ca)
+        progress = (ca - cn) / np.maximum(ca, tiny)
+        Xa, ca = Xn, cn
         # No halved step helps (the limit of the arithmetic, §2B) or the step is negligible.
         done = ~found | (step < step_tolerance)
-        slow[ia] = np.where((progress < min_progress) & (step > abandon_step), slow[ia] + 1, 0)
-        given_up = ~done & (slow[ia] >= patience)
-        status[ia[done]] = "converged"
-        converged[ia[done]] = True
-        status[ia[given_up]] = "abandoned"
-        keep = ~(done | given_up)
-        if merge_tolerance is not None and keep.any() and converged.any():
+        slow = np.where((progress < min_progress) & (step > abandon_step), slow + 1, 0)
+        stop = done | (slow >= patience)
+        any_done = done.any()
+        if any_done:
+            fin = ia[done]
+            converged[fin] = True
+            X[fin] = Xa[done]
+        if tol is not None and converged.any() and not stop.all():
             conv = np.flatnonzero(converged)
-            run = ia[keep]
-            qq = np.abs(q[run] @ q[conv].T)
-            dd = np.abs(d[run] @ d[conv].T)
-            qd = np.abs(q[run] @ d[conv].T)
-            dq = np.abs(d[run] @ q[conv].T)
-            tol = 1.0 - merge_tolerance
-            near = ((qq > tol) & (dd > tol)) | ((qd > tol) & (dq > tol))
+            run = np.flatnonzero(~stop)
+            m, k = run.size, conv.size
+            # |cosines| of the q and d of each running start with those of each converged one
+            near = (np.abs(Xa[run].reshape(2 * m, 4) @ X[conv].reshape(2 * k, 4).T) > tol).reshape(m, 2, k, 2)
+            near = (near[:, 0, :, 0] & near[:, 1, :, 1]) | (near[:, 0, :, 1] & near[:, 1, :, 0])  # same or twisted
             joined = near.any(axis=1)
-            status[run[joined]] = "merged"
-            merged_into[run[joined]] = conv[np.argmax(near[joined], axis=1)]
-            keep[np.flatnonzero(keep)[joined]] = False
-        if not keep.all():
-            ia = ia[keep]
-        if ia.size == 0:
-            break
-    return IterationResult(q=q, d=d, cost=cost, iterations=iterations, status=status, merged_into=merged_into)
+            if joined.any():
+                fin = ia[run[joined]]
+                status[fin] = "merged"
+                merged_into[fin] = conv[np.argmax(near[joined], axis=1)]
+                stop[run[joined]] = True
+        if stop.any():
+            if any_done:
+                status[ia[done]] = "converged"
+            abandoned = stop & ~done & (slow >= patience)
+            if abandoned.any():
+                status[ia[abandoned]] = "abandoned"
+            fin = ia[stop]
+            X[fin], cost[fin], iterations[fin] = Xa[stop], ca[stop], it
+            keep = ~stop
+            ia, Xa, ca, slow = ia[keep], Xa[keep], ca[keep], slow[keep]
+            if ia.size == 0:
+                break
+    X[ia], cost[ia], iterations[ia] = Xa, ca, it
+    return IterationResult(q=X[:, 0].copy(), d=X[:, 1].copy(), cost=cost, iterations=iterations, status=status,
+                           merged_into=merged_into)
 
 
 # ---------------------------------------------------------------------------
@@ -444,6 +578,10 @@ def _parity(perm):
             perm[i], perm[j] = perm[j], perm[i]
             parity ^= 1
     return parity
+
+
+_LIFT, _OMEGA, _KERNEL = _generator_tables()
+_OMEGA_NEG = -_OMEGA  # the step solves H c = g for -c
 
 
 def hemisphere_quaternions(count):

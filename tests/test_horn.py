@@ -365,6 +365,72 @@ def test_iterate_first_step_is_the_constrained_gauss_newton_step():
 
 
 # ---------------------------------------------------------------------------
+# The step on generators (tangent_system), as the iteration solves eq. 28
+
+
+def test_generators_keep_the_constraints_and_the_kernel_fixes_q_and_d():
+    rng = np.random.default_rng(130)
+    q, d = _orthogonal_pair(rng, 20)
+    E = horn._OMEGA.reshape(6, 4, 4)
+    assert_allclose(np.einsum("kij,lij->kl", E, E), np.eye(6), atol=1e-15)  # orthonormal basis of so(4)
+    assert_allclose(E, -np.swapaxes(E, 1, 2), atol=0)
+    for qi, di in zip(q, d):
+        z = np.outer(di, qi).ravel()
+        # (Omega q, Omega d) satisfies the linearised constraints of eq. 27 for every generator ...
+        for Ek in E:
+            dq, dd = Ek @ qi, Ek @ di
+            assert abs(qi @ dq) < 1e-15 and abs(di @ dd) < 1e-15 and abs(qi @ dd + di @ dq) < 1e-15
+        # ... the six A_k z are d (x) (E_k q) + (E_k d) (x) q ...
+        W = (z @ horn._LIFT).reshape(7, 16)
+        assert_allclose(W[0], z, atol=0)
+        assert_allclose(W[1:], [np.outer(Ek @ di, qi).ravel() + np.outer(di, Ek @ qi).ravel() for Ek in E],
+                        atol=1e-15)
+        # ... and the kernel coordinates n (unit) give the one Omega that moves neither q nor d
+        n = z @ horn._KERNEL
+        assert abs(np.linalg.norm(n) - 1.0) < 1e-14
+        Om = (n @ horn._OMEGA).reshape(4, 4)
+        assert np.abs(Om @ qi).max() < 1e-15 and np.abs(Om @ di).max() < 1e-15
+        # the six (E_k q, E_k d) span the 5-D tangent space of the constraints
+        assert np.linalg.matrix_rank(np.c_[E @ qi, E @ di], tol=1e-12) == 5
+
+
+def test_tangent_system_step_equals_the_bordered_step_eq28():
+    s, q, d = _noisy_scene(n=100)
+    l, r = s.rays_left, s.rays_right
+    rng = np.random.default_rng(131)
+    w = rng.uniform(0.5, 2.0, len(l))
+    P = horn.moment_matrix(horn.coplanarity_matrices(l, r), w)
+    starts = [_perturb(q, d, rng, size) for size in (0.02, 0.2, 1.0, 3.0)]
+    q0, d0 = horn.orthogonalize(np.array([a for a, _ in starts]), np.array([b for _, b in starts]))
+    H, g, cost = horn.tangent_system(P, q0, d0)
+    assert_allclose(cost, horn.moment_cost(P, q0, d0), rtol=1e-12)
+    assert_allclose(H, np.swapaxes(H, 1, 2), atol=1e-15 * np.abs(H).max())
+    c = np.linalg.solve(H, -g[..., None])[..., 0]
+    Om = (c @ horn._OMEGA).reshape(-1, 4, 4)
+    step = np.concatenate([Om @ q0[..., None], Om @ d0[..., None]], axis=1)[..., 0]
+    for k in range(len(q0)):
+        K, rhs, _ = _bordered(P, q0[k], d0[k])
+        x = np.linalg.solve(K, rhs)[:8]
+        assert_allclose(step[k], x, atol=1e-8 * np.linalg.norm(x))
+
+
+def test_root_of_the_moment_matrix_and_the_cost_as_a_sum_of_squares():
+    s, q, d = _noise_free_scene(n=60)
+    P = horn.moment_matrix(horn.coplanarity_matrices(s.rays_left, s.rays_right))
+    L = horn._root(P)
+    P16 = P.reshape(16, 16)
+    assert_allclose(L @ L.T, P16, atol=100 * EPS * np.trace(P16))
+    rng = np.random.default_rng(132)
+    qs, ds = _orthogonal_pair(rng, 10)
+    X = np.stack([qs, ds], axis=1)
+    assert_allclose(horn._cost_rows(L, X), horn.moment_cost(P, qs, ds), rtol=1e-10)
+    # At the noise-free truth the sum of squares stays far below the eps * trace(Phi) that
+    # z^T Phi z resolves, and is never negative.
+    c_true = horn._cost_rows(L, np.stack([q, d])[None])[0]
+    assert 0.0 <= c_true < 100 * EPS * np.trace(P16)
+
+
+# ---------------------------------------------------------------------------
 # Orthogonalisation (eq. 35-36)
 
 
