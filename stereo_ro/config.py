@@ -9,8 +9,9 @@ Layout (``configs/rig.example.yaml``, ``configs/README.md``)::
 
     version: 1
     rig:       {calibration: PATH | left: CAMERA + right: CAMERA, image_size: [W, H], baseline_mm: FLOAT}
-    images:    {left: FOLDER|GLOB, right: FOLDER|GLOB, pairing: same_names|subfolders|frame_number|suffix}
-    features:  {preset: sift|orb|akaze, detector, max_features, ratio, mutual, matcher}
+    images:    {left: FOLDER|GLOB, right: FOLDER|GLOB, pairing: auto|same_names|subfolders|frame_number|suffix}
+    features:  {preset: sift|orb|akaze, detector (or chessboard), max_features, ratio, mutual, matcher,
+                pattern_size: [COLUMNS, ROWS] (chessboard)}
     robust:    {threshold_px, confidence, max_samples, seed}
     solver:    {starts, max_starts, start_strategy: random|group|hemisphere, weighting: exact|paper|none}
     output:    {extrinsics: PATH.yml, header: "1.0"|"1.2", formats: [opencv, ros, kalibr, json]}
@@ -31,6 +32,7 @@ import yaml
 
 from .errors import InputError
 from .io._common import read_text
+from .pairing import PAIRINGS
 
 __all__ = ["RigConfig", "load_rig_config", "PRESETS", "SCHEMA", "PAIRINGS"]
 
@@ -93,8 +95,15 @@ def _size(v):
 def _detector(v):
     from .features import available_detectors
 
-    names = available_detectors()
+    names = available_detectors() + ("chessboard",)
     return None if v in names else f"expected a detector of this OpenCV ({', '.join(names)}), got {v!r}"
+
+
+def _pattern(v):
+    if isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) and x >= 2
+                                                   for x in v):
+        return None
+    return f"expected [columns, rows] of inner corners (two integers >= 2), got {v!r}"
 
 
 def _formats(v):
@@ -103,7 +112,6 @@ def _formats(v):
     return f"expected a list of distinct formats from {', '.join(OUTPUT_FORMATS)}, got {v!r}"
 
 
-PAIRINGS = ("same_names", "subfolders", "frame_number", "suffix")
 
 
 def _camera(v):
@@ -133,7 +141,8 @@ SCHEMA = {
     "images": {"left": (_string, True), "right": (_string, False), "pairing": (_choice(*PAIRINGS), False)},
     "features": {"preset": (_choice(*PRESETS), False), "detector": (_detector, False),
                  "max_features": (_number(0, integer=True), False), "ratio": (_number(0.0, 1.0), False),
-                 "mutual": (_bool, False), "matcher": (_choice("bf", "flann"), False)},
+                 "mutual": (_bool, False), "matcher": (_choice("bf", "flann"), False),
+                 "pattern_size": (_pattern, False)},
     "robust": {"threshold_px": (_number(0.0), False), "confidence": (_number(0.0, 1.0, hi_open=True), False),
                "max_samples": (_number(0, integer=True), False), "seed": (_number(-1, integer=True), False)},
     "solver": {"starts": (_number(0, integer=True), False), "max_starts": (_number(0, integer=True), False),
@@ -306,12 +315,16 @@ def load_rig_config(path):
                          "(or give rig.left and rig.right inline)")
     images = values.get("images")
     if images is not None:
-        images = {"pairing": "same_names", **images}
+        images = {"pairing": "auto", **images}
         images["left"] = str(base / images["left"])
         if "right" in images:
             images["right"] = str(base / images["right"])
     feats = dict(PRESETS[values.get("features", {}).get("preset", "sift")])
     feats.update({k: v for k, v in values.get("features", {}).items() if k != "preset"})
+    if feats.get("detector") == "chessboard":
+        feats = {"detector": "chessboard", "pattern_size": tuple(feats.get("pattern_size", (9, 6)))}
+    else:
+        feats.pop("pattern_size", None)
     robust = dict(values.get("robust", {}))
     if "seed" in robust:
         robust["rng"] = robust.pop("seed")

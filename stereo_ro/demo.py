@@ -65,47 +65,67 @@ def synthetic_demo(kind="general", n=500, sigma_px=1.0, seed=0):
 
 
 def sample_data_dir():
-    """The folder of the shipped sample pair: ``left.png``, ``right.png``, ``intrinsics.yml``, ``truth.json``."""
+    """The folder of the shipped sample rig: ``rig.yaml``, ``intrinsics.yml``, ``left/``, ``right/``, ``truth.json``."""
     return Path(str(resources.files("stereo_ro") / "sample_data"))
 
 
-def sample_demo(out_dir, *, seed=0):
-    """Calibrate the shipped sample pair with :func:`stereo_ro.pipeline.solve_pair` and describe it.
+def sample_demo(out_dir, *, seed=0, jobs=1):
+    """Calibrate the shipped sample rig with :func:`stereo_ro.calibrate.calibrate_rig` and describe it.
 
     Parameters
     ----------
     out_dir : str or Path
-        Where ``extrinsics.yml`` and ``result.json`` go (replaced if present).
+        Where the results go (replaced if present).
     seed : int
+        Seed of the robust search.
+    jobs : int
+        Worker processes.
 
     Returns
     -------
-    str
-        A multi-line report: status, pose against the truth, OpenCV's pose, the files written.
+    dict
+        The pooled ``result.json`` (:func:`describe_sample` turns it into text).
     """
-    from .pipeline import solve_pair
+    from .calibrate import calibrate_rig
+    from .config import load_rig_config
 
+    cfg = load_rig_config(sample_data_dir() / "rig.yaml")
+    cfg.robust["rng"] = seed
+    return calibrate_rig(cfg, out_dir, overwrite=True, jobs=jobs)
+
+
+def describe_sample(record):
+    """Each pair and the pooled pose of a :func:`sample_demo` run against the truth, as text."""
     data = sample_data_dir()
     truth = json.loads((data / "truth.json").read_text())
-    record = solve_pair(data / "left.png", data / "right.png", data / "intrinsics.yml", out_dir=out_dir,
-                        rng=seed, overwrite=True)
-    lines = [f"sample pair: {data} (rendered; truth in truth.json)",
-             f"status: {record['status']}: {record['message']}"]
-    if record.get("t") is not None:
-        R, t = np.asarray(record["R"]), np.asarray(record["t"])
-        R_true, t_true = np.asarray(truth["R"]), np.asarray(truth["t_m"])
-        lines += [
-            f"rotation error:           {np.rad2deg(rotation_angle(R, R_true)):.4f} deg "
-            f"(predicted 1-sigma {record['rotation_sigma_deg']:.4f} deg)",
-            f"baseline direction error: {np.rad2deg(direction_angle(t, t_true)):.4f} deg "
-            f"(predicted 1-sigma {record['baseline_sigma_deg']:.4f} deg)",
-            f"inliers: {record['inliers']}, noise {record['sigma_px']:.3f} px, Sampson RMS {record['rms_px']:.3f} px",
-        ]
+    R_true, t_true = np.asarray(truth["R"]), np.asarray(truth["t_m"])
+
+    def errors(R, t):
+        return (np.rad2deg(rotation_angle(np.asarray(R, float), R_true)),
+                np.rad2deg(direction_angle(np.asarray(t, float), t_true)))
+
+    lines = [f"sample rig: {data} ({len(record['pairs'])} rendered pairs; truth in truth.json)",
+             "convention: X_right = R @ X_left + t; errors against the truth, in degrees"]
+    for p in record["pairs"]:
+        if p.get("R") is not None and p.get("t") is not None:
+            er, eb = errors(p["R"], p["t"])
+            lines.append(f"  pair {p['name']}: {p['status']}, {p['inliers']} inliers, rotation error {er:.4f} deg "
+                         f"(1-sigma {p['rotation_sigma_deg']:.4f}), baseline {eb:.4f} deg "
+                         f"(1-sigma {p['baseline_sigma_deg']:.4f})")
+        else:
+            lines.append(f"  pair {p['name']}: {p['status']}: {p['message']}")
+    lines.append(f"pooled: {record['status']}: {record['message']}")
+    if record.get("R") is not None:
+        er, eb = errors(record["R"], record["t"])
+        lines += [f"  rotation error:           {er:.4f} deg (predicted 1-sigma {record['rotation_sigma_deg']:.4f} deg)",
+                  f"  baseline direction error: {eb:.4f} deg (predicted 1-sigma {record['baseline_sigma_deg']:.4f} deg)",
+                  f"  T = {np.round(np.asarray(record['t']) * truth['baseline_mm'], 2).tolist()} mm "
+                  f"(|T| from rig.yaml's baseline_mm)"]
     cv = record.get("opencv") or {}
     if cv.get("ok"):
-        lines.append(f"OpenCV ({cv.get('method', 'USAC_MAGSAC')}) differs by {cv['rotation_angle_deg']:.4f} deg "
-                     f"(rotation) and {cv['baseline_angle_deg']:.4f} deg (baseline)")
+        lines.append(f"OpenCV ({cv.get('method', 'USAC_MAGSAC')}, pooled matches) differs by "
+                     f"{cv['rotation_angle_deg']:.4f} deg (rotation) and {cv['baseline_angle_deg']:.4f} deg (baseline)")
     elif cv:
         lines.append(f"OpenCV: {cv.get('error', 'no result')}")
-    lines.append(f"wrote {', '.join(record['files'])} in {record['out_dir']}")
+    lines.append(f"wrote {', '.join(record['files'])} in {record['out_dir']} (open report.html; pairs/ per pair)")
     return "\n".join(lines)

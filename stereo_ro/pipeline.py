@@ -41,14 +41,21 @@ from .errors import InputError
 __all__ = [
     "OUTPUT_FILES",
     "USABLE_STATUSES",
+    "commit_folder",
     "load_calibration",
+    "load_run_matches",
+    "make_temporary_folder",
+    "match_images",
+    "opencv_comparison",
+    "plain",
     "solve_matches",
     "solve_matches_file",
     "solve_pair",
+    "versions",
 ]
 
 # The files a run writes; result.json last (it marks a complete run).
-OUTPUT_FILES = ("extrinsics.yml", "result.json")
+OUTPUT_FILES = ("extrinsics.yml", "matches.npz", "report.html", "result.json")
 # Statuses whose pose can be used as it is (RobustResult.ok).
 USABLE_STATUSES = ("ok", "near_planar")
 
@@ -106,14 +113,14 @@ def _check_out_dir(out_dir, overwrite):
 # Output
 
 
-def _plain(v):
+def plain(v):
     """JSON-safe plain types; NaN and inf become None."""
     if isinstance(v, dict):
-        return {str(k): _plain(x) for k, x in v.items()}
+        return {str(k): plain(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
+        return [plain(x) for x in v]
     if isinstance(v, np.ndarray):
-        return _plain(v.tolist())
+        return plain(v.tolist())
     if isinstance(v, (np.bool_, bool)):
         return bool(v)
     if isinstance(v, (np.integer, int)):
@@ -126,7 +133,8 @@ def _plain(v):
     return str(v)
 
 
-def _versions():
+def versions():
+    """Versions of stereo_ro and what it runs on, for every record."""
     import cv2
     import scipy
 
@@ -136,15 +144,20 @@ def _versions():
             "scipy": scipy.__version__, "python": platform.python_version()}
 
 
-def _commit(tmp, out):
-    """Move the files of the temporary folder ``tmp`` into ``out`` (result.json last)."""
+def commit_folder(tmp, out, names=OUTPUT_FILES):
+    """Move the files ``names`` of the temporary folder ``tmp`` into ``out``, in that order.
+
+    A new ``out`` is the renamed ``tmp`` (all files appear at once); into an existing one the
+    files are moved one by one, ``result.json`` last, and stale files of an earlier run
+    that this run did not write are removed.
+    """
     if not out.exists():
         try:
             os.rename(tmp, out)
             return
         except OSError:
             out.mkdir(exist_ok=True)  # created meanwhile: fall through to per-file moves
-    for name in OUTPUT_FILES:
+    for name in names:
         src = tmp / name
         if src.exists():
             os.replace(src, out / name)
@@ -153,34 +166,106 @@ def _commit(tmp, out):
     shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _opencv_record(result, pl, pr, cam_l, cam_r):
-    """The OpenCV comparison as a dict; an error is recorded, never raised."""
+def opencv_comparison(R, t, pl, pr, cam_l, cam_r, *, inliers=None, time_s=None, status="ok"):
+    """OpenCV's pose on the same matches, compared with ``(R, t)``, as a dict; never raises.
+
+    An OpenCV failure (an exception, no model) is recorded under ``error``; when ``R, t``
+    is not a full pose (``pure_rotation``, a failed search) OpenCV's pose is recorded
+    without a comparison.
+    """
     from .opencv_ref import compare, opencv_relative_pose
 
     try:
         cvp = opencv_relative_pose(pl, pr, cam_l, cam_r)
     except Exception as exc:  # noqa: BLE001  (any OpenCV or input problem: the comparison is optional)
         return {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
-    pose_ok = np.all(np.isfinite(result.R)) and np.all(np.isfinite(result.t))
+    pose_ok = np.all(np.isfinite(R)) and np.all(np.isfinite(t))
     if not pose_ok:
         return {"ok": bool(cvp.ok), "method": cvp.method, "error": cvp.error,
-                "note": f"no comparison: stereo_ro's result ({result.status}) has no full pose",
+                "note": f"no comparison: stereo_ro's result ({status}) has no full pose",
                 "R": cvp.R, "t": cvp.t, "inliers": cvp.n_inliers, "time_s": cvp.time_s, "cv_version": cvp.cv_version}
     try:
-        total = result.diagnostics.get("timings", {}).get("total")
-        return compare(result.R, result.t, cvp, pl, pr, cam_l, cam_r, inliers=result.inliers,
-                       time_s=total).as_dict()
+        return compare(R, t, cvp, pl, pr, cam_l, cam_r, inliers=inliers, time_s=time_s).as_dict()
     except Exception as exc:  # noqa: BLE001  (the comparison never stops a run)
         return {"ok": False, "method": cvp.method, "error": f"compare: {type(exc).__name__}: {exc}"}
 
 
-def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, timings, extra=None):
+def make_temporary_folder(out):
+    """An empty folder beside ``out`` (same file system, so a rename moves it), mode as mkdir's."""
+    out_parent = out.parent if str(out.parent) else Path(".")
+    try:
+        tmp = Path(tempfile.mkdtemp(dir=out_parent, prefix=f".{out.name}.tmp-"))
+    except OSError as exc:
+        raise InputError(f"{out}: cannot write the results ({exc.strerror or exc})") from None
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp's 0700 would become out_dir's mode on rename
+    return tmp
+
+
+def _opencv_record(result, pl, pr, cam_l, cam_r):
+    return opencv_comparison(result.R, result.t, pl, pr, cam_l, cam_r, inliers=result.inliers,
+                             time_s=result.diagnostics.get("timings", {}).get("total"), status=result.status)
+
+
+def _write_matches(path, pl, pr, inliers, scores):
+    """``matches.npz``: every match, its score and the final inlier mask (for pooling and reports)."""
+    n = len(pl)
+    scores = np.full(n, np.nan) if scores is None else np.asarray(scores, float)
+    with open(path, "wb") as f:
+        np.savez(f, points_left=np.asarray(pl, float), points_right=np.asarray(pr, float),
+                 inliers=np.asarray(inliers, bool), scores=scores)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def load_run_matches(run_dir):
+    """``(points_left, points_right, inliers)`` of a finished run's ``matches.npz``.
+
+    Raises
+    ------
+    InputError
+        The file is missing or not one of ours.
+    """
+    path = Path(run_dir) / "matches.npz"
+    try:
+        with np.load(path) as z:
+            pl, pr, inl = (np.asarray(z[k]) for k in ("points_left", "points_right", "inliers"))
+    except (OSError, KeyError, ValueError) as exc:
+        raise InputError(f"{path}: cannot read the matches of the run ({exc})") from None
+    if pl.shape != pr.shape or pl.ndim != 2 or pl.shape[1:] != (2,) or inl.shape != (len(pl),):
+        raise InputError(f"{path}: inconsistent arrays")
+    return pl.astype(float), pr.astype(float), inl.astype(bool)
+
+
+def _pair_report(tmp, record, pl, pr, inliers, cam_l, cam_r, images):
+    """``report.html`` of one run; a failure to draw is a warning, never a failed run."""
+    try:
+        from .report import PairView, write_report
+    except ImportError:  # pragma: no cover - the report module ships with the package
+        return False
+    try:
+        name = record.get("name") or Path(str(record["inputs"].get("left") or record["inputs"].get("matches")
+                                               or "pair")).stem
+        view = PairView(name=name, record=plain(record), image_left=images[0], image_right=images[1],
+                        points_left=pl, points_right=pr, inliers=inliers, camera_left=cam_l, camera_right=cam_r)
+        write_report(tmp / "report.html", [view], title=f"stereo_ro: {name}", warnings=record["warnings"])
+        return True
+    except Exception as exc:  # noqa: BLE001  (the report is a picture of the result, not the result)
+        record["warnings"].append(f"report.html not written: {type(exc).__name__}: {exc}")
+        return False
+
+
+def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, timings, extra=None,
+         robust=None, scores=None, report=True, images=(None, None)):
     from .io import write_extrinsics
 
     t0 = time.perf_counter()
     baseline_mm = _check_baseline(baseline_mm)
     out = _check_out_dir(out_dir, overwrite)
-    result = estimate_from_pixels(pl, pr, cam_l, cam_r, rng=rng)
+    options = dict(robust or {})
+    options.setdefault("rng", rng)
+    result = estimate_from_pixels(pl, pr, cam_l, cam_r, **options)
     timings["estimate_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
     opencv = _opencv_record(result, pl, pr, cam_l, cam_r)
@@ -204,34 +289,38 @@ def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, 
         "baseline_mm": baseline_mm, "T_units": "unit" if baseline_mm is None else "mm",
         "diagnostics": {k: v for k, v in result.diagnostics.items() if k != "timings"},
         "opencv": opencv, "inputs": inputs, "cameras": {"left": repr(cam_l), "right": repr(cam_r)},
-        "warnings": warnings, "files": [], "timings": timings, "versions": _versions(),
+        "warnings": warnings, "files": [], "timings": timings, "versions": versions(),
     }
     if extra:
         record.update(extra)
 
-    out_parent = out.parent if str(out.parent) else Path(".")
-    tmp = Path(tempfile.mkdtemp(dir=out_parent, prefix=f".{out.name}.tmp-"))
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp's 0700 would become out_dir's mode on rename
+    tmp = make_temporary_folder(out)
     try:
         if has_pose:
             write_extrinsics(tmp / "extrinsics.yml", result, cam_l, cam_r, baseline_mm=baseline_mm)
             record["files"].append("extrinsics.yml")
+        _write_matches(tmp / "matches.npz", pl, pr, result.inliers, scores)
+        record["files"].append("matches.npz")
+        if report:
+            t2 = time.perf_counter()
+            if _pair_report(tmp, record, np.asarray(pl, float), np.asarray(pr, float), result.inliers, cam_l, cam_r,
+                            images):
+                record["files"].append("report.html")
+            timings["report_s"] = time.perf_counter() - t2
         record["files"].append("result.json")
         timings["total_s"] = time.perf_counter() - t0 + timings.get("matching_s", 0.0)
-        text = json.dumps(_plain(record), indent=2, allow_nan=False) + "\n"
+        text = json.dumps(plain(record), indent=2, allow_nan=False) + "\n"
         with open(tmp / "result.json", "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
-        _commit(tmp, out)
+        commit_folder(tmp, out)
     except OSError as exc:
         raise InputError(f"{out}: cannot write the results ({exc.strerror or exc})") from None
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
-    record = _plain(record)
+    record = plain(record)
     record["out_dir"] = str(out)
     return record
 
@@ -304,9 +393,69 @@ def solve_matches_file(matches, calibration, *, out_dir, baseline_mm=None, rng=0
         raise InputError(f"{matches}: {text}") from None
 
 
+def match_images(image_left, image_right, cam_l, cam_r, features=None):
+    """Read two images, check them against their cameras and match them.
+
+    Parameters
+    ----------
+    image_left, image_right : path
+    cam_l, cam_r : Camera
+    features : dict, optional
+        Keyword arguments of :func:`stereo_ro.features.detect_and_match` (``detector``,
+        ``max_features``, ``ratio``, ``mutual``, ``matcher``); ``detector="chessboard"``
+        with ``pattern_size`` finds the inner corners of a chessboard instead
+        (:func:`stereo_ro.features.chessboard_correspondences`).
+
+    Returns
+    -------
+    matches : stereo_ro.features.Matches
+    images : tuple of ndarray
+        The two images as read.
+    seconds : float
+        Detection and matching time.
+
+    Raises
+    ------
+    InputError
+        Unreadable images, a size that differs from the camera's, no board, fewer than 5 matches.
+    """
+    from .features import (
+        MIN_MATCHES,
+        chessboard_correspondences,
+        detect_and_match,
+        load_image,
+    )
+
+    images = []
+    for path, cam in ((image_left, cam_l), (image_right, cam_r)):
+        img = load_image(path, name=None)
+        h, w = img.shape[:2]
+        if (w, h) != tuple(cam.size):
+            raise InputError(f"{path}: image is {w}x{h} but the intrinsics say {cam.size[0]}x{cam.size[1]}")
+        images.append(img)
+    options = dict(features or {})
+    detector = options.pop("detector", "sift")
+    t0 = time.perf_counter()
+    try:
+        if detector == "chessboard":
+            m = chessboard_correspondences(images[0], images[1],
+                                           pattern_size=tuple(options.get("pattern_size", (9, 6))))
+        else:
+            options.pop("pattern_size", None)
+            m = detect_and_match(images[0], images[1], detector, **options)
+    except InputError as exc:
+        text = str(exc).replace("img_left", str(image_left)).replace("img_right", str(image_right))
+        raise InputError(text if text.startswith((str(image_left), str(image_right)))
+                         else f"{image_left}: {text}") from None
+    seconds = time.perf_counter() - t0
+    if len(m) < MIN_MATCHES:
+        raise InputError(f"{image_left}: only {len(m)} matches with {image_right} (need {MIN_MATCHES})")
+    return m, tuple(images), seconds
+
+
 def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift", max_features=8000, ratio=0.8,
-               baseline_mm=None, rng=0, overwrite=False):
-    """Match two images (:func:`stereo_ro.features.detect_and_match`) and solve as :func:`solve_matches`.
+               features=None, robust=None, baseline_mm=None, rng=0, overwrite=False, report=True, name=None):
+    """Match two images (:func:`match_images`) and solve as :func:`solve_matches`.
 
     Parameters
     ----------
@@ -314,7 +463,16 @@ def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift"
     calibration, out_dir, baseline_mm, rng, overwrite
         As for :func:`solve_matches`.
     detector, max_features, ratio
-        Passed to ``detect_and_match``.
+        Passed to ``detect_and_match`` (unless ``features`` is given).
+    features : dict, optional
+        All the matching options (:func:`match_images`); overrides the three above.
+    robust : dict, optional
+        Options of :func:`stereo_ro.robust.estimate_relative_orientation` (``rng`` defaults
+        to ``rng``).
+    report : bool
+        Also write ``report.html``.
+    name : str, optional
+        The pair's name in the record and the report.
 
     Returns
     -------
@@ -328,28 +486,22 @@ def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift"
         an unknown detector, fewer than 5 matches (naming the left image), a bad output
         folder. Nothing is written then.
     """
-    from .features import MIN_MATCHES, detect_and_match, load_image
-
     cam_l, cam_r, source = load_calibration(calibration)
     _check_baseline(baseline_mm)
     _check_out_dir(out_dir, overwrite)
-    images = []
-    for path, cam in ((image_left, cam_l), (image_right, cam_r)):
-        img = load_image(path, name=None)
-        h, w = img.shape[:2]
-        if (w, h) != tuple(cam.size):
-            raise InputError(f"{path}: image is {w}x{h} but the intrinsics say {cam.size[0]}x{cam.size[1]}")
-        images.append(img)
-    t0 = time.perf_counter()
-    m = detect_and_match(images[0], images[1], detector, max_features=max_features, ratio=ratio)
-    timings = {"matching_s": time.perf_counter() - t0}
-    if len(m) < MIN_MATCHES:
-        raise InputError(f"{image_left}: only {len(m)} matches with {image_right} (need {MIN_MATCHES})")
-    features = {k: _plain(v) for k, v in m.info.items()}
+    if features is None:
+        features = {"detector": detector, "max_features": max_features, "ratio": ratio}
+    m, images, seconds = match_images(image_left, image_right, cam_l, cam_r, features)
+    timings = {"matching_s": seconds}
+    info = {k: plain(v) for k, v in m.info.items()}
     inputs = {"left": str(image_left), "right": str(image_right), "intrinsics": source}
+    extra = {"features": info}
+    if name is not None:
+        extra["name"] = name
     try:
         return _run(m.points_left, m.points_right, cam_l, cam_r, out_dir=out_dir, baseline_mm=baseline_mm, rng=rng,
-                    overwrite=overwrite, inputs=inputs, timings=timings, extra={"features": features})
+                    overwrite=overwrite, inputs=inputs, timings=timings, extra=extra, robust=robust,
+                    scores=m.scores, report=report, images=images)
     except InputError as exc:
         text = str(exc)
         if text.startswith(str(Path(out_dir))):

@@ -7,7 +7,7 @@ import pytest
 
 import stereo_ro
 
-CORE = ["quaternion", "horn", "solver", "minimal", "robust", "geometry", "scene", "bundle", "errors"]
+CORE = ["quaternion", "horn", "solver", "minimal", "robust", "geometry", "scene", "bundle", "rig", "pairing", "errors"]
 FORBIDDEN = {"cv2", "click", "yaml"}
 
 

@@ -195,7 +195,8 @@ def test_existing_output_needs_overwrite(synthetic, tmp_path):
     assert (out / "result.json").read_text() == before  # untouched
     r = run(*args, "--overwrite", "--seed", 1)
     assert r.exit_code == 0, r.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["extrinsics.yml", "result.json"]  # no temporary left
+    assert sorted(p.name for p in out.iterdir()) == ["extrinsics.yml", "matches.npz", "report.html",
+                                                     "result.json"]  # no temporary left
 
 
 # ---------------------------------------------------------------------------
@@ -239,23 +240,6 @@ def test_an_opencv_error_is_recorded_not_raised(synthetic, tmp_path, monkeypatch
     assert r.exit_code == 0, r.stderr
     res = json.loads((out / "result.json").read_text())
     assert res["status"] == "ok" and res["opencv"]["ok"] is False and "solvePoly" in res["opencv"]["error"]
-
-
-def test_demo_runs_the_shipped_sample_pair(tmp_path):
-    """The README's first command: the sample pair through the whole pipeline, against its truth."""
-    from stereo_ro.demo import sample_data_dir
-    from stereo_ro.geometry import rotation_angle
-
-    out = tmp_path / "demo"
-    res = CliRunner().invoke(main, ["demo", "--out", str(out)])
-    assert res.exit_code == 0, res.output
-    assert "status: ok" in res.output
-    record = json.loads((out / "result.json").read_text())
-    truth = json.loads((sample_data_dir() / "truth.json").read_text())
-    # Rendered SIFT matches: a few hundredths of a degree (measured 0.012 deg); 0.2 deg is 25
-    # predicted sigmas, a bound that only a wrong pose can break.
-    assert np.rad2deg(rotation_angle(np.asarray(record["R"]), np.asarray(truth["R"]))) < 0.2
-    assert (out / "extrinsics.yml").is_file()
 
 
 def test_demo_synthetic_still_works():

@@ -16,7 +16,7 @@ def main():
 
 @main.command()
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default="stereo_ro_demo", show_default=True,
-              help="Where the sample pair's extrinsics.yml and result.json go (replaced if present).")
+              help="Where the sample rig's results go (replaced if present).")
 @click.option("--synthetic", is_flag=True, help="Solve a synthetic scene of rays instead (no images).")
 @click.option("--kind", type=click.Choice(SCENE_KINDS), default="general", show_default=True,
               help="With --synthetic: the scene kind.")
@@ -26,25 +26,32 @@ def main():
               help="With --synthetic: pixel noise, standard deviation per coordinate.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the starts (and the scene).")
 def demo(out_dir, synthetic, kind, n, sigma_px, seed):
-    """Calibrate the shipped sample image pair and print the result against its truth.
+    """Calibrate the shipped sample rig and print the result against its truth.
 
-    The pair (stereo_ro/sample_data, rendered by scripts/make_sample_data.py) goes through the
-    whole pipeline: SIFT matching, rays from the cameras, the robust Horn solve, the OpenCV
-    comparison, extrinsics.yml and result.json.
+    `stereo-ro calibrate` on stereo_ro/sample_data/rig.yaml (three image pairs rendered by
+    scripts/make_sample_data.py): SIFT matching, rays from both cameras, the robust Horn
+    solve of each pair, the pooled solve, the OpenCV comparison, extrinsics.yml,
+    result.json and report.html.
 
     Examples: stereo-ro demo --out /tmp/demo
               stereo-ro demo --synthetic --kind narrow_field --n 1000 --sigma-px 0.5
     """
-    from ..demo import sample_demo, synthetic_demo
+    from ..demo import describe_sample, sample_demo, synthetic_demo
 
     if synthetic:
         click.echo(synthetic_demo(kind=kind, n=n, sigma_px=sigma_px, seed=seed))
     else:
-        click.echo(sample_demo(out_dir, seed=seed))
+        from .options import run_pipeline
+
+        run_pipeline(lambda: sample_demo(out_dir, seed=seed), 0, describe=describe_sample)
 
 
+from .calibrate import calibrate
 from .pair import pair
+from .sequence import sequence
 from .solve import solve
 
-main.add_command(solve)
+main.add_command(calibrate)
 main.add_command(pair)
+main.add_command(sequence)
+main.add_command(solve)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import sys
 import traceback
 
 import click
@@ -43,23 +44,74 @@ def verbosity_options(f):
     return wrapper
 
 
-def run_pipeline(call, verbosity):
-    """Run ``call()``; InputError/OSError exit 2 with one line, a degenerate status exits 3."""
+jobs_option = click.option("--jobs", "-j", type=click.IntRange(1, None), default=1, show_default=True,
+                           help="Worker processes for the pairs (results are identical to --jobs 1).")
+resume_option = click.option("--resume", is_flag=True,
+                             help="Keep the pairs an earlier (interrupted) run finished; solve the rest.")
+
+
+def run_pipeline(call, verbosity, describe=None):
+    """Run ``call()``; InputError/OSError exit 2 with one line, a degenerate status exits 3.
+
+    ``describe(result)`` gives the lines printed on success (default :func:`summary`).
+    """
     try:
         result = call()
     except (InputError, OSError) as exc:
         if verbosity > 0:
             click.echo(traceback.format_exc(), err=True, nl=False)
-        text = " ".join(str(exc).split()) if isinstance(exc, InputError) else f"{exc.filename}: {exc.strerror}"
+        if isinstance(exc, InputError):
+            text = " ".join(str(exc).split())
+        else:
+            text = f"{exc.filename}: {exc.strerror}" if exc.filename else (exc.strerror or str(exc))
         click.echo(f"stereo-ro: error: {text}", err=True)
-        raise SystemExit(EXIT_INPUT)
+        raise SystemExit(EXIT_INPUT) from None
+    except KeyboardInterrupt:
+        click.echo("stereo-ro: interrupted; finished pairs are kept (--resume completes the run)", err=True)
+        raise SystemExit(130) from None
+    if verbosity >= 0 and result["status"] in ("ok", "near_planar"):
+        click.echo((describe or summary)(result))
+    for line in result.get("warnings", []) if verbosity >= 0 and describe is not None else []:
+        click.echo(f"stereo-ro: warning: {line}", err=True)
     if result["status"] not in ("ok", "near_planar"):
         click.echo(f"stereo-ro: {result['status']}: {result['message']} (see {result['out_dir']}/result.json)",
                    err=True)
         raise SystemExit(EXIT_DEGENERATE)
-    if verbosity >= 0:
-        click.echo(summary(result))
     return result
+
+
+class ProgressBar:
+    """A progress bar on stderr for multi-pair work, made at the first pair (none with -q).
+
+    Called as ``progress(outcome, done, total)`` by :func:`stereo_ro.batch.run_pairs`; use it
+    as a context manager so the bar's line is ended on every exit.
+    """
+
+    def __init__(self, verbosity, label):
+        self.verbosity, self.label, self.bar = verbosity, label, None
+
+    def __call__(self, outcome, done, total):
+        if self.verbosity < 0 or total <= 1:
+            return
+        stream = sys.stderr
+        if not stream.isatty():  # a log, not a terminal: one line per pair with -v
+            if self.verbosity > 0:
+                click.echo(f"{self.label} {done}/{total}: {outcome.name}: {outcome.status}", err=True)
+            return
+        if self.bar is None:
+            self.bar = click.progressbar(length=total, label=self.label, file=stream,
+                                         show_pos=True, item_show_func=lambda o: None if o is None else
+                                         f"{o.name}: {o.status}")
+            self.bar.__enter__()
+        self.bar.update(1, outcome)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.__exit__(*exc)
+        return False
 
 
 def summary(result):

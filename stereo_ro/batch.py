@@ -1,0 +1,182 @@
+"""Many image pairs, one at a time or in a process pool, each into its own result folder.
+
+:func:`run_pairs` runs :func:`stereo_ro.pipeline.solve_pair` for every pair into
+``<out>/pairs/<name>/``. Each pair's folder appears atomically (the pipeline writes into a
+temporary folder and renames it), so an interrupted job leaves whole pair folders or none,
+and ``resume=True`` skips the pairs whose ``result.json`` exists. Results do not depend on
+``jobs``: every pair gets the same seed, and the outcomes come back in the order of the pairs.
+
+An input error of one pair (a corrupt image, too few matches) is that pair's outcome, not
+the end of the job: the caller decides what a run with failed pairs means.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import InputError
+
+__all__ = ["PAIRS_FOLDER", "PairOutcome", "run_pairs"]
+
+PAIRS_FOLDER = "pairs"
+
+
+@dataclass
+class PairOutcome:
+    """What became of one pair.
+
+    Attributes
+    ----------
+    name : str
+    out_dir : Path
+        The pair's result folder.
+    record : dict or None
+        Its ``result.json`` (None when the pair failed with an input error).
+    error : str or None
+        The one-line input error.
+    resumed : bool
+        The result existed and was read, not computed.
+    """
+
+    name: str
+    out_dir: Path
+    record: dict | None = None
+    error: str | None = None
+    resumed: bool = False
+    left: str = ""
+    right: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def status(self):
+        return "input_error" if self.record is None else self.record["status"]
+
+
+def _solve_one(name, left, right, cameras, out_dir, features, robust, baseline_mm, seed, overwrite):
+    """One pair in a worker: the record, or the input error as text (never raises InputError)."""
+    from .pipeline import solve_pair
+
+    try:
+        record = solve_pair(left, right, cameras, out_dir=out_dir, features=features, robust=robust,
+                            baseline_mm=baseline_mm, rng=seed, overwrite=overwrite, report=False, name=name)
+        return name, record, None
+    except InputError as exc:
+        return name, None, " ".join(str(exc).split())
+
+
+def _read_existing(out_dir):
+    path = Path(out_dir) / "result.json"
+    if not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None  # unreadable: computed again
+    if not isinstance(record, dict) or record.get("format") != "stereo_ro.result" or "status" not in record:
+        return None
+    record["out_dir"] = str(out_dir)
+    return record
+
+
+def _init_worker():
+    # One thread per worker: the pool is the parallelism (and results stay bit-identical).
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except ImportError:  # pragma: no cover
+        pass
+
+
+def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_mm=None, seed=0, jobs=1,
+              resume=False, overwrite=False, progress=None):
+    """Solve every pair into ``out_dir/pairs/<name>/``.
+
+    Parameters
+    ----------
+    pairs : sequence of stereo_ro.pairing.ImagePair
+    cameras : (Camera, Camera)
+    out_dir : Path
+        The job's folder (created if needed).
+    features, robust : dict, optional
+        Options of :func:`stereo_ro.pipeline.solve_pair`.
+    baseline_mm : float, optional
+    seed : int
+        The seed of every pair.
+    jobs : int
+        Worker processes; 1 runs in this process.
+    resume : bool
+        Keep pairs whose ``result.json`` exists.
+    overwrite : bool
+        Replace pairs whose results exist (without it and without ``resume``, an existing
+        pair result is an input error of that pair).
+    progress : callable, optional
+        ``progress(outcome, done, total)`` after each pair, in completion order (resumed
+        pairs first).
+
+    Returns
+    -------
+    list of PairOutcome
+        In the order of ``pairs``.
+    """
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise InputError(f"jobs: expected a positive integer, got {jobs!r}")
+    root = Path(out_dir) / PAIRS_FOLDER
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{root}: cannot create the folder ({exc.strerror or exc})") from None
+    outcomes = {}
+    todo = []
+    for p in pairs:
+        folder = root / p.name
+        existing = _read_existing(folder) if resume else None
+        if existing is not None:
+            outcomes[p.name] = PairOutcome(p.name, folder, existing, resumed=True, left=str(p.left),
+                                           right=str(p.right))
+            if progress is not None:
+                progress(outcomes[p.name], len(outcomes), len(pairs))
+        else:
+            todo.append(p)
+    args = {p.name: (p.name, str(p.left), str(p.right), tuple(cameras), str(root / p.name), features, robust,
+                     baseline_mm, seed, overwrite or resume) for p in todo}
+    by_name = {p.name: p for p in todo}
+
+    def finish(name, record, error):
+        p = by_name[name]
+        outcomes[name] = PairOutcome(name, root / name, record, error, left=str(p.left), right=str(p.right))
+        if progress is not None:
+            progress(outcomes[name], len(outcomes), len(pairs))
+
+    if jobs == 1 or len(todo) <= 1:
+        for p in todo:
+            finish(*_solve_one(*args[p.name]))
+    else:
+        # spawn, not fork: OpenCV's and BLAS's threads do not survive a fork safely.
+        context = multiprocessing.get_context("spawn")
+        env = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+        for k in env:
+            os.environ[k] = "1"  # inherited by the spawned workers before NumPy loads
+        try:
+            with ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=context,
+                                     initializer=_init_worker) as pool:
+                futures = [pool.submit(_solve_one, *args[p.name]) for p in todo]
+                try:
+                    for f in as_completed(futures):
+                        finish(*f.result())
+                except BaseException:
+                    for f in futures:
+                        f.cancel()
+                    raise
+        finally:
+            for k, v in env.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+    return [outcomes[p.name] for p in pairs]

@@ -1,0 +1,62 @@
+"""``stereo-ro calibrate``: a rig's extrinsics from the image pairs of a rig configuration."""
+
+from __future__ import annotations
+
+import click
+
+from .options import ProgressBar, jobs_option, overwrite_option, resume_option, run_pipeline, verbosity_options
+
+
+def describe(result):
+    """Terminal lines: the pooled pose, its uncertainty, the pairs used and flagged."""
+    import numpy as np
+
+    from ..geometry import rotation_angle
+
+    R = np.asarray(result["R"], float)
+    used, pairs = len(result["pairs_used"]), len(result["pairs"])
+    lines = [f"status: {result['status']} ({result['message']})",
+             f"rotation: {np.rad2deg(rotation_angle(R, np.eye(3))):.4f} deg +- {result['rotation_sigma_deg']:.3g}",
+             f"t: {np.round(result['t'], 6).tolist()} (baseline +- {result['baseline_sigma_deg']:.3g} deg)",
+             f"pairs: {used} of {pairs} pooled, {result['inliers']} inlier rays, rms {result['rms_px']:.3g} px"]
+    if result.get("pairs_flagged"):
+        lines.append(f"flagged (left out, see the warnings): {', '.join(f['name'] for f in result['pairs_flagged'])}")
+    cv = result.get("opencv") or {}
+    if cv.get("ok") and cv.get("rotation_angle_deg") is not None:
+        lines.append(f"opencv ({cv.get('method')}, pooled matches): rotation {cv['rotation_angle_deg']:.3g} deg, "
+                     f"baseline {cv['baseline_angle_deg']:.3g} deg from stereo_ro")
+    else:
+        lines.append(f"opencv: {cv.get('error')}")
+    lines.append(f"written: {', '.join(result['files'])} in {result['out_dir']} (pairs/ per pair)")
+    return "\n".join(lines)
+
+
+@click.command(short_help="Rig extrinsics from a folder of image pairs.")
+@click.argument("config", type=click.Path(dir_okay=False))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="Output folder (default: the folder of output.extrinsics, else <config name>_ro).")
+@jobs_option
+@resume_option
+@overwrite_option
+@verbosity_options
+def calibrate(config, out_dir, jobs, resume, overwrite, verbosity):
+    """Estimate every image pair of the rig in CONFIG, then all pairs pooled into one R, t.
+
+    The pairs share one pose: the inliers of every usable pair go into one weighted Horn
+    solve; pairs that disagree with it (a chi-square test on their own residuals) are
+    flagged and left out. OpenCV's findEssentialMat + recoverPose is run on each pair and
+    on the pooled matches for comparison. Writes extrinsics.yml (pooled), result.json,
+    report.html and pairs/<name>/ (each pair's own results).
+
+    \b
+    Example:
+        stereo-ro calibrate rig.yaml --out calib --jobs 2
+        stereo-ro calibrate rig.yaml --out calib --resume     # after an interruption
+
+    Exit status: 0 success, 2 bad input, 3 no usable pair (result.json is still written).
+    """
+    from ..calibrate import calibrate_rig
+
+    with ProgressBar(verbosity, "pairs") as bar:
+        run_pipeline(lambda: calibrate_rig(config, out_dir, jobs=jobs, resume=resume, overwrite=overwrite,
+                                           progress=bar), verbosity, describe)

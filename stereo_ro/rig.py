@@ -1,0 +1,257 @@
+"""One relative orientation from many image pairs of a rigid rig.
+
+Every pair of a rig shares one ``R`` and ``t``. :func:`pool_pairs` pools the inlier rays of
+all pairs into one weighted Horn solve (each ray weighted by its own pair's noise and its
+camera's Jacobian, so the error is in pixels of each image) and flags the pairs that
+disagree with the pooled pose.
+
+The test of a pair ``k`` is the increase of its own weighted error when it is held to the
+pooled pose instead of its own best pose (near the pooled one)::
+
+    delta_chi2_k = sum_i r_i(pooled)^2 - sum_i r_i(own)^2,     r_i = e_i / sqrt(V_i)
+
+With the noise model right and the pair consistent, ``delta_chi2_k`` is chi-square with 5
+degrees of freedom (the pose's), whatever the pair's geometry: a pair that determines the
+pose poorly (few, planar points, a short baseline) may differ by degrees without being
+flagged, and a strong pair is flagged for a hundredth of a degree. The statistic is divided by the
+pooled fit's residual variance (in units of the pairs' sigmas, when above 1), so noise that
+every pair shares (an imperfect lens model) does not flag them all. The worst pair beyond
+the ``flag_probability`` quantile is left out and the pose solved again, until none is
+left or ``max_flagged_fraction`` of the pairs is out.
+
+Pure NumPy/SciPy (math core): rays in, no files, no OpenCV.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.special import gammaincc, gammainccinv  # scipy.stats costs a second to import
+
+from .errors import InputError
+from .geometry import direction_angle, rotation_angle
+from .solver import relative_orientation, sampson_residuals
+
+__all__ = ["PairObservations", "PooledResult", "pool_pairs"]
+
+DOF = 5
+
+
+@dataclass
+class PairObservations:
+    """The inlier rays of one pair and their noise.
+
+    Attributes
+    ----------
+    name : str
+    rays_left, rays_right : (N, 3) ndarray
+        Unit rays of the pair's inliers.
+    jacobian_left, jacobian_right : (N, 3, 2) ndarray
+        ``d ray / d pixel`` (radians per pixel).
+    sigma_px : float
+        The pair's noise estimate, pixels per coordinate.
+    R, t : ndarray or None
+        The pair's own pose, for the record (``X_right = R @ X_left + t``).
+    """
+
+    name: str
+    rays_left: np.ndarray
+    rays_right: np.ndarray
+    jacobian_left: np.ndarray
+    jacobian_right: np.ndarray
+    sigma_px: float
+    R: np.ndarray | None = None
+    t: np.ndarray | None = None
+
+    def __post_init__(self):
+        n = len(self.rays_left)
+        shapes = {"rays_left": (n, 3), "rays_right": (n, 3), "jacobian_left": (n, 3, 2), "jacobian_right": (n, 3, 2)}
+        for key, shape in shapes.items():
+            a = np.asarray(getattr(self, key), dtype=np.float64)
+            if a.shape != shape:
+                raise InputError(f"{self.name}: {key}: expected shape {shape}, got {a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise InputError(f"{self.name}: {key}: contains NaN or inf")
+            setattr(self, key, a)
+        s = float(self.sigma_px)
+        if not np.isfinite(s) or s <= 0:
+            raise InputError(f"{self.name}: sigma_px: expected a positive number, got {self.sigma_px!r}")
+        self.sigma_px = s
+
+    def covariances(self):
+        """Direction covariances ``sigma^2 J J^T`` of both rays, (N, 3, 3) each."""
+        s2 = self.sigma_px ** 2
+        return (s2 * np.einsum("nik,njk->nij", self.jacobian_left, self.jacobian_left),
+                s2 * np.einsum("nik,njk->nij", self.jacobian_right, self.jacobian_right))
+
+
+@dataclass
+class PooledResult:
+    """The pooled pose of a rig and the verdict on each pair.
+
+    Attributes
+    ----------
+    solution : stereo_ro.RelativeOrientation
+        The weighted Horn solution on the rays of the pairs used.
+    used : list of str
+        Names of the pairs in the pooled solve.
+    flagged : list of dict
+        Pairs left out: ``name``, ``reason``, ``delta_chi2``, ``rotation_deg`` and
+        ``baseline_deg`` (their own pose against the pooled one, when they have one).
+    pairs : list of dict
+        Every pair: ``name``, ``rays``, ``used``, ``delta_chi2`` (against the final pose),
+        ``p_value``, ``rms_px`` (pooled pose), ``rotation_deg``, ``baseline_deg``.
+    noise_scale2 : float
+        The divisor of ``delta_chi2`` (at least 1).
+    threshold : float
+        The ``delta_chi2`` beyond which a pair is flagged.
+    rays : int
+        Rays in the pooled solve.
+    """
+
+    solution: object
+    used: list
+    flagged: list
+    pairs: list
+    threshold: float
+    rays: int
+    noise_scale2: float = 1.0
+    info: dict = field(default_factory=dict)
+
+
+def _stack(obs):
+    rl = np.concatenate([o.rays_left for o in obs])
+    rr = np.concatenate([o.rays_right for o in obs])
+    jl = np.concatenate([o.jacobian_left for o in obs])
+    jr = np.concatenate([o.jacobian_right for o in obs])
+    sigma = np.concatenate([np.full(len(o.rays_left), o.sigma_px) for o in obs])
+    return rl, rr, jl, jr, sigma
+
+
+def _solve(obs, initial_pose, rng, solver_options):
+    rl, rr, jl, jr, sigma = _stack(obs)
+    return relative_orientation(rl, rr, sigma_left=sigma, sigma_right=sigma, ray_jacobian_left=jl,
+                                ray_jacobian_right=jr, initial_pose=initial_pose, rng=rng, **solver_options)
+
+
+def _noise_scale2(solution):
+    """The pooled fit's residual variance in units of the given sigmas, at least 1.
+
+    The pairs' own noise estimates miss what every pair shares (an imperfect lens model
+    shows as a little extra noise in all of them); dividing by this keeps the test about
+    disagreement between pairs, not about the noise model.
+    """
+    return max(1.0, float(solution.noise_scale) ** 2)
+
+
+def _pair_test(o, R, t):
+    """``(delta_chi2, rms_px)`` of one pair held to ``(R, t)`` against its own nearby best pose."""
+    cov_l, cov_r = o.covariances()
+    b = -np.asarray(t, float)
+    res_pooled = sampson_residuals(o.rays_left, o.rays_right, R, b, cov_l, cov_r)[0]
+    chi_pooled = float(res_pooled @ res_pooled)
+    rms_px = float(np.sqrt(np.mean(res_pooled ** 2)) * o.sigma_px)
+    if len(o.rays_left) <= DOF:
+        return 0.0, rms_px  # the pair fits any pose: no evidence against the pooled one
+    own = relative_orientation(o.rays_left, o.rays_right, sigma_left=o.sigma_px, sigma_right=o.sigma_px,
+                               ray_jacobian_left=o.jacobian_left, ray_jacobian_right=o.jacobian_right,
+                               initial_pose=(R, t))
+    return max(0.0, chi_pooled - float(own.cost)), rms_px
+
+
+def pool_pairs(observations, *, flag_probability=0.999, max_flagged_fraction=0.5, rng=0, **solver_options):
+    """Pool the inliers of all pairs of a rig into one weighted solve; flag disagreeing pairs.
+
+    Parameters
+    ----------
+    observations : sequence of PairObservations
+        At least one pair; together at least 5 rays.
+    flag_probability : float
+        A pair is flagged when its ``delta_chi2`` exceeds this quantile of chi-square with
+        5 degrees of freedom (0.999: 20.5).
+    max_flagged_fraction : float
+        At most this fraction of the pairs is left out (the rest always decides).
+    rng : int or numpy.random.Generator
+        Seed of the solver's starts (first solve; later ones start from the pooled pose).
+    **solver_options
+        Passed to :func:`stereo_ro.relative_orientation` (``starts``, ``weighting``, ...).
+
+    Returns
+    -------
+    PooledResult
+
+    Raises
+    ------
+    InputError
+        No pairs, fewer than 5 rays in all, bad options (and the solver's own checks).
+
+    Examples
+    --------
+    >>> from stereo_ro.scene import make_scene
+    >>> s = make_scene("general", n=180, sigma_px=0.5, rng=0)  # three pairs of one rig, 60 rays each
+    >>> obs = [PairObservations(f"p{k}", s.rays_left[c], s.rays_right[c], s.ray_jacobian_left[c],
+    ...                         s.ray_jacobian_right[c], 0.5) for k, c in enumerate(np.split(np.arange(180), 3))]
+    >>> pooled = pool_pairs(obs)
+    >>> pooled.rays, pooled.used, pooled.flagged
+    (180, ['p0', 'p1', 'p2'], [])
+    """
+    obs = list(observations)
+    if not obs:
+        raise InputError("pairs: no pairs to pool")
+    if not all(isinstance(o, PairObservations) for o in obs):
+        raise InputError("pairs: expected PairObservations")
+    names = [o.name for o in obs]
+    if len(set(names)) != len(names):
+        raise InputError("pairs: pair names must be unique")
+    if not 0.0 < flag_probability < 1.0:
+        raise InputError(f"flag_probability: expected a number in (0, 1), got {flag_probability!r}")
+    if not 0.0 <= max_flagged_fraction < 1.0:
+        raise InputError(f"max_flagged_fraction: expected a number in [0, 1), got {max_flagged_fraction!r}")
+    total = sum(len(o.rays_left) for o in obs)
+    if total < 5:
+        raise InputError(f"pairs: {total} inlier rays in all, need at least 5")
+    threshold = float(2.0 * gammainccinv(DOF / 2, 1.0 - flag_probability))  # chi-square quantile
+    max_flagged = int(np.floor(max_flagged_fraction * len(obs)))
+
+    used = list(range(len(obs)))
+    flagged = {}
+    solution = _solve(obs, None, rng, solver_options)
+    rounds = 1
+    while True:
+        scale2 = _noise_scale2(solution)
+        tests = {k: (lambda d, rms: (d / scale2, rms))(*_pair_test(obs[k], solution.R, solution.t)) for k in used}
+        worst = max(used, key=lambda k: tests[k][0])
+        if len(used) == 1 or len(flagged) >= max_flagged or tests[worst][0] <= threshold:
+            break
+        remaining = [k for k in used if k != worst]
+        if sum(len(obs[k].rays_left) for k in remaining) < 5:
+            break
+        flagged[worst] = tests[worst][0]
+        used = remaining
+        solution = _solve([obs[k] for k in used], (solution.R, solution.t), None, solver_options)
+        rounds += 1
+
+    pairs, flagged_list = [], []
+    for k, o in enumerate(obs):
+        if k in used:
+            d, rms = tests[k]
+        else:
+            d, rms = _pair_test(o, solution.R, solution.t)
+            d /= scale2
+        entry = {"name": o.name, "rays": len(o.rays_left), "used": k in used, "delta_chi2": d,
+                 "p_value": float(gammaincc(DOF / 2, d / 2)), "rms_px": rms, "sigma_px": o.sigma_px,
+                 "rotation_deg": None, "baseline_deg": None}
+        if o.R is not None and o.t is not None and np.all(np.isfinite(o.R)) and np.all(np.isfinite(o.t)):
+            entry["rotation_deg"] = float(np.rad2deg(rotation_angle(np.asarray(o.R, float), solution.R)))
+            entry["baseline_deg"] = float(np.rad2deg(direction_angle(np.asarray(o.t, float), solution.t)))
+        pairs.append(entry)
+        if k in flagged:
+            flagged_list.append({
+                "name": o.name, "delta_chi2": flagged[k], "rotation_deg": entry["rotation_deg"],
+                "baseline_deg": entry["baseline_deg"],
+                "reason": (f"disagrees with the pooled pose: delta chi-square {flagged[k]:.1f} > {threshold:.1f} "
+                           f"(p < {1 - flag_probability:.3g}, 5 dof)")})
+    return PooledResult(solution=solution, used=[obs[k].name for k in used], flagged=flagged_list, pairs=pairs,
+                        threshold=threshold, rays=sum(len(obs[k].rays_left) for k in used), noise_scale2=scale2,
+                        info={"rounds": rounds, "flag_probability": flag_probability})
