@@ -440,6 +440,31 @@ def default_cameras():
     return [left, right], [pose_l, pose_r]
 
 
+def rig_poses(left_poses, R_right_from_left, t_right_from_left):
+    """World-to-camera poses of a rigid rig placed at each left pose: ``[L0, R0, L1, R1, ...]``.
+
+    Parameters
+    ----------
+    left_poses : list of (R, t)
+        World to left camera, ``X_left = R @ X_world + t``.
+    R_right_from_left, t_right_from_left : (3, 3), (3,) array_like
+        The rig: ``X_right = R @ X_left + t`` (m).
+
+    Returns
+    -------
+    list of (R, t)
+        Left and right pose of each placement, interleaved (views ``2k`` and ``2k + 1``).
+    """
+    Rr = np.asarray(R_right_from_left, dtype=np.float64)
+    tr = np.asarray(t_right_from_left, dtype=np.float64).reshape(3)
+    out = []
+    for R, t in left_poses:
+        R = np.asarray(R, dtype=np.float64)
+        t = np.asarray(t, dtype=np.float64).reshape(3)
+        out += [(R, t), (Rr @ R, Rr @ t + tr)]
+    return out
+
+
 def _dot(v, dT):
     """``v @ dT`` for a 3-vector and (3, N) rows, without BLAS (whose threads stall on a
     busy machine: measured 40x slower for these thin products)."""
