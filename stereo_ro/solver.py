@@ -442,16 +442,44 @@ def _rms(x):
 def _minimum(l, r, q, d, cost_unit, starts, source):
     """A :class:`Minimum` for the family of ``(q, d)``, represented by its member with most points in front."""
     qs, ds = family_members(q, d)
-    counts = _cheirality_counts(l, r, qs, ds)
+    counts, Rs, ts = _family_cheirality(l, r, q, d)
     j = int(np.argmax(counts))
-    R, t = geometry.pose_from_horn(qs[j], ds[j])
-    return Minimum(q=qs[j], d=ds[j], R=R, t=t, cost_unit=cost_unit, cost=None, cheirality=counts,
+    return Minimum(q=qs[j], d=ds[j], R=Rs[j], t=ts[j], cost_unit=cost_unit, cost=None, cheirality=counts,
                    starts=starts, source=source)
 
 
 def _cheirality_counts(l, r, qs, ds):
     Rs, ts = geometry.pose_from_horn(qs, ds)
     return geometry.cheirality_counts(l, r, Rs, ts)
+
+
+def _family_cheirality(l, r, q, d):
+    """:func:`_cheirality_counts` of the four :func:`family_members`, from two triangulations, and their poses.
+
+    ``(q, -d)`` is ``(R, -t)``: both depths change sign (exactly, in floating point),
+    so the pairs in front for it are those behind both cameras for ``(R, t)``; the same
+    for ``(d, -q)``. Same counts as :func:`geometry.cheirality_counts` at half the work.
+
+    Returns
+    -------
+    counts : (4,) ndarray of int
+    R, t : (4, 3, 3), (4, 3) ndarray
+        The members' poses, as :func:`geometry.pose_from_horn` gives them.
+    """
+    R2, t2 = geometry.pose_from_horn(np.stack([q, d]), np.stack([d, q]))
+    l_rot = R2 @ l.T  # (2, 3, N)
+    lr = np.einsum("kin,ni->kn", l_rot, r)
+    lt = (t2[:, None, :] @ l_rot)[:, 0]
+    rt = t2 @ r.T
+    # Depths times det = 1 - (l'.r)^2 >= 0 (unit rays), as in geometry.cheirality_counts.
+    lam_l = -lt + rt * lr
+    lam_r = rt - lr * lt
+    far = 1.0 - lr * lr <= 1e-14
+    ahead = lr > 0  # no parallax: in front when the rays point the same way
+    front = np.where(far, ahead, (lam_l > 0) & (lam_r > 0)).sum(axis=1)
+    behind = np.where(far, ahead, (lam_l < 0) & (lam_r < 0)).sum(axis=1)
+    counts = np.array([front[0], behind[0], front[1], behind[1]])
+    return counts, R2[[0, 0, 1, 1]], np.stack([t2[0], -t2[0], t2[1], -t2[1]])
 
 
 def _baseline_sign(l, r, R, b):
@@ -757,20 +785,19 @@ def relative_orientation(
         # V unchanged, for b -> -b and for the twisted pair alike), so refinement can
         # cross to any of them: cheirality decides again.
         qk, dk = geometry.horn_from_pose(Rk, -bk)
-        counts = _cheirality_counts(l, r, *family_members(qk, dk))
+        counts, Rs, ts = _family_cheirality(l, r, qk, dk)
         j = int(np.argmax(counts))
         if j != 0:
-            qs, ds = family_members(qk, dk)
-            Rk, tk = geometry.pose_from_horn(qs[j], ds[j])
+            Rk, tk = Rs[j], ts[j]
             bk, res_jac = -tk, None
             qk, dk = geometry.horn_from_pose(Rk, tk)
-            counts = _cheirality_counts(l, r, *family_members(qk, dk))
+            counts = _family_cheirality(l, r, qk, dk)[0]
         if res_jac is None:
             res_jac = _sampson(data, Rk, bk, jacobian=True)[::3]
         m.cost = float(res_jac[0] @ res_jac[0])
         m.R, m.t, m.q, m.d = Rk, -bk, qk, dk
         m.cheirality_refined = counts
-        return m.cost, Rk, bk, its, res_jac
+        return m.cost, Rk, bk, its, res_jac, qk, dk
 
     best = None
     refined = []
@@ -835,7 +862,7 @@ def relative_orientation(
         for m in planar:
             minima.append(m)
             consider(m)
-    cost, R, b, iterations, (res, J) = best
+    cost, R, b, iterations, (res, J), q, d = best
     timings["refine"] = time.perf_counter() - t_ref
 
     # Uncertainty from the normal matrix of the refined problem and the residual noise estimate.
@@ -856,8 +883,7 @@ def relative_orientation(
     if px_l and px_r:
         same = best_pose[0] is R and best_pose[1] is b
         rms_px = best_rms if same else _rms(_sampson(data1, R, b)[0])
-    t = -b
-    q, d = geometry.horn_from_pose(R, t)
+    t = -b  # q, d: horn_from_pose(R, t), from the refinement
     points, zl, zr = geometry.triangulate_midpoint(l, r, R, t)
     timings["covariance"] = time.perf_counter() - t_cov
     timings["total"] = time.perf_counter() - t_start
