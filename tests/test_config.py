@@ -36,7 +36,8 @@ def _write(tmp_path, text):
 def test_example_loads():
     c = load_rig_config(CONFIGS / "rig.example.yaml")
     assert c.calibration.name == "reference_calibration.yml" and c.image_size == (640, 512)
-    assert c.baseline_mm == 92.7 and c.features["detector"] == "sift"
+    assert c.baseline_mm == 92.7 and c.features == {"detector": "chessboard", "pattern_size": (9, 6)}
+    assert c.images["pairing"] == "frame_number" and c.images["left"].endswith("left*.jpg")
     assert c.output["header"] == "1.0" and c.output["formats"] == ["opencv", "json"]
     assert c.robust["rng"] == 0
 
