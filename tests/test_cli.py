@@ -246,3 +246,51 @@ def test_demo_synthetic_still_works():
     res = CliRunner().invoke(main, ["demo", "--synthetic", "--n", "100"])
     assert res.exit_code == 0, res.output
     assert "rotation error" in res.output
+
+
+@pytest.mark.parametrize("text, mm", [("120mm", 120.0), ("12 cm", 120.0), ("0.12m", 120.0), ("1in", 25.4)])
+def test_baseline_with_units(synthetic, tmp_path, text, mm):
+    d, _, _ = synthetic
+    out = tmp_path / "b"
+    r = run("solve", d / "matches.csv", "--intrinsics", d / "intrinsics.yml", "--out", out, "--baseline", text, "-q")
+    assert r.exit_code == 0, r.stderr
+    ext = read_extrinsics(out / "extrinsics.yml")
+    assert ext.T_units == "mm" and abs(np.linalg.norm(ext.T) - mm) < 1e-9 * mm
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--baseline", "120"), "expected a length with a unit"),
+    (("--baseline", "-3mm"), "expected a positive length"),
+    (("--baseline", "3 furlongs"), "expected a length with a unit"),
+    (("--baseline", "1m", "--baseline-mm", "1000"), "not both"),
+])
+def test_bad_baseline_is_a_usage_error(synthetic, tmp_path, args, message):
+    d, _, _ = synthetic
+    r = run("solve", d / "matches.csv", "--intrinsics", d / "intrinsics.yml", "--out", tmp_path / "b", *args)
+    assert r.exit_code == 2 and message in r.stderr
+    assert not (tmp_path / "b").exists()
+
+
+def test_pair_detector_and_feature_options(rendered, tmp_path):
+    """--detector and --max-features reach the matcher (recorded in result.json)."""
+    d, scene = rendered
+    out = tmp_path / "orb"
+    r = run("pair", d / "left.png", d / "right.png", "--intrinsics", d / "intrinsics.yml", "--out", out,
+            "--detector", "orb", "--max-features", 3000, "-q")
+    assert r.exit_code == 0, r.stderr
+    res = json.loads((out / "result.json").read_text())
+    assert res["features"]["detector"] == "orb"
+    assert max(res["features"]["keypoints"]) <= 3000
+    R_true, t_true = scene.relative_pose(0, 1)
+    rot, _ = errors_deg(res["R"], res["t"], R_true, t_true)
+    assert rot < 5 * res["rotation_sigma_deg"]
+    assert sorted(p.name for p in out.iterdir()) == ["extrinsics.yml", "matches.npz", "report.html", "result.json"]
+    r = run("pair", d / "left.png", d / "right.png", "--intrinsics", d / "intrinsics.yml", "--out", tmp_path / "x",
+            "--detector", "nonsense")
+    assert r.exit_code == 2 and "nonsense" in r.stderr and r.stderr.count("\n") == 1
+
+
+def test_every_command_has_help_with_an_example():
+    for cmd in ("calibrate", "pair", "sequence", "solve", "demo"):
+        h = run(cmd, "--help")
+        assert h.exit_code == 0 and "Example" in h.output and f"stereo-ro {cmd}" in h.output, cmd

@@ -24,8 +24,48 @@ intrinsics_option = click.option(
          "stereo_ro JSON (one camera is used for both views).")
 out_option = click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
                           help="Output folder (default: <input name>_ro beside the input).")
-baseline_option = click.option("--baseline-mm", type=click.FloatRange(min=0.0, min_open=True), default=None,
-                               help="Metric baseline length; extrinsics.yml then has T in mm (else |T| = 1).")
+class Length(click.ParamType):
+    """A length with its unit, ``120mm``, ``12 cm``, ``0.12m`` or ``4.7in``, converted to millimetres."""
+
+    name = "LENGTH"
+    UNITS_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, float):
+            return value
+        import math
+        import re
+
+        m = re.fullmatch(r"\s*([-+0-9.eE]+)\s*([a-zA-Z]+)\s*", str(value))
+        unit = m.group(2).lower() if m else None
+        if m is None or unit not in self.UNITS_MM:
+            self.fail(f"expected a length with a unit ({', '.join(self.UNITS_MM)}), e.g. 120mm; got {value!r}",
+                      param, ctx)
+        try:
+            number = float(m.group(1))
+        except ValueError:
+            self.fail(f"expected a length with a unit, e.g. 120mm; got {value!r}", param, ctx)
+        if not math.isfinite(number) or number <= 0:
+            self.fail(f"expected a positive length, got {value!r}", param, ctx)
+        return number * self.UNITS_MM[unit]
+
+
+def baseline_option(f):
+    """``--baseline 120mm`` (any unit) or ``--baseline-mm 120``, combined into ``baseline_mm``."""
+    f = click.option("--baseline-mm", "baseline_number_mm", type=click.FloatRange(min=0.0, min_open=True),
+                     default=None, help="The same in millimetres, as a bare number.")(f)
+    f = click.option("--baseline", "baseline_length_mm", type=Length(), default=None,
+                     help="Metric baseline length with its unit (120mm, 12cm, 0.12m); extrinsics.yml then has "
+                          "T in mm (else |T| = 1).")(f)
+
+    @functools.wraps(f)
+    def wrapper(*args, baseline_length_mm=None, baseline_number_mm=None, **kwargs):
+        if baseline_length_mm is not None and baseline_number_mm is not None:
+            raise click.UsageError("give --baseline or --baseline-mm, not both")
+        value = baseline_length_mm if baseline_length_mm is not None else baseline_number_mm
+        return f(*args, baseline_mm=value, **kwargs)
+
+    return wrapper
 overwrite_option = click.option("--overwrite", is_flag=True, help="Replace the results of an earlier run.")
 seed_option = click.option("--seed", type=int, default=0, show_default=True, help="Seed of the robust search.")
 

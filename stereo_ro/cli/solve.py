@@ -33,7 +33,7 @@ def solve(matches, intrinsics, out_dir, baseline_mm, overwrite, seed, verbosity)
 
     \b
     Example:
-        stereo-ro solve matches.csv --intrinsics intrinsics.yml --out run1 --baseline-mm 120
+        stereo-ro solve matches.csv --intrinsics intrinsics.yml --out run1 --baseline 12cm
 
     Exit status: 0 success, 2 bad input, 3 a degenerate or failed estimate (e.g. a pure
     rotation; result.json is still written).
