@@ -72,6 +72,11 @@ PARALLAX_TAIL_MAX_FRACTION = 0.02
 # The gate of the fast final path (:func:`_maybe_planar`).
 PLANAR_GATE_RAYS = 100
 PLANAR_GATE_RATIO = 3.0
+# Posterior weights from studentised residuals e / sqrt(1 - h) (h: leverage in the last fit).
+# Measured (6 trials per setting, 30-70 % outliers): medians 5-30 % lower at 70 % in
+# general, forward and near_planar, within 1 % in most other settings, narrow_field at 50 %
+# 3-4 % higher in baseline.
+STUDENTISE = True
 # Passes of soft re-weighting (EM on the mixture, a weighted Horn refinement each), at most,
 # and the largest change of a posterior weight that counts as converged.
 SOFT_PASSES = 4
@@ -473,8 +478,13 @@ def estimate_relative_orientation(
         """
         weights = None
         cut = INLIER_SIGMAS * sigma
+        leverage = np.zeros(n)
         for _ in range(SOFT_PASSES):
             res = sampson_px(geometry.essential_matrix(*pose)[None], lT, rT, inv_l, inv_r)[0]
+            if STUDENTISE:
+                # Studentised residuals: a pair that drags the fit towards itself (high
+                # leverage) shows a small residual; e / sqrt(1 - h) has the noise's variance.
+                res = res / np.sqrt(1.0 - leverage)
             new_sigma, fraction = estimate_sigma(res, sigma)
             new_cut = _posterior_cut(new_sigma, fraction, 25.0 * new_sigma)
             new_weights = inlier_posterior(res, new_sigma, fraction, 25.0 * new_sigma)
@@ -490,8 +500,11 @@ def estimate_relative_orientation(
             # The passes use the cheap isotropic-scale refinement; the final solve below
             # is the full weighted Horn solution with the camera model's Jacobians.
             w = np.maximum(weights[inliers], 1e-12)
-            R1, b1 = _refine_on(l[inliers], r[inliers], inv_l[inliers] / w, inv_r[inliers] / w, pose[0], -pose[1])
+            R1, b1, h = _refine_on(l[inliers], r[inliers], inv_l[inliers] / w, inv_r[inliers] / w, pose[0], -pose[1],
+                                   leverage=True)
             pose = (R1, -b1)
+            leverage = np.zeros(n)
+            leverage[inliers] = h
         if weights is not None:
             return solve_on(inliers, pose, sigma / np.sqrt(np.maximum(weights[inliers], 1e-12))), inliers, sigma, cut
         if solution is None or pose[0] is not solution.R:  # no soft pass: the pose on its 3-sigma set
@@ -693,14 +706,24 @@ def _samples_needed(inlier_ratio, confidence, m=5):
     return int(np.ceil(np.log(1.0 - confidence) / np.log(1.0 - p)))
 
 
-def _refine_on(l, r, inv_l, inv_r, R, b):
-    """The solver's weighted LM on a subset, with isotropic 1 px covariances."""
+def _refine_on(l, r, inv_l, inv_r, R, b, leverage=False):
+    """The solver's weighted LM on a subset, with isotropic 1 px covariances.
+
+    With ``leverage``, also the leverage of each pair at the result, (M,): the diagonal
+    of the hat matrix ``J^T (J J^T)^-1 J`` of the 5 pose parameters (sums to 5).
+    """
     eye = np.eye(3)[:, :, None]
     cov_l = (eye - l.T[:, None, :] * l.T[None, :, :]) * inv_l
     cov_r = (eye - r.T[:, None, :] * r.T[None, :, :]) * inv_r
     data = solver._RayData(np.ascontiguousarray(l.T), np.ascontiguousarray(r.T), cov_l, cov_r)
-    R1, b1, _, _, _ = solver._refine_exact(data, R, b, max_iterations=10)
-    return R1, b1
+    R1, b1, _, _, (_, J) = solver._refine_exact(data, R, b, max_iterations=10)
+    if not leverage:
+        return R1, b1
+    try:
+        h = np.einsum("in,ij,jn->n", J, np.linalg.inv(J @ J.T), J)
+    except np.linalg.LinAlgError:
+        h = np.zeros(J.shape[1])
+    return R1, b1, np.clip(h, 0.0, 1.0 - 1e-6)
 
 
 def _failure(l, status, message, samples, hypotheses, timings, t0):
