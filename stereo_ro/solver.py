@@ -183,13 +183,14 @@ def _check_rays(name, rays):
         raise InputError(f"{name}: not a numeric array ({exc})") from None
     if a.ndim != 2 or a.shape[1] != 3:
         raise InputError(f"{name}: expected shape (N, 3), got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         bad = int(np.sum(~np.all(np.isfinite(a), axis=1)))
         raise InputError(f"{name}: {bad} ray(s) contain NaN or inf")
     # Scale each ray by its largest component first: the norm of a finite ray can overflow
     # (components above ~1e154) or underflow (below ~1e-154).
-    peak = np.max(np.abs(a), axis=1)
-    if np.any(peak == 0):
+    m = np.abs(a)
+    peak = np.maximum(np.maximum(m[:, 0], m[:, 1]), m[:, 2])  # a third of the time of max(axis=1)
+    if not peak.all():
         raise InputError(f"{name}: {int(np.sum(peak == 0))} zero-length ray(s)")
     a = a / peak[:, None]
     return a / np.linalg.norm(a, axis=1)[:, None]
@@ -230,8 +231,8 @@ def _direction_covariances(name, rays, sigma, pixel_scale, jacobian):
         J = np.asarray(jacobian, dtype=np.float64)
         if J.shape != (n, 3, 2) or not np.all(np.isfinite(J)):
             raise InputError(f"ray_jacobian_{name}: expected finite shape ({n}, 3, 2), got {J.shape}")
-        JT = np.transpose(J, (1, 2, 0))  # (3, 2, N)
-        unit = JT[:, None, 0] * JT[None, :, 0] + JT[:, None, 1] * JT[None, :, 1]
+        JT = np.ascontiguousarray(np.transpose(J, (2, 1, 0)))  # (2, 3, N): contiguous rows are cheaper
+        unit = JT[0][:, None] * JT[0][None] + JT[1][:, None] * JT[1][None]
         pixels = True
     else:
         unit = np.eye(3)[:, :, None] - rT[:, None, :] * rT[None, :, :]
@@ -318,10 +319,11 @@ def _sampson(data, R, b, *, jacobian=False, basis=None):
     under ``b <- b + B beta``, ``de/dbeta = B^T (l' x r)``; ``dV`` follows from the same
     rules (``tests/test_solver.py`` checks it by finite differences).
     """
+    Kb = geometry.skew(b)
     lp = R @ data.l
-    bc = b[:, None]
-    u = _cross_rows(data.r, bc)
-    v = _cross_rows(bc, lp)
+    # Crosses with the one vector b as 3x3 products: far cheaper than row arithmetic.
+    u = Kb.T @ data.r  # r x b
+    v = (Kb @ R) @ data.l  # b x l'
     e = np.einsum("in,in->n", u, lp)
     u_left = R.T @ u  # in the left frame, where cov_l lives
     g_l = np.einsum("ijn,jn->in", data.cov_l, u_left)
@@ -333,14 +335,21 @@ def _sampson(data, R, b, *, jacobian=False, basis=None):
     if not jacobian:
         return res, e, V
     B = geometry.tangent_basis(b) if basis is None else basis
-    de = np.empty((5, e.size))
-    de[:3] = _cross_rows(lp, u)
-    de[3:] = B.T @ _cross_rows(lp, data.r)
+    r = data.r
+    bc = b[:, None]
+    bl = b @ lp
     g_l_right = R @ g_l
-    dV = np.empty_like(de)
-    dV[:3] = 2.0 * (_cross_rows(g_l_right, u) + (b @ lp) * g_r - np.einsum("in,in->n", g_r, lp) * bc)
-    dV[3:] = 2.0 * (B.T @ (_cross_rows(g_l_right, data.r) + _cross_rows(lp, g_r)))
-    Jt = de / sq - (0.5 * e / (V * sq)) * dV
+    # l' x u = l' x (r x b) = r (b.l') - b (l'.r), and the same for (R g_l) x u
+    de_omega = r * bl - bc * np.einsum("in,in->n", lp, r)
+    dV_omega = (r * (b @ g_l_right) + bl * g_r
+                - bc * (np.einsum("in,in->n", g_l_right, r) + np.einsum("in,in->n", g_r, lp)))
+    dV_beta = B.T @ (_cross_rows(g_l_right, r) + _cross_rows(lp, g_r))
+    # J = de / sqrt V - (e / 2 V^1.5) dV, with dV twice the terms above
+    k = e / V
+    Jt = np.empty((5, e.size))
+    Jt[:3] = de_omega - k * dV_omega
+    Jt[3:] = B.T @ _cross_rows(lp, r) - k * dV_beta
+    Jt /= sq
     return res, e, V, Jt
 
 
