@@ -397,7 +397,8 @@ def guide_rows(height, lines=16):
     return ((np.arange(int(lines)) + 0.5) * height / int(lines)).astype(int)
 
 
-def _to_bgr8(image):
+def to_bgr8(image):
+    """A BGR uint8 copy of a grey, BGR or BGRA image of any depth (min-max scaled if not 8-bit)."""
     img = np.asarray(image)
     if img.dtype != np.uint8:
         img = cv2.normalize(img.astype(np.float64), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
@@ -445,7 +446,7 @@ def preview(rectified, lines=16, colour=DEFAULT_LINE_COLOUR, *, path=None, thick
         raise InputError(f"colour: expected a BGR triple, got {colour!r}") from None
     if len(colour) != 3 or min(colour) < 0 or max(colour) > 255:
         raise InputError(f"colour: expected three integers 0-255 (BGR), got {colour!r}")
-    left, right = _to_bgr8(rectified.left), _to_bgr8(rectified.right)
+    left, right = to_bgr8(rectified.left), to_bgr8(rectified.right)
     if left.shape != right.shape:
         raise InputError(f"rectified: the images differ in shape ({left.shape} and {right.shape})")
     h, w = left.shape[:2]

@@ -34,6 +34,7 @@ from . import geometry
 from .camera import Camera, pixel_scale_from_jacobian
 from .errors import InputError
 from .io._common import write_text_atomic
+from .rectify import to_bgr8
 from .robust import sampson_px
 
 __all__ = ["CONVENTION", "FIGURES", "PairView", "epipolar_curves", "pair_figures", "sampson_residuals_px",
@@ -304,17 +305,6 @@ def _spread_subset(points, mask, count, grid=(4, 3), size=None):
 # Drawing helpers
 
 
-def _to_bgr8(image):
-    img = np.asarray(image)
-    if img.dtype != np.uint8:
-        img = cv2.normalize(img.astype(np.float64), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    if img.ndim == 2 or img.shape[2] == 1:
-        return cv2.cvtColor(img.reshape(img.shape[:2]), cv2.COLOR_GRAY2BGR)
-    if img.shape[2] == 4:
-        return cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
-    return np.ascontiguousarray(img[:, :, :3])
-
-
 def _resize(img, scale):
     if abs(scale - 1.0) < 1e-9:
         return img.copy()
@@ -356,7 +346,7 @@ def _side_by_side(left, right, max_width):
 
     Returns the canvas, the scale of each image and the x offset of the right one.
     """
-    a, b = _to_bgr8(left), _to_bgr8(right)
+    a, b = to_bgr8(left), to_bgr8(right)
     h = min(a.shape[0], b.shape[0])
     sa, sb = h / a.shape[0], h / b.shape[0]
     width = a.shape[1] * sa + b.shape[1] * sb
@@ -524,7 +514,7 @@ def _colourbar(height, width=14):
 
 
 def _fig_inlier_map(view, pl, res, inl, threshold, max_width):
-    base = _to_bgr8(view.image_left)
+    base = to_bgr8(view.image_left)
     h, w = base.shape[:2]
     bar_w = 70
     scale = min(1.0, max(max_width - bar_w, 40) / w)

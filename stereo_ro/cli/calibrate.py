@@ -4,29 +4,26 @@ from __future__ import annotations
 
 import click
 
-from .options import ProgressBar, jobs_option, overwrite_option, resume_option, run_pipeline, verbosity_options
+from .options import (
+    ProgressBar,
+    jobs_option,
+    opencv_line,
+    overwrite_option,
+    pose_lines,
+    resume_option,
+    run_pipeline,
+    verbosity_options,
+)
 
 
 def describe(result):
     """Terminal lines: the pooled pose, its uncertainty, the pairs used and flagged."""
-    import numpy as np
-
-    from ..geometry import rotation_angle
-
-    R = np.asarray(result["R"], float)
-    used, pairs = len(result["pairs_used"]), len(result["pairs"])
-    lines = [f"status: {result['status']} ({result['message']})",
-             f"rotation: {np.rad2deg(rotation_angle(R, np.eye(3))):.4f} deg +- {result['rotation_sigma_deg']:.3g}",
-             f"t: {np.round(result['t'], 6).tolist()} (baseline +- {result['baseline_sigma_deg']:.3g} deg)",
-             f"pairs: {used} of {pairs} pooled, {result['inliers']} inlier rays, rms {result['rms_px']:.3g} px"]
+    lines = pose_lines(result)
+    lines.append(f"pairs: {len(result['pairs_used'])} of {len(result['pairs'])} pooled, {result['inliers']} inlier "
+                 f"rays, rms {result['rms_px']:.3g} px")
     if result.get("pairs_flagged"):
         lines.append(f"flagged (left out, see the warnings): {', '.join(f['name'] for f in result['pairs_flagged'])}")
-    cv = result.get("opencv") or {}
-    if cv.get("ok") and cv.get("rotation_angle_deg") is not None:
-        lines.append(f"opencv ({cv.get('method')}, pooled matches): rotation {cv['rotation_angle_deg']:.3g} deg, "
-                     f"baseline {cv['baseline_angle_deg']:.3g} deg from stereo_ro")
-    else:
-        lines.append(f"opencv: {cv.get('error')}")
+    lines.append(opencv_line(result.get("opencv"), ", pooled matches"))
     lines.append(f"written: {', '.join(result['files'])} in {result['out_dir']} (pairs/ per pair)")
     return "\n".join(lines)
 

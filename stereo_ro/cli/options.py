@@ -154,23 +154,32 @@ class ProgressBar:
         return False
 
 
-def summary(result):
-    """A few lines for the terminal."""
+def pose_lines(result):
+    """The status, rotation angle and t lines shared by every command's summary."""
     import numpy as np
 
     from ..geometry import rotation_angle
 
     R = np.asarray(result["R"], float)
-    lines = [f"status: {result['status']} ({result['message']})",
-             f"rotation: {np.rad2deg(rotation_angle(R, np.eye(3))):.4f} deg +- {result['rotation_sigma_deg']:.3g}",
-             f"t: {np.round(result['t'], 6).tolist()} (baseline +- {result['baseline_sigma_deg']:.3g} deg)",
-             (f"inliers: {result['inliers']} of {result['matches']}, rms {result['rms_px']:.3g} px, "
-              f"sigma {result['sigma_px']:.3g} px")]
-    cv = result.get("opencv") or {}
+    return [f"status: {result['status']} ({result['message']})",
+            f"rotation: {np.rad2deg(rotation_angle(R, np.eye(3))):.4f} deg +- {result['rotation_sigma_deg']:.3g}",
+            f"t: {np.round(result['t'], 6).tolist()} (baseline +- {result['baseline_sigma_deg']:.3g} deg)"]
+
+
+def opencv_line(cv, what=""):
+    """One line: OpenCV's pose against stereo_ro's, or why there is none."""
+    cv = cv or {}
     if cv.get("ok") and cv.get("rotation_angle_deg") is not None:
-        lines.append(f"opencv ({cv.get('method')}): rotation {cv['rotation_angle_deg']:.3g} deg, "
-                     f"baseline {cv['baseline_angle_deg']:.3g} deg from stereo_ro")
-    else:
-        lines.append(f"opencv: {cv.get('error')}")
+        return (f"opencv ({cv.get('method')}{what}): rotation {cv['rotation_angle_deg']:.3g} deg, "
+                f"baseline {cv['baseline_angle_deg']:.3g} deg from stereo_ro")
+    return f"opencv: {cv.get('error')}"
+
+
+def summary(result):
+    """A few lines for the terminal."""
+    lines = pose_lines(result)
+    lines.append(f"inliers: {result['inliers']} of {result['matches']}, rms {result['rms_px']:.3g} px, "
+                 f"sigma {result['sigma_px']:.3g} px")
+    lines.append(opencv_line(result.get("opencv")))
     lines.append(f"written: {', '.join(result['files'])} in {result['out_dir']}")
     return "\n".join(lines)
