@@ -483,6 +483,7 @@ def iterate(
     slow = np.zeros(S, int)
     tol = None if merge_tolerance is None else 1.0 - merge_tolerance
     tiny = np.finfo(float).tiny
+    conv = targets = None  # converged starts, updated when one converges
     it = 0
     for it in range(1, max_iterations + 1):
         if weights_update is not None:
@@ -500,20 +501,25 @@ def iterate(
             fin = ia[done]
             converged[fin] = True
             X[fin] = Xa[done]
-        if tol is not None and converged.any() and not stop.all():
             conv = np.flatnonzero(converged)
-            run = np.flatnonzero(~stop)
-            m, k = run.size, conv.size
+            targets = X[conv].reshape(2 * conv.size, 4).T  # rows q, d of each merge target
+        any_stop = any_done or stop.any()
+        if tol is not None and conv is not None and not (any_stop and stop.all()):
+            run = np.flatnonzero(~stop) if any_stop else slice(None)
+            Xr = Xa[run]
+            m, k = Xr.shape[0], conv.size
             # |cosines| of the q and d of each running start with those of each converged one
-            near = (np.abs(Xa[run].reshape(2 * m, 4) @ X[conv].reshape(2 * k, 4).T) > tol).reshape(m, 2, k, 2)
+            near = (np.abs(Xr.reshape(2 * m, 4) @ targets) > tol).reshape(m, 2, k, 2)
             near = (near[:, 0, :, 0] & near[:, 1, :, 1]) | (near[:, 0, :, 1] & near[:, 1, :, 0])  # same or twisted
             joined = near.any(axis=1)
             if joined.any():
+                run = np.arange(ia.size)[run]
                 fin = ia[run[joined]]
                 status[fin] = "merged"
                 merged_into[fin] = conv[np.argmax(near[joined], axis=1)]
                 stop[run[joined]] = True
-        if stop.any():
+                any_stop = True
+        if any_stop:
             if any_done:
                 status[ia[done]] = "converged"
             abandoned = stop & ~done & (slow >= patience)

@@ -319,7 +319,8 @@ def _sampson(data, R, b, *, jacobian=False, basis=None):
     under ``b <- b + B beta``, ``de/dbeta = B^T (l' x r)``; ``dV`` follows from the same
     rules (``tests/test_solver.py`` checks it by finite differences).
     """
-    Kb = geometry.skew(b)
+    x, y, z = b.tolist()
+    Kb = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])  # [b]x, without geometry.skew's stacking
     lp = R @ data.l
     # Crosses with the one vector b as 3x3 products: far cheaper than row arithmetic.
     u = Kb.T @ data.r  # r x b
@@ -451,7 +452,7 @@ def _rms(x):
 def _minimum(l, r, q, d, cost_unit, starts, source):
     """A :class:`Minimum` for the family of ``(q, d)``, represented by its member with most points in front."""
     qs, ds = family_members(q, d)
-    counts, Rs, ts = _family_cheirality(l, r, q, d)
+    counts, Rs, ts = _family_cheirality(l, r, *geometry.pose_from_horn(q, d))
     j = int(np.argmax(counts))
     return Minimum(q=qs[j], d=ds[j], R=Rs[j], t=ts[j], cost_unit=cost_unit, cost=None, cheirality=counts,
                    starts=starts, source=source)
@@ -462,20 +463,24 @@ def _cheirality_counts(l, r, qs, ds):
     return geometry.cheirality_counts(l, r, Rs, ts)
 
 
-def _family_cheirality(l, r, q, d):
-    """:func:`_cheirality_counts` of the four :func:`family_members`, from two triangulations, and their poses.
+def _family_cheirality(l, r, R, t):
+    """Cheirality counts and poses of the four :func:`family_members` of the pose ``(R, t)``, from two triangulations.
 
-    ``(q, -d)`` is ``(R, -t)``: both depths change sign (exactly, in floating point),
-    so the pairs in front for it are those behind both cameras for ``(R, t)``; the same
-    for ``(d, -q)``. Same counts as :func:`geometry.cheirality_counts` at half the work.
+    With ``b = -t`` the members ``(q, d), (q, -d), (d, q), (d, -q)`` are the poses
+    ``(R, t), (R, -t), (R_b R, -t), (R_b R, t)``, ``R_b = 2 b b^T - I`` being the half
+    turn about the baseline (§1B). Reversing ``t`` flips both depths (exactly, in
+    floating point), so the pairs in front for ``(R, -t)`` are those behind both cameras
+    for ``(R, t)``. The counts are those of :func:`geometry.cheirality_counts`.
 
     Returns
     -------
     counts : (4,) ndarray of int
     R, t : (4, 3, 3), (4, 3) ndarray
-        The members' poses, as :func:`geometry.pose_from_horn` gives them.
+        The members' poses.
     """
-    R2, t2 = geometry.pose_from_horn(np.stack([q, d]), np.stack([d, q]))
+    b = -t / np.linalg.norm(t)
+    R2 = np.stack([R, (2.0 * np.outer(b, b) - np.eye(3)) @ R])
+    t2 = np.stack([t, -t])
     l_rot = R2 @ l.T  # (2, 3, N)
     lr = np.einsum("kin,ni->kn", l_rot, r)
     lt = (t2[:, None, :] @ l_rot)[:, 0]
@@ -488,7 +493,7 @@ def _family_cheirality(l, r, q, d):
     front = np.where(far, ahead, (lam_l > 0) & (lam_r > 0)).sum(axis=1)
     behind = np.where(far, ahead, (lam_l < 0) & (lam_r < 0)).sum(axis=1)
     counts = np.array([front[0], behind[0], front[1], behind[1]])
-    return counts, R2[[0, 0, 1, 1]], np.stack([t2[0], -t2[0], t2[1], -t2[1]])
+    return counts, R2[[0, 0, 1, 1]], np.stack([t, -t, -t, t])
 
 
 def _baseline_sign(l, r, R, b):
@@ -793,14 +798,13 @@ def relative_orientation(
         # The weighted error is the same for all four members of a family (e -> -e and
         # V unchanged, for b -> -b and for the twisted pair alike), so refinement can
         # cross to any of them: cheirality decides again.
-        qk, dk = geometry.horn_from_pose(Rk, -bk)
-        counts, Rs, ts = _family_cheirality(l, r, qk, dk)
+        counts, Rs, ts = _family_cheirality(l, r, Rk, -bk)
         j = int(np.argmax(counts))
         if j != 0:
             Rk, tk = Rs[j], ts[j]
             bk, res_jac = -tk, None
-            qk, dk = geometry.horn_from_pose(Rk, tk)
-            counts = _family_cheirality(l, r, qk, dk)[0]
+            counts = _family_cheirality(l, r, Rk, tk)[0]
+        qk, dk = geometry.horn_from_pose(Rk, -bk)
         if res_jac is None:
             res_jac = _sampson(data, Rk, bk, jacobian=True)[::3]
         m.cost = float(res_jac[0] @ res_jac[0])
@@ -908,7 +912,7 @@ def relative_orientation(
     }
     return RelativeOrientation(
         R=R, t=t, q=q, d=d, baseline=b, cost=float(cost), rms_px=rms_px, residuals=res,
-        iterations=int(iterations), minima=minima, depths=np.c_[zl, zr], points=points,
+        iterations=int(iterations), minima=minima, depths=np.stack([zl, zr], axis=1), points=points,
         covariance=covariance, covariance_basis=basis, rotation_sigma_deg=float(np.rad2deg(rot_sigma)),
         baseline_sigma_deg=float(np.rad2deg(base_sigma)), noise_scale=float(np.sqrt(noise2)), info=info,
     )
