@@ -448,6 +448,29 @@ def _front_counts(l, r, q, d):
     return np.array(counts)
 
 
+def test_family_cheirality_equals_four_triangulations():
+    # _family_cheirality counts the four members from two triangulations (reversing t
+    # flips both depths); it must agree with geometry.cheirality_counts on the members'
+    # poses from quaternions, including far points without parallax.
+    from stereo_ro.solver import _cheirality_counts, _family_cheirality
+
+    rng = np.random.default_rng(65)
+    for kind in SCENE_KINDS:
+        s = make_scene(kind, n=150, sigma_px=1.0, rng=66)
+        l, r = s.rays_left, s.rays_right
+        R_true = s.R_right_from_left
+        l = np.r_[l, l[:5]]
+        r = np.r_[r, l[:5] @ R_true.T]  # points at infinity for the true rotation
+        q, d = geometry.horn_from_pose(R_true, s.t_right_from_left)
+        poses = [(q, d)] + [(qr, horn.random_d(qr[None], rng)[0]) for qr in horn.random_quaternions(3, rng)]
+        for qk, dk in poses:
+            counts, Rs, ts = _family_cheirality(l, r, *geometry.pose_from_horn(qk, dk))
+            assert_allclose(counts, _cheirality_counts(l, r, *family_members(qk, dk)), atol=0)
+            R4, t4 = geometry.pose_from_horn(*family_members(qk, dk))
+            assert_allclose(Rs, R4, atol=1e-14)
+            assert_allclose(ts, t4, atol=1e-14)
+
+
 @pytest.mark.parametrize("kind,n,sigma,seed", [("near_planar", 100, 0.0, 61), ("narrow_field", 100, 0.5, 62),
                                                ("general", 100, 1.0, 63), ("narrow_field", 200, 0.7, 23)])
 def test_minima_cheirality(kind, n, sigma, seed):
