@@ -177,6 +177,7 @@ def run_stereo_ro(scene, pl, pr, seed):
     res = estimate_relative_orientation(rays_l, rays_r, ray_jacobian_left=jac_l, ray_jacobian_right=jac_r, rng=seed)
     elapsed = time.perf_counter() - t0
     extra = {"status": res.status, "message": res.message, "sigma_px": float(res.sigma_px),
+             "threshold_px": float(res.threshold_px),
              "inliers": np.asarray(res.inliers, bool),
              "timings": {k: float(v) for k, v in res.diagnostics.get("timings", {}).items()},
              "samples": res.diagnostics.get("samples")}
@@ -263,8 +264,8 @@ def decompose(scene, pl, pr, inliers, est, sigma, seed):
     """Where stereo_ro's error comes from (``--decompose``; untimed).
 
     ``relative_orientation`` (the solver stereo_ro's final stage calls) with stereo_ro's
-    estimated sigma, on: ``resolved``, stereo_ro's returned inliers (differs from stereo_ro
-    when its pose was not solved on them, see ``stale``); ``minus_false_positives``, the
+    estimated sigma, on: ``resolved``, stereo_ro's returned inliers with equal weights
+    (stereo_ro weights each by its posterior inlier probability); ``minus_false_positives``, the
     same without the accepted outliers; ``true_inliers``, the true inliers at sigma = 1 px
     (the solver's own accuracy; it equals the BA on clean data, ``bench_solver.py``).
 
@@ -330,7 +331,8 @@ def run_trial(kind, n, outlier_pct, trial, methods, base_seed=0, cv_max_iters=CV
             est = extra["inliers"]
             rec["recall"] = float(np.sum(est & inliers) / max(inliers.sum(), 1))
             rec["precision"] = float(np.sum(est & inliers) / max(est.sum(), 1))
-        for key in ("status", "message", "sigma_px", "timings", "samples", "iterations", "cost", "dof", "stale"):
+        for key in ("status", "message", "sigma_px", "threshold_px", "timings", "samples", "iterations", "cost", "dof",
+                    "stale"):
             if key in extra:
                 rec[key] = extra[key]
         if method == "stereo_ro" and with_decomposition:
@@ -390,7 +392,7 @@ def summarize(results, methods):
               "max_time": float(np.nanmax(times)) if np.isfinite(times).any() else np.nan}
         if np.isfinite(times).any():
             st["slowest_seed"] = results[int(np.nanargmax(times))]["seed"]
-        for key in ("recall", "precision", "sigma_px"):
+        for key in ("recall", "precision", "sigma_px", "threshold_px"):
             vals = [x[key] for x in recs if key in x]
             st[key] = float(np.median(vals)) if vals else np.nan
         if m == "stereo_ro":
@@ -507,9 +509,10 @@ def report(settings, methods, args, elapsed, problems, convention, environment):
         lines += ["## stereo_ro diagnostics", "",
                   "statuses: counts of `RobustResult.status`; sigma: median estimated noise (true 1 px); samples: "
                   "median five-pair samples drawn; stages: median ms of `diagnostics['timings']`; max ms with the "
-                  "seed of the slowest trial; stale: trials whose returned pose was solved on a different number of "
-                  "pairs than the returned inliers (`len(solution.depths) != inliers.sum()`: the final re-selection "
-                  "loop ended after changing the inliers), with up to 3 seeds.", ""]
+                  "seed of the slowest trial; cut px: median final inlier cut on the Sampson distance "
+                  "(`threshold_px`, where the posterior inlier probability is 1/2); stale: trials whose returned pose "
+                  "was solved on a different number of pairs than the returned inliers "
+                  "(`len(solution.depths) != inliers.sum()`, a consistency check), with up to 3 seeds.", ""]
         rows = []
         for s in settings:
             st = s["stats"]["stereo_ro"]
@@ -518,9 +521,9 @@ def report(settings, methods, args, elapsed, problems, convention, environment):
             stale = st["stale"]
             stale_txt = f"{len(stale)}" + (f" ({', '.join(map(str, stale[:3]))}{', ...' if len(stale) > 3 else ''})"
                                            if stale else "")
-            rows.append([s["kind"], s["n"], s["outliers"], statuses, _f(st["sigma_px"], 3), _f(st["samples"], 0),
-                         stages, f"{_f(1e3 * st['max_time'], 1)} ({st.get('slowest_seed', '')})", stale_txt])
-        lines += markdown_table(["scene", "n", "out %", "statuses", "sigma px", "samples", "stages ms",
+            rows.append([s["kind"], s["n"], s["outliers"], statuses, _f(st["sigma_px"], 3),
+                         _f(st.get("threshold_px", np.nan), 2), _f(st["samples"], 0), stages, f"{_f(1e3 * st['max_time'], 1)} ({st.get('slowest_seed', '')})", stale_txt])
+        lines += markdown_table(["scene", "n", "out %", "statuses", "sigma px", "cut px", "samples", "stages ms",
                                  "max ms (seed)", "stale"], rows) + [""]
 
     if any("decomposition" in s["stats"].get("stereo_ro", {}) for s in settings):
