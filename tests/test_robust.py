@@ -268,3 +268,18 @@ def test_fast_path_finds_the_global_search_minimum(monkeypatch):
     assert np.rad2deg(geometry.rotation_angle(fast.R, full.R)) < 0.05 * full.rotation_sigma_deg
     assert np.rad2deg(geometry.direction_angle(fast.t, full.t)) < 0.05 * full.baseline_sigma_deg
     assert np.sum(fast.inliers != full.inliers) <= 2
+
+
+def test_unequal_cameras_residuals_in_pixels_of_each_image():
+    # f = 800 px on the left and 520 px on the right, 1 px of noise in each: sigma comes out
+    # at 1 px only if each ray is scaled by its own camera (an averaged focal length would
+    # bias it by about 20 %), and the pose is within its predicted uncertainty.
+    s = make_scene("unequal_cameras", n=600, sigma_px=1.0, rng=161)
+    assert s.K_left[0, 0] != s.K_right[0, 0]
+    rays_r, jac_r, truth = contaminate(s, 0.5, seed=162)
+    out = solve(s, rays_r, jac_r)
+    assert out.status == "ok", out.message
+    assert abs(out.sigma_px - 1.0) < 5 / np.sqrt(2 * truth.sum())
+    assert np.rad2deg(geometry.rotation_angle(out.R, s.R_right_from_left)) < 5 * out.rotation_sigma_deg
+    assert np.rad2deg(geometry.direction_angle(out.t, s.t_right_from_left)) < 5 * out.baseline_sigma_deg
+    assert np.sum(truth & ~out.inliers) <= 0.01 * truth.sum() + 3
