@@ -496,6 +496,34 @@ def _family_cheirality(l, r, R, t):
     return counts, R2[[0, 0, 1, 1]], np.stack([t, -t, -t, t])
 
 
+def _triangulate(lT, rT, R, t):
+    """:func:`geometry.triangulate_midpoint` on rays laid out (3, N): a third of the time.
+
+    Same formulas in the same order (its docstring has them); the sums over the three
+    components run along contiguous rows instead of the short last axis.
+    """
+    l_rot = R @ lT
+    ll = np.einsum("in,in->n", l_rot, l_rot)
+    rr = np.einsum("in,in->n", rT, rT)
+    lr = np.einsum("in,in->n", l_rot, rT)
+    lt = t @ l_rot
+    rt = t @ rT
+    det = ll * rr - lr * lr
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam_l = (-lt * rr + rt * lr) / det
+        lam_r = (ll * rt - lr * lt) / det
+    parallel = det <= 1e-14 * ll * rr
+    if parallel.any():
+        # A point at infinity is in front of both cameras when the rays agree in direction.
+        sign = np.where(lr[parallel] > 0, np.inf, -np.inf)
+        lam_l[parallel] = sign
+        lam_r[parallel] = sign
+    with np.errstate(invalid="ignore"):
+        mid_right = 0.5 * (lam_l * l_rot + t[:, None] + lam_r * rT)
+        points_left = R.T @ (mid_right - t[:, None])
+    return np.ascontiguousarray(points_left.T), lam_l, lam_r
+
+
 def _baseline_sign(l, r, R, b):
     """+1 or -1: the sign of ``b`` that puts more triangulated points in front of both cameras."""
     front, behind = geometry.cheirality_counts(l, r, np.stack([R, R]), np.stack([-b, b]))
@@ -897,7 +925,7 @@ def relative_orientation(
         same = best_pose[0] is R and best_pose[1] is b
         rms_px = best_rms if same else _rms(_sampson(data1, R, b)[0])
     t = -b  # q, d: horn_from_pose(R, t), from the refinement
-    points, zl, zr = geometry.triangulate_midpoint(l, r, R, t)
+    points, zl, zr = _triangulate(lT, rT, R, t)
     timings["covariance"] = time.perf_counter() - t_cov
     timings["total"] = time.perf_counter() - t_start
     info = {

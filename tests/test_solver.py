@@ -471,6 +471,24 @@ def test_family_cheirality_equals_four_triangulations():
             assert_allclose(ts, t4, atol=1e-14)
 
 
+def test_solver_triangulation_equals_geometry_triangulate_midpoint():
+    from stereo_ro.solver import _triangulate
+
+    s = make_scene("general", n=200, sigma_px=1.0, rng=67)
+    l, r = s.rays_left, s.rays_right
+    R, t = s.R_right_from_left, s.t_right_from_left
+    l = np.r_[l, l[:4], l[4:6]]
+    r = np.r_[r, l[:4] @ R.T, -(l[4:6] @ R.T)]  # parallel rays: far points in front, and behind
+    expected = geometry.triangulate_midpoint(l, r, R, t)
+    got = _triangulate(np.ascontiguousarray(l.T), np.ascontiguousarray(r.T), R, t)
+    for a, b in zip(got, expected):
+        assert a.shape == b.shape
+        assert np.array_equal(np.isfinite(a), np.isfinite(b))
+        assert np.array_equal(np.sign(a), np.sign(b), equal_nan=True)
+        fin = np.isfinite(b)
+        assert_allclose(a[fin], b[fin], rtol=1e-12, atol=1e-12 * np.abs(b[fin]).max())
+
+
 @pytest.mark.parametrize("kind,n,sigma,seed", [("near_planar", 100, 0.0, 61), ("narrow_field", 100, 0.5, 62),
                                                ("general", 100, 1.0, 63), ("narrow_field", 200, 0.7, 23)])
 def test_minima_cheirality(kind, n, sigma, seed):
