@@ -354,6 +354,22 @@ def _sampson(data, R, b, *, jacobian=False, basis=None):
     return res, e, V, Jt
 
 
+def _exp_so3(omega):
+    """:func:`geometry.exp_so3` of one rotation vector (3,), Rodrigues' formula on Python floats.
+
+    The refinement's hot path: the same formula without building the skew matrix by stacking.
+    """
+    x, y, z = omega.tolist()
+    theta2 = x * x + y * y + z * z
+    if theta2 < 1e-16:
+        a, c = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
+    else:
+        theta = np.sqrt(theta2)
+        a, c = np.sin(theta) / theta, (1.0 - np.cos(theta)) / theta2
+    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + a * K + c * (K @ K)
+
+
 def _refine_exact(data, R, b, max_iterations=50):
     """Levenberg-Marquardt on ``sum e^2 / V(R, b)`` over rotation and baseline direction.
 
@@ -366,7 +382,8 @@ def _refine_exact(data, R, b, max_iterations=50):
         The last two at the returned ``R, b``; the Jacobian (5, N) in the basis
         ``tangent_basis(b)``.
     """
-    res, _, _, J = _sampson(data, R, b, jacobian=True)
+    B = geometry.tangent_basis(b)  # of the current b, passed on so each is computed once
+    res, _, _, J = _sampson(data, R, b, jacobian=True, basis=B)
     cost = float(res @ res)
     mu = 1e-4
     it = 0
@@ -374,7 +391,6 @@ def _refine_exact(data, R, b, max_iterations=50):
         H = J @ J.T
         g = J @ res
         diag = np.diag(np.diag(H) + 1e-12)
-        B = geometry.tangent_basis(b)
         noise2 = cost / max(res.size - 5, 1)
         for trial in range(12):
             try:
@@ -387,10 +403,11 @@ def _refine_exact(data, R, b, max_iterations=50):
             # the current point stands, and no evaluation is spent on the step.
             if trial == 0 and step @ H @ step < (STEP_IN_SIGMAS**2) * noise2:
                 return R, b, cost, it, (res, J)
-            R_new = geometry.exp_so3(step[:3]) @ R
+            R_new = _exp_so3(step[:3]) @ R
             b_new = b + B @ step[3:]
             b_new /= np.linalg.norm(b_new)
-            res_new, _, _, J_new = _sampson(data, R_new, b_new, jacobian=True)
+            B_new = geometry.tangent_basis(b_new)
+            res_new, _, _, J_new = _sampson(data, R_new, b_new, jacobian=True, basis=B_new)
             cost_new = float(res_new @ res_new)
             if cost_new <= cost:
                 break
@@ -398,7 +415,7 @@ def _refine_exact(data, R, b, max_iterations=50):
         else:
             break  # no damping lowers the error: converged to the arithmetic's limit
         done = (cost - cost_new) <= 1e-10 * cost or np.linalg.norm(step) < 1e-10
-        R, b, cost, res, J = R_new, b_new, cost_new, res_new, J_new
+        R, b, B, cost, res, J = R_new, b_new, B_new, cost_new, res_new, J_new
         mu = max(mu / 10.0, 1e-12)
         if done:
             break
