@@ -52,8 +52,8 @@ BATCH = 32
 FIRST_BATCH = 8
 # Preemptive scoring: pairs in the subset every hypothesis is scored on, and how many of
 # a batch's hypotheses are then scored on all pairs.
-PREEMPTIVE_PAIRS = 100
-PREEMPTIVE_KEEP = 8
+PREEMPTIVE_PAIRS = 50
+PREEMPTIVE_KEEP = 4
 # The set of Horn's global search: |Sampson residual| below this many estimated sigmas
 # (99.7 % of a Gaussian).
 INLIER_SIGMAS = 3.0
