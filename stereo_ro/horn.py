@@ -38,6 +38,7 @@ __all__ = [
     "coplanarity_matrices",
     "coplanarity_errors",
     "moment_matrix",
+    "moment_matrix_from_rays",
     "moment_cost",
     "normal_blocks",
     "bordered_system",
@@ -141,6 +142,40 @@ def moment_matrix(M, weights=None):
     else:
         phi = (flat * np.asarray(weights, dtype=np.float64)[:, None]).T @ flat
     return phi.reshape(4, 4, 4, 4)
+
+
+def _ray_product_map():
+    """``T`` (9, 16) with ``vec(M_i) = (l_i (x) r_i) @ T``: every entry of ``M_i`` is linear in the ``l_a r_b``."""
+    T = np.zeros((9, 16))
+    for k in range(9):
+        l, r = np.zeros((1, 3)), np.zeros((1, 3))
+        l[0, k // 3] = r[0, k % 3] = 1.0
+        T[k] = coplanarity_matrices(l, r).reshape(16)
+    return T
+
+
+def moment_matrix_from_rays(rays_left, rays_right, weights=None):
+    """:func:`moment_matrix` of :func:`coplanarity_matrices`, from the 9x9 moments of ``l_i (x) r_i``.
+
+    Every entry of ``M_i`` (eq. 8) is linear in the products ``l_a r_b``: ``vec(M_i) = k_i T``
+    with ``k_i = l_i (x) r_i`` and a constant ``T`` (9 x 16), so ``Phi = T^T (sum_i w_i
+    k_i^T k_i) T``: one (N, 9) product and a 9x9 Gram matrix instead of the (N, 4, 4)
+    matrices. Equal to it up to rounding.
+
+    Parameters
+    ----------
+    rays_left, rays_right : (N, 3) array_like
+    weights : (N,) array_like, optional
+
+    Returns
+    -------
+    (4, 4, 4, 4) ndarray
+    """
+    l = np.asarray(rays_left, dtype=np.float64)
+    r = np.asarray(rays_right, dtype=np.float64)
+    k = (l[:, :, None] * r[:, None, :]).reshape(-1, 9)
+    kw = k if weights is None else k * np.asarray(weights, dtype=np.float64)[:, None]
+    return (_RAY_PRODUCTS.T @ (kw.T @ k) @ _RAY_PRODUCTS).reshape(4, 4, 4, 4)
 
 
 def moment_cost(P, q, d):
@@ -587,6 +622,7 @@ def _parity(perm):
 
 
 _LIFT, _OMEGA, _KERNEL = _generator_tables()
+_RAY_PRODUCTS = _ray_product_map()
 _OMEGA_NEG = -_OMEGA  # the step solves H c = g for -c
 
 

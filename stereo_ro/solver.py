@@ -196,8 +196,16 @@ def _check_rays(name, rays):
     return a / np.linalg.norm(a, axis=1)[:, None]
 
 
-def _count_distinct_pairs(l, r):
-    """Number of distinct ray pairs (unit rays equal to 1e-9 count as one)."""
+def _count_distinct_pairs(l, r, enough=None):
+    """Number of distinct ray pairs (unit rays equal to 1e-9 count as one).
+
+    With ``enough``, a count of at least ``enough`` may be that of a prefix of the rays:
+    the check needs five distinct pairs, which the first few rays almost always have.
+    """
+    if enough is not None and len(l) > 4 * enough:
+        head = _count_distinct_pairs(l[: 4 * enough], r[: 4 * enough])
+        if head >= enough:
+            return head
     # A generic projection of the rounded 6-vectors: distinct rows give distinct keys
     # except on a set of measure zero.
     key = np.round(np.c_[l, r], 9) @ np.array([0.5773, 0.3141, 0.2718, 0.1414, 0.1732, 0.2236])
@@ -775,7 +783,7 @@ def relative_orientation(
     n = len(l)
     if n < 5:
         raise InputError(f"need at least 5 ray pairs, got {n}")
-    distinct = _count_distinct_pairs(l, r)
+    distinct = _count_distinct_pairs(l, r, enough=5)
     if distinct < 5:
         raise InputError(f"need at least 5 distinct ray pairs, got {distinct}")
     if start_strategy not in START_STRATEGIES:
@@ -795,8 +803,8 @@ def relative_orientation(
     rng = np.random.default_rng(rng)
 
     # Global search with unit weights: every start iterates on the 16x16 moment matrix.
-    M = horn.coplanarity_matrices(l, r)
-    P = horn.moment_matrix(M)
+    P = horn.moment_matrix_from_rays(l, r)
+    M = horn.coplanarity_matrices(l, r) if weighting == "paper" else None  # for its weight updates
     scale = np.trace(P.reshape(16, 16)) or 1.0
     P_scaled = P / scale  # keeps the tolerances of the iteration independent of N
     if initial_pose is None:

@@ -193,6 +193,17 @@ def test_moment_matrix_symmetries_and_cost():
     assert_allclose(horn.moment_cost(P1, q[0], d[0]), np.sum(e[0] ** 2), rtol=1e-11)
 
 
+def test_moment_matrix_from_rays_equals_moment_matrix_of_the_M_i():
+    rng = np.random.default_rng(133)
+    l, r = _random_rays(rng, 50)
+    w = rng.uniform(0.5, 2.0, 50)
+    for weights in (None, w):
+        expected = horn.moment_matrix(horn.coplanarity_matrices(l, r), weights)
+        got = horn.moment_matrix_from_rays(l, r, weights)
+        assert got.shape == (4, 4, 4, 4)
+        assert_allclose(got, expected, atol=1e-13 * np.abs(expected).max())
+
+
 def test_normal_blocks_equal_per_ray_sums():
     rng = np.random.default_rng(106)
     l, r = _random_rays(rng, 40)
