@@ -474,10 +474,13 @@ def _rms(x):
     return float(np.sqrt(np.mean(np.square(x))))
 
 
-def _minimum(l, r, q, d, cost_unit, starts, source):
-    """A :class:`Minimum` for the family of ``(q, d)``, represented by its member with most points in front."""
+def _minimum(lT, rT, q, d, cost_unit, starts, source):
+    """A :class:`Minimum` for the family of ``(q, d)``, represented by its member with most points in front.
+
+    ``lT, rT`` are the unit rays laid out (3, N).
+    """
     qs, ds = family_members(q, d)
-    counts, Rs, ts = _family_cheirality(l, r, *geometry.pose_from_horn(q, d))
+    counts, Rs, ts = _family_cheirality(lT, rT, *geometry.pose_from_horn(q, d))
     j = int(np.argmax(counts))
     return Minimum(q=qs[j], d=ds[j], R=Rs[j], t=ts[j], cost_unit=cost_unit, cost=None, cheirality=counts,
                    starts=starts, source=source)
@@ -488,7 +491,7 @@ def _cheirality_counts(l, r, qs, ds):
     return geometry.cheirality_counts(l, r, Rs, ts)
 
 
-def _family_cheirality(l, r, R, t):
+def _family_cheirality(lT, rT, R, t):
     """Cheirality counts and poses of the four :func:`family_members` of the pose ``(R, t)``, from two triangulations.
 
     With ``b = -t`` the members ``(q, d), (q, -d), (d, q), (d, -q)`` are the poses
@@ -496,6 +499,12 @@ def _family_cheirality(l, r, R, t):
     turn about the baseline (§1B). Reversing ``t`` flips both depths (exactly, in
     floating point), so the pairs in front for ``(R, -t)`` are those behind both cameras
     for ``(R, t)``. The counts are those of :func:`geometry.cheirality_counts`.
+
+    Parameters
+    ----------
+    lT, rT : (3, N) ndarray
+        Unit rays, by component.
+    R, t : (3, 3), (3,) ndarray
 
     Returns
     -------
@@ -506,17 +515,20 @@ def _family_cheirality(l, r, R, t):
     b = -t / np.linalg.norm(t)
     R2 = np.stack([R, (2.0 * np.outer(b, b) - np.eye(3)) @ R])
     t2 = np.stack([t, -t])
-    l_rot = R2 @ l.T  # (2, 3, N)
-    lr = np.einsum("kin,ni->kn", l_rot, r)
+    l_rot = R2 @ lT  # (2, 3, N)
+    lr = np.einsum("kin,in->kn", l_rot, rT)
     lt = (t2[:, None, :] @ l_rot)[:, 0]
-    rt = t2 @ r.T
+    rt = t2 @ rT
     # Depths times det = 1 - (l'.r)^2 >= 0 (unit rays), as in geometry.cheirality_counts.
     lam_l = -lt + rt * lr
     lam_r = rt - lr * lt
+    front = ((lam_l > 0) & (lam_r > 0)).sum(axis=1)
+    behind = ((lam_l < 0) & (lam_r < 0)).sum(axis=1)
     far = 1.0 - lr * lr <= 1e-14
-    ahead = lr > 0  # no parallax: in front when the rays point the same way
-    front = np.where(far, ahead, (lam_l > 0) & (lam_r > 0)).sum(axis=1)
-    behind = np.where(far, ahead, (lam_l < 0) & (lam_r < 0)).sum(axis=1)
+    if far.any():  # no parallax: in front (for both signs of t) when the rays point the same way
+        ahead = (lr > 0) & far
+        front += ahead.sum(axis=1) - (far & (lam_l > 0) & (lam_r > 0)).sum(axis=1)
+        behind += ahead.sum(axis=1) - (far & (lam_l < 0) & (lam_r < 0)).sum(axis=1)
     counts = np.array([front[0], behind[0], front[1], behind[1]])
     return counts, R2[[0, 0, 1, 1]], np.stack([t, -t, -t, t])
 
@@ -830,7 +842,7 @@ def relative_orientation(
     minima = []
     for k in np.argsort(fam_cost):
         i = np.flatnonzero(labels == k)[np.argmin(c_all[labels == k])]
-        minima.append(_minimum(l, r, q_all[i], d_all[i], float(fam_cost[k]), int(np.sum(labels == k)),
+        minima.append(_minimum(lT, rT, q_all[i], d_all[i], float(fam_cost[k]), int(np.sum(labels == k)),
                                "search" if initial_pose is None else "initial"))
     timings["families"] = time.perf_counter() - t_fam
 
@@ -851,12 +863,12 @@ def relative_orientation(
         # The weighted error is the same for all four members of a family (e -> -e and
         # V unchanged, for b -> -b and for the twisted pair alike), so refinement can
         # cross to any of them: cheirality decides again.
-        counts, Rs, ts = _family_cheirality(l, r, Rk, -bk)
+        counts, Rs, ts = _family_cheirality(lT, rT, Rk, -bk)
         j = int(np.argmax(counts))
         if j != 0:
             Rk, tk = Rs[j], ts[j]
             bk, res_jac = -tk, None
-            counts = _family_cheirality(l, r, Rk, tk)[0]
+            counts = _family_cheirality(lT, rT, Rk, tk)[0]
         qk, dk = geometry.horn_from_pose(Rk, -bk)
         if res_jac is None:
             res_jac = _sampson(data, Rk, bk, jacobian=True)[::3]
@@ -917,7 +929,7 @@ def relative_orientation(
             if np.linalg.norm(th) < 1e-12:
                 continue
             qh, dh = geometry.horn_from_pose(Rh, th)
-            m = _minimum(l, r, qh, dh, float(horn.moment_cost(P, qh, dh)), 0, "homography")
+            m = _minimum(lT, rT, qh, dh, float(horn.moment_cost(P, qh, dh)), 0, "homography")
             # (R, t) and (R, -t) are one family; one already refined to (within about
             # 0.3 degrees) needs no second refinement.
             if (m.cheirality.max() < n / 2

@@ -464,7 +464,7 @@ def test_family_cheirality_equals_four_triangulations():
         q, d = geometry.horn_from_pose(R_true, s.t_right_from_left)
         poses = [(q, d)] + [(qr, horn.random_d(qr[None], rng)[0]) for qr in horn.random_quaternions(3, rng)]
         for qk, dk in poses:
-            counts, Rs, ts = _family_cheirality(l, r, *geometry.pose_from_horn(qk, dk))
+            counts, Rs, ts = _family_cheirality(l.T.copy(), r.T.copy(), *geometry.pose_from_horn(qk, dk))
             assert_allclose(counts, _cheirality_counts(l, r, *family_members(qk, dk)), atol=0)
             R4, t4 = geometry.pose_from_horn(*family_members(qk, dk))
             assert_allclose(Rs, R4, atol=1e-14)
