@@ -8,10 +8,12 @@ noise scale and any degeneracy.
 Stages
 ------
 1. Hypotheses: random five-pair samples, all of their essential matrices at once
-   (the batched closed-form five-point solver of :mod:`stereo_ro.minimal`).
+   (the batched closed-form five-point solver of :mod:`stereo_ro.minimal`), in batches
+   of 32 after a first batch of 8.
 2. Scoring: MSAC (truncated quadratic) on the Sampson distance in pixels of each
    image, with the per-ray pixel scales: ``e / sqrt(V)`` with ``V`` the variance of the
-   epipolar error under 1 px of noise in each image (the solver's error model).
+   epipolar error under 1 px of noise in each image (the solver's error model);
+   preemptively, every hypothesis on 50 pairs and the best 4 of a batch on all.
 3. Local optimisation: each new best hypothesis is refined on its inliers with the
    solver's image-plane weighted Levenberg-Marquardt and re-scored.
 4. Stopping: the usual bound ``log(1 - confidence) / log(1 - w^5)`` on the best inlier
@@ -19,12 +21,15 @@ Stages
 5. Noise scale: a two-component mixture (Gaussian inliers, uniform outliers) fitted by
    EM to the residuals of the best model. A fixed 1 px threshold at sigma = 1 px would
    drop a third of the inliers.
-6. The answer: Horn's global weighted solve on the pairs within ``3 sigma``, its minima
-   (and a homography's poses) judged on all pairs; then EM on the mixture: each pair
-   weighted by its posterior inlier probability in a weighted Horn refinement, until the
-   weights settle. The final inliers are the pairs more likely inliers than not, in front
-   of both cameras and without a parallax far beyond the others' (near-epipolar random
-   matches that triangulate far too near, the outliers with the largest pull).
+6. The answer: near planarity (a robust homography of the inliers comes close), Horn's
+   global weighted solve on the pairs within ``3 sigma``, its minima (and a homography's
+   poses) judged on all pairs; otherwise the RANSAC model, in the basin of the global
+   minimum. From there EM on the mixture: each pair weighted by its posterior inlier
+   probability (of its studentised residual) in a weighted refinement until the weights
+   settle, then the weighted Horn solve. The final inliers are the pairs more likely
+   inliers than not, in front of both cameras and without a parallax far beyond the
+   others' (near-epipolar random matches that triangulate far too near, the outliers
+   with the largest pull).
 7. Degeneracy: pure rotation (a rotation-only model explains the inliers), near-planar
    scenes (a homography does), too few inliers or too little parallax, and a close
    twisted-pair ambiguity (cheirality margin), each with a ``status`` and a message.
@@ -486,8 +491,9 @@ def estimate_relative_orientation(
                 # leverage) shows a small residual; e / sqrt(1 - h) has the noise's variance.
                 res = res / np.sqrt(1.0 - leverage)
             new_sigma, fraction = estimate_sigma(res, sigma)
-            new_cut = _posterior_cut(new_sigma, fraction, 25.0 * new_sigma)
-            new_weights = inlier_posterior(res, new_sigma, fraction, 25.0 * new_sigma)
+            half_width = 25.0 * sigma  # estimate_sigma's outlier range for this start
+            new_cut = _posterior_cut(new_sigma, fraction, half_width)
+            new_weights = inlier_posterior(res, new_sigma, fraction, half_width)
             new = (np.abs(res) < new_cut) & _in_front(l, r, *pose, new_cut * np.sqrt(inv_r))
             new &= ~_parallax_outliers(l, r, pose[0], new, new_cut * np.sqrt(inv_r))
             if new.sum() < 6:
