@@ -363,28 +363,36 @@ def tangent_system(P, q, d):
 
 
 def _root(P):
-    """``L`` (16, 16) with ``L L^T = Phi``, from the eigendecomposition (negative rounding clipped).
+    """``L`` (16, 16) with ``L L^T = Phi``, from the eigendecomposition (negative rounding clipped), and ``[lift L, kernel]``.
 
     The iteration evaluates ``z^T Phi z`` as ``|L^T z|^2``: a sum of squares, accurate
     relative to itself, where ``z^T Phi z`` computed directly is only resolved to about
     ``eps * trace(Phi)``. Near an exact fit that is what lets step halving still see
     the error go down (§2B, "limitations of computer arithmetic").
+
+    Returns
+    -------
+    L : (16, 16) ndarray
+    LK : (16, 118) ndarray
+        ``z @ LK`` gives the rows ``(A_k z) L`` (7 x 16, :func:`_generator_tables`) and the
+        kernel coordinates ``n`` (6) in one product.
     """
     w, U = np.linalg.eigh(P.reshape(16, 16))
-    return U * np.sqrt(np.maximum(w, 0.0))
+    L = U * np.sqrt(np.maximum(w, 0.0))
+    return L, np.concatenate([(_LIFT.reshape(16, 7, 16) @ L).reshape(16, 112), _KERNEL], axis=1)
 
 
-def _tangent(L, X):
-    """:func:`tangent_system` for pairs stacked as rows, ``X = (q, d)`` (S, 2, 4), with ``L`` of :func:`_root`.
+def _tangent(root, X):
+    """:func:`tangent_system` for pairs stacked as rows, ``X = (q, d)`` (S, 2, 4), with ``root`` of :func:`_root`.
 
     Returns ``H, g, cost, z`` with ``g`` as (S, 6, 1).
     """
     S = X.shape[0]
     z = (X[:, 1, :, None] * X[:, 0, None, :]).reshape(S, 16)
-    W = (z @ _LIFT).reshape(S, 7, 16)  # z and the six A_k z
-    Y = W @ L
+    zLK = z @ root[1]
+    Y = zLK[:, :112].reshape(S, 7, 16)  # (z and the six A_k z) times L
+    n = zLK[:, 112:]
     G = Y @ Y.transpose(0, 2, 1)  # W Phi W^T
-    n = z @ _KERNEL
     H = G[:, 1:, 1:] + n[:, :, None] * n[:, None, :]
     return H, G[:, 1:, :1], G[:, 0, 0], z
 
@@ -399,13 +407,13 @@ def _orthogonalize_rows(X):
     return X2 / np.sqrt(np.vecdot(X2, X2))[..., None]
 
 
-def _cost_rows(L, X):
+def _cost_rows(root, X):
     """:func:`moment_cost` for pairs stacked as rows, as ``|L^T z|^2`` (:func:`_root`)."""
-    y = (X[..., 1, :, None] * X[..., 0, None, :]).reshape(X.shape[:-2] + (16,)) @ L
+    y = (X[..., 1, :, None] * X[..., 0, None, :]).reshape(X.shape[:-2] + (16,)) @ root[0]
     return np.vecdot(y, y)
 
 
-def _step(L, X, cost):
+def _step(root, X, cost):
     """One Gauss-Newton step of eq. 28 with step halving (§2B), for a batch of starts.
 
     The step is solved on generators (:func:`tangent_system`, the same step as the
@@ -414,8 +422,8 @@ def _step(L, X, cost):
 
     Parameters
     ----------
-    L : (16, 16) ndarray
-        ``L L^T = Phi`` (:func:`_root`).
+    root : tuple
+        :func:`_root` of the moment matrix.
     X : (S, 2, 4) ndarray
         Orthonormal ``(q, d)`` as rows.
     cost : (S,) ndarray
@@ -427,7 +435,7 @@ def _step(L, X, cost):
     step : (S,) float, the length of the accepted step
     """
     S = X.shape[0]
-    H, g, _, _ = _tangent(L, X)
+    H, g, _, _ = _tangent(root, X)
     try:
         c = np.linalg.solve(H, g)[:, :, 0]
     except np.linalg.LinAlgError:
@@ -436,13 +444,13 @@ def _step(L, X, cost):
     flat = delta.reshape(S, 8)
     length = np.sqrt(np.vecdot(flat, flat))
     Xn = _orthogonalize_rows(X + delta)
-    cn = _cost_rows(L, Xn)
+    cn = _cost_rows(root, Xn)
     found = cn < cost
     step = length
     if not found.all():
         retry = np.flatnonzero(~found)
         Xc = _orthogonalize_rows(X[retry, None] + _ALPHAS[:, None, None] * delta[retry, None])
-        cc = _cost_rows(L, Xc)
+        cc = _cost_rows(root, Xc)
         better = cc < cost[retry, None]
         ok = better.any(axis=1)
         k = np.argmax(better, axis=1)
@@ -504,8 +512,8 @@ def iterate(
     if weights_update is not None:
         P = weights_update(q, d)
     X = np.stack([q, d], axis=1)  # the output, (q, d) as rows
-    L = _root(P)
-    cost = _cost_rows(L, X)
+    root = _root(P)
+    cost = _cost_rows(root, X)
     converged = np.zeros(S, bool)  # the merge targets, kept beside the status strings
     iterations = np.zeros(S, int)
     status = np.full(S, "max_iterations", dtype=object)
@@ -522,9 +530,9 @@ def iterate(
     it = 0
     for it in range(1, max_iterations + 1):
         if weights_update is not None:
-            L = _root(weights_update(Xa[:, 0], Xa[:, 1]))
-            ca = _cost_rows(L, Xa)
-        Xn, cn, found, step = _step(L, Xa, ca)
+            root = _root(weights_update(Xa[:, 0], Xa[:, 1]))
+            ca = _cost_rows(root, Xa)
+        Xn, cn, found, step = _step(root, Xa, ca)
         progress = (ca - cn) / np.maximum(ca, tiny)
         Xa, ca = Xn, cn
         # No halved step helps (the limit of the arithmetic, §2B) or the step is negligible.

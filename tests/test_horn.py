@@ -428,16 +428,16 @@ def test_tangent_system_step_equals_the_bordered_step_eq28():
 def test_root_of_the_moment_matrix_and_the_cost_as_a_sum_of_squares():
     s, q, d = _noise_free_scene(n=60)
     P = horn.moment_matrix(horn.coplanarity_matrices(s.rays_left, s.rays_right))
-    L = horn._root(P)
+    L = horn._root(P)[0]
     P16 = P.reshape(16, 16)
     assert_allclose(L @ L.T, P16, atol=100 * EPS * np.trace(P16))
     rng = np.random.default_rng(132)
     qs, ds = _orthogonal_pair(rng, 10)
     X = np.stack([qs, ds], axis=1)
-    assert_allclose(horn._cost_rows(L, X), horn.moment_cost(P, qs, ds), rtol=1e-10)
+    assert_allclose(horn._cost_rows((L,), X), horn.moment_cost(P, qs, ds), rtol=1e-10)
     # At the noise-free truth the sum of squares stays far below the eps * trace(Phi) that
     # z^T Phi z resolves, and is never negative.
-    c_true = horn._cost_rows(L, np.stack([q, d])[None])[0]
+    c_true = horn._cost_rows((L,), np.stack([q, d])[None])[0]
     assert 0.0 <= c_true < 100 * EPS * np.trace(P16)
 
 
