@@ -26,6 +26,7 @@ point is not a minimum of that sum (``docs/METHOD.md``).
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 
@@ -474,6 +475,24 @@ def _rms(x):
     return float(np.sqrt(np.mean(np.square(x))))
 
 
+def _median(x):
+    """``np.median`` of a 1-D array, by one partition (a third of the time); NaN if any is NaN."""
+    n = x.size
+    lo, hi = (n - 1) // 2, n // 2
+    p = np.partition(x, [lo, hi, n - 1])
+    if np.isnan(p[-1]):  # the largest place holds a NaN if there is one
+        return np.nan
+    return float(p[hi]) if lo == hi else float(0.5 * (p[lo] + p[hi]))
+
+
+@functools.lru_cache(maxsize=16)
+def _planar_subset(n):
+    """The ``PLANAR_TEST_RAYS`` evenly spread indices of the near-planar test (read-only, cached per ``n``)."""
+    subset = np.linspace(0, n - 1, min(n, PLANAR_TEST_RAYS)).astype(int)
+    subset.flags.writeable = False
+    return subset
+
+
 def _minimum(lT, rT, q, d, cost_unit, starts, source):
     """A :class:`Minimum` for the family of ``(q, d)``, represented by its member with most points in front.
 
@@ -590,22 +609,27 @@ def _group_families(q, d, member_same, tol=1e-7):
     seen : list of set
         For each family, which of its two members ``(q, d)`` and ``(d, q)`` were reached.
     """
-    labels = -np.ones(len(q), int)
-    reps = []
+    K = len(q)
+    # All the cosines in one product; the greedy assignment then runs on Python booleans.
+    X = np.concatenate([q, d])
+    close = 1.0 - np.abs(X @ X.T) < tol
+    same = (close[:K, :K] & close[K:, K:]).tolist()
+    swapped = (close[:K, K:] & close[K:, :K]).tolist()
+    member = np.asarray(member_same, bool).tolist()
+    labels = [-1] * K
+    first = []  # the representative of each family: its first solution
     seen = []
-    for i in range(len(q)):
-        for k, (qr, dr) in enumerate(reps):
-            same = (1 - abs(q[i] @ qr) < tol) and (1 - abs(d[i] @ dr) < tol)
-            swapped = (1 - abs(q[i] @ dr) < tol) and (1 - abs(d[i] @ qr) < tol)
-            if same or swapped:
+    for i in range(K):
+        for k, j in enumerate(first):
+            if same[i][j] or swapped[i][j]:
                 labels[i] = k
-                seen[k].add(bool(same) == bool(member_same[i]))
+                seen[k].add(same[i][j] == member[i])
                 break
         else:
-            labels[i] = len(reps)
-            reps.append((q[i], d[i]))
-            seen.append({bool(member_same[i])})
-    return labels, reps, seen
+            labels[i] = len(first)
+            first.append(i)
+            seen.append({member[i]})
+    return np.array(labels, int), [(q[j], d[j]) for j in first], seen
 
 
 def _starts(strategy, count, batch, rng):
@@ -909,12 +933,12 @@ def relative_orientation(
     # times sigma; otherwise they are evaluated with the 1 px covariances.
     best_res1 = best[4][0] * common_sigma if common_sigma else _sampson(data1, *best_pose)[0]
     best_rms = _rms(best_res1)
-    best_median = float(np.median(np.abs(best_res1)))
+    best_median = _median(np.abs(best_res1))
     # A homography on an even subset first: far from planar, that settles it cheaply; a
     # least-squares fit that is not far off is re-weighted against outliers.
-    subset = np.linspace(0, n - 1, min(n, PLANAR_TEST_RAYS)).astype(int)
+    subset = _planar_subset(n)
     H_fit, sin_res = geometry.homography_from_rays(l[subset], r[subset])
-    homography_median = float(np.median(sin_res * scale_r[subset]))
+    homography_median = _median(sin_res * scale_r[subset])
     if homography_median < PLANAR_ROBUST_GATE * PLANAR_MEDIAN_RATIO * best_median:
         H_fit, sin_res = geometry.robust_homography_from_rays(l[subset], r[subset])
         homography_median = float(np.median(sin_res * scale_r[subset]))
