@@ -471,6 +471,38 @@ def test_family_cheirality_equals_four_triangulations():
             assert_allclose(ts, t4, atol=1e-14)
 
 
+def test_group_families_by_lines_up_to_order_and_sign():
+    from stereo_ro.solver import _group_families
+
+    rng = np.random.default_rng(68)
+    q3 = horn.random_quaternions(3, rng)
+    d3 = horn.random_d(q3, rng)
+    fam = np.array([0, 1, 0, 2, 1, 0, 2, 2])
+    twisted = np.array([False, False, True, False, True, False, False, True])
+    sign = rng.choice([-1.0, 1.0], (len(fam), 2))
+    q = np.where(twisted[:, None], d3[fam], q3[fam]) * sign[:, :1]
+    d = np.where(twisted[:, None], q3[fam], d3[fam]) * sign[:, 1:]
+    member_same = np.array([True, True, True, False, True, True, True, True])
+    labels, reps, seen = _group_families(q, d, member_same)
+    assert labels.tolist() == [0, 1, 0, 2, 1, 0, 2, 2]  # numbered in order of first appearance
+    for k, j in enumerate([0, 1, 3]):
+        assert np.array_equal(reps[k][0], q[j]) and np.array_equal(reps[k][1], d[j])
+    # which of (q, d) and (d, q) was reached: as itself when not twisted relative to the
+    # representative, unless the solution stands for its twisted pair (member_same False)
+    assert seen == [{True, False}, {True, False}, {False, True}]
+
+
+def test_median_equals_numpy_median():
+    from stereo_ro.solver import _median
+
+    rng = np.random.default_rng(69)
+    for n in [1, 2, 3, 4, 199, 200, 1000]:
+        x = np.round(rng.standard_normal(n), 1)  # ties too
+        assert _median(x) == np.median(x)
+        x[n // 2] = np.nan
+        assert np.isnan(_median(x))
+
+
 def test_solver_triangulation_equals_geometry_triangulate_midpoint():
     from stereo_ro.solver import _triangulate
 
