@@ -96,13 +96,38 @@ class Calibration:
 # Detection and the common reader
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a key repeated in a mapping (PyYAML keeps the last)."""
+
+
+def _unique_mapping(loader, node, deep=False):
+    seen = {}
+    for key_node, _ in node.value:
+        if key_node.tag == "tag:yaml.org,2002:merge":
+            continue
+        key = loader.construct_object(key_node, deep=deep)
+        try:
+            first = seen.get(key)
+        except TypeError:  # an unhashable key: the constructor reports it
+            continue
+        if first is not None:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"repeated key {key!r} (first on line {first})", key_node.start_mark)
+        seen[key] = key_node.start_mark.line + 1
+    return loader.construct_mapping(node, deep=deep)
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _unique_mapping)
+
+
 def _yaml_load(path, text):
-    """``yaml.safe_load`` of a YAML text, accepting OpenCV's ``%YAML:1.0`` header line."""
+    """Safe load of a YAML text (no tags evaluated, no repeated keys), accepting OpenCV's ``%YAML:1.0`` line."""
     lines = text.splitlines()
     if lines and lines[0].strip().startswith("%YAML:"):
-        text = "\n".join(lines[1:]) + "\n"  # the directive (YAML 1.0 syntax) carries nothing else
+        # the directive (YAML 1.0 syntax) carries nothing else; an empty line keeps the line numbers
+        text = "\n".join([""] + lines[1:]) + "\n"
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader subclass)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark is not None else ""

@@ -27,6 +27,8 @@ take either. Writes are atomic: a temporary ``.yml`` file in the same folder, th
 
 from __future__ import annotations
 
+import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -131,9 +133,33 @@ def node_value(node):
     return None
 
 
+_TOP_KEY = re.compile(r"^([A-Za-z_][\w.-]*)[ \t]*:")
+
+
+def _refuse_repeated_keys(path):
+    """InputError for a top-level key written twice in a FileStorage YAML file (it keeps one silently)."""
+    p = Path(path)
+    if p.suffix.lower() not in (".yml", ".yaml"):
+        return
+    try:
+        text = p.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return  # open_filestorage reports it
+    seen = {}
+    for number, line in enumerate(text.splitlines(), 1):
+        m = _TOP_KEY.match(line)
+        if m is None:
+            continue
+        key = m.group(1)
+        if key in seen:
+            raise InputError(f"{p}: line {number}: {key}: repeated key (first on line {seen[key]})")
+        seen[key] = number
+
+
 def read_filestorage(path):
-    """Every top-level key of a FileStorage file as a dict (``node_value``)."""
+    """Every top-level key of a FileStorage file as a dict (``node_value``); a repeated key is an InputError."""
     fs = open_filestorage(path)
+    _refuse_repeated_keys(path)
     try:
         root = fs.root()
         keys = root.keys() if root.isMap() else ()
@@ -152,18 +178,27 @@ def _write_filestorage(path, items, header):
     p = Path(path)
     if p.suffix.lower() not in (".yml", ".yaml"):
         raise InputError(f"{p}: the file name must end in .yml or .yaml")
+    # FileStorage composes the text in memory and Python writes it: FileStorage writing to a
+    # file ignores write errors (a full disk gave a zero-byte file and no error), open().write
+    # and fsync raise OSError (ENOSPC), which the callers report.
+    fs = cv2.FileStorage(p.name, HEADERS[header] | cv2.FILE_STORAGE_MEMORY)
+    if not fs.isOpened():
+        raise InputError(f"{p}: cv2.FileStorage cannot write it")
+    try:
+        for key, value in items:
+            if key == "#":
+                fs.writeComment(value)
+            else:
+                _fs_write(fs, key, value)
+    except BaseException:
+        fs.release()
+        raise
+    text = fs.releaseAndGetString()
     with atomic_path(p, suffix=p.suffix) as tmp:
-        fs = cv2.FileStorage(tmp, HEADERS[header])
-        if not fs.isOpened():
-            raise InputError(f"{p}: cv2.FileStorage cannot write {tmp}")
-        try:
-            for key, value in items:
-                if key == "#":
-                    fs.writeComment(value)
-                else:
-                    _fs_write(fs, key, value)
-        finally:
-            fs.release()
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
 
 
 # ---------------------------------------------------------------------------
