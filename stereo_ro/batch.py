@@ -15,6 +15,9 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
+import signal
+import threading
+import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -83,7 +86,15 @@ def _read_existing(out_dir):
     return record
 
 
-def _init_worker():
+def _init_worker(filters=None):
+    # Ctrl-C is the parent's: it stops handing out pairs and waits for the running ones (each
+    # finishes whole). A worker interrupted as well would print a traceback, break the pool
+    # and leave its pair half done. (The parent also spawns the workers with SIGINT ignored,
+    # which covers their start-up before this runs.)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if filters is not None:  # the parent's warning filters (the CLI ignores RuntimeWarnings without -v)
+        warnings.filters[:] = filters
+        getattr(warnings, "_filters_mutated", lambda: None)()
     # One thread per worker: the pool is the parallelism (and results stay bit-identical).
     try:
         import cv2
@@ -153,6 +164,22 @@ def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_m
         if progress is not None:
             progress(outcomes[name], len(outcomes), len(pairs))
 
+    from .pipeline import remove_temporaries
+
+    for p in todo:
+        remove_temporaries(root / p.name)  # of a killed run: --resume starts the pair afresh
+    try:
+        _solve_all(todo, args, jobs, finish)
+    except BaseException:
+        # Interrupted: the finished pairs stay (whole), the others leave nothing behind.
+        for p in todo:
+            if p.name not in outcomes:
+                remove_temporaries(root / p.name)
+        raise
+    return [outcomes[p.name] for p in pairs]
+
+
+def _solve_all(todo, args, jobs, finish):
     if jobs == 1 or len(todo) <= 1:
         for p in todo:
             finish(*_solve_one(*args[p.name]))
@@ -163,20 +190,45 @@ def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_m
         for k in env:
             os.environ[k] = "1"  # inherited by the spawned workers before NumPy loads
         try:
-            with ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=context,
-                                     initializer=_init_worker) as pool:
-                futures = [pool.submit(_solve_one, *args[p.name]) for p in todo]
-                try:
-                    for f in as_completed(futures):
-                        finish(*f.result())
-                except BaseException:
-                    for f in futures:
-                        f.cancel()
-                    raise
+            _run_pool(todo, args, jobs, context, finish)
         finally:
             for k, v in env.items():
                 if v is None:
                     os.environ.pop(k, None)
                 else:
                     os.environ[k] = v
-    return [outcomes[p.name] for p in pairs]
+
+
+def _stop_pool(pool):
+    """Cancel the pairs not started and wait for the running ones; a second Ctrl-C kills them."""
+    try:
+        pool.shutdown(wait=True, cancel_futures=True)
+    except KeyboardInterrupt:
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+
+
+def _run_pool(todo, args, jobs, context, finish):
+    pool = ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=context, initializer=_init_worker,
+                               initargs=(list(warnings.filters),))
+    futures = []
+    try:
+        # The workers start with SIGINT ignored (inherited through spawn's exec); submit()
+        # starts them, so only that moment is shielded from Ctrl-C.
+        main_thread = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main_thread else None
+        try:
+            futures = [pool.submit(_solve_one, *args[p.name]) for p in todo]
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
+        for f in as_completed(futures):
+            finish(*f.result())
+    except BaseException:
+        for f in futures:
+            f.cancel()
+        _stop_pool(pool)
+        raise
+    pool.shutdown(wait=True)

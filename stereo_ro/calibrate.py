@@ -39,6 +39,7 @@ from .pipeline import (
     make_temporary_folder,
     opencv_comparison,
     plain,
+    remove_temporaries,
     versions,
 )
 
@@ -60,7 +61,7 @@ def _check_out(out, overwrite, resume, names):
         raise InputError(f"{out}: exists and is not a folder")
     parent = out.parent if str(out.parent) else Path(".")
     if not parent.is_dir():
-        raise InputError(f"{out}: parent folder {parent} does not exist")
+        raise InputError(f"{out}: parent folder {parent} " + ("is not a folder" if parent.exists() else "does not exist"))
     if out.is_dir() and not (overwrite or resume):
         present = [n for n in names if (out / n).exists()]
         if (out / PAIRS_FOLDER).is_dir() and any((out / PAIRS_FOLDER).iterdir()):
@@ -114,30 +115,40 @@ def _observations(outcomes, cam_l, cam_r):
 
 
 def _views(outcomes, cam_l, cam_r, flagged):
-    """The report's pair views (images read again; their figures are drawn by the report)."""
-    from .features import load_image
-    from .report import PairView
+    """The report's pair views (images read again; their figures are drawn by the report).
 
-    views = []
+    Only the pairs that get figures (the report's default: all up to 30, beyond that the
+    first, the flagged and the failed ones) have their images read: a long job's report
+    does not hold every image of the job in memory at once.
+    """
+    from .features import load_image
+    from .report import PairView, _default_figures_for
+
+    records = []
     for o in outcomes:
         record = dict(o.record) if o.record is not None else {
             "status": "input_error", "message": o.error, "R": None, "t": None, "warnings": [o.error]}
         record["flagged"] = o.name in flagged
         if o.name in flagged:
             record.setdefault("warnings", []).append(f"left out of the pooled pose: {flagged[o.name]}")
+        records.append(plain(record))
+    with_figs = _default_figures_for([PairView(name=o.name, record=r) for o, r in zip(outcomes, records)], flagged)
+    views = []
+    for i, (o, record) in enumerate(zip(outcomes, records)):
         images = [None, None]
-        for k, path in enumerate((o.left, o.right)):
-            try:
-                images[k] = load_image(path, name=None)
-            except InputError:
-                pass
         pl = pr = inl = None
-        if o.record is not None:
-            try:
-                pl, pr, inl = load_run_matches(o.out_dir)
-            except InputError:
-                pass
-        views.append(PairView(name=o.name, record=plain(record), image_left=images[0], image_right=images[1],
+        if i in with_figs:
+            for k, path in enumerate((o.left, o.right)):
+                try:
+                    images[k] = load_image(path, name=None)
+                except InputError:
+                    pass
+            if o.record is not None:
+                try:
+                    pl, pr, inl = load_run_matches(o.out_dir)
+                except InputError:
+                    pass
+        views.append(PairView(name=o.name, record=record, image_left=images[0], image_right=images[1],
                               points_left=pl, points_right=pr, inliers=inl, camera_left=cam_l, camera_right=cam_r))
     return views
 
@@ -162,6 +173,7 @@ def _write_json(path, record):
 def _finish(out, files, write):
     """Write through a temporary folder and move the files into ``out`` (``result.json`` last)."""
     out.mkdir(exist_ok=True)
+    remove_temporaries(out)
     tmp = make_temporary_folder(out)
     try:
         write(tmp)

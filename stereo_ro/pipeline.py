@@ -40,11 +40,13 @@ from .errors import InputError
 
 __all__ = [
     "OUTPUT_FILES",
+    "check_no_fold_inside",
     "USABLE_STATUSES",
     "commit_folder",
     "load_calibration",
     "load_run_matches",
     "make_temporary_folder",
+    "remove_temporaries",
     "match_images",
     "opencv_comparison",
     "plain",
@@ -79,7 +81,32 @@ def load_calibration(calibration):
     if not isinstance(calibration, Calibration):
         calibration = read_calibration(calibration)
     right = calibration.right if calibration.right is not None else calibration.left
-    return calibration.left, right, None if calibration.path is None else str(calibration.path)
+    source = None if calibration.path is None else str(calibration.path)
+    for side, cam in (("left", calibration.left), ("right", right)):
+        check_no_fold_inside(cam, f"{source or 'calibration'}: the {side} camera")
+    return calibration.left, right, source
+
+
+def check_no_fold_inside(cam, what):
+    """InputError when a pinhole camera's distortion folds inside its image.
+
+    Past a fold the distortion is not invertible: pixels there have no ray
+    (``Camera.pixels_to_rays``), and the matches that are left come from the middle of the
+    image only, which gave a confident, wrong pose (k1 = -1 at f = 800 px on 1280x960: status
+    ok, 10 degrees off). The edge midpoints are checked, where a fold means most of the image
+    is lost; a fold near the corners only (a loosely fitted model) is left to the per-match
+    validity. Fisheye lenses are not checked (a circular image has no pixels at its edges).
+    """
+    if cam.model != "pinhole" or not np.any(cam.dist):
+        return
+    w, h = cam.size
+    mids = np.array([[(w - 1) / 2, -0.5], [(w - 1) / 2, h - 0.5], [-0.5, (h - 1) / 2], [w - 0.5, (h - 1) / 2]])
+    _, _, valid = cam.pixels_to_rays(mids, return_valid=True)
+    if not valid.all():
+        u, v = mids[int(np.flatnonzero(~valid)[0])]
+        raise InputError(f"{what}: its distortion {np.round(cam.dist, 6).tolist()} folds inside the {w}x{h} image "
+                         f"(no ray beyond {cam.valid_angle_deg:.1f} deg off axis, e.g. at pixel ({u:g}, {v:g})): "
+                         "a calibration that cannot be undistorted")
 
 
 def _check_baseline(baseline_mm):
@@ -94,6 +121,51 @@ def _check_baseline(baseline_mm):
     return b
 
 
+# Distinct matches a pose needs (the minimal solver's five).
+MIN_DISTINCT = 5
+# More matches than this fraction outside the image: matches and intrinsics do not belong together.
+MAX_OUTSIDE_FRACTION = 0.1
+# How far (px) past the image border a match may lie: sub-pixel detectors give -0.5 .. w - 0.5.
+IMAGE_MARGIN_PX = 1.0
+
+
+def _check_in_image(points_left, points_right, cam_l, cam_r):
+    """Warnings for matches outside their camera's image; InputError when many are.
+
+    The camera model is defined there too (see ``Camera.pixels_to_rays``), and a few such
+    matches (a synthetic scene, a detector's border) are kept with a warning. But when more
+    than :data:`MAX_OUTSIDE_FRACTION` of them lie outside the image the intrinsics were
+    calibrated for, the matches and the intrinsics belong to different images (another
+    resolution, a crop, swapped files) and the pose would be wrong without a sign of it.
+    Fewer than :data:`MIN_DISTINCT` distinct matches are an InputError too.
+    """
+    warnings = []
+    for side, points, cam in (("left", points_left, cam_l), ("right", points_right, cam_r)):
+        try:
+            p = np.asarray(points, dtype=np.float64)
+        except (TypeError, ValueError):
+            return warnings  # the estimate names the malformed input
+        if p.ndim != 2 or p.shape[1:] != (2,) or not len(p) or not np.all(np.isfinite(p)):
+            return warnings
+        w, h = cam.size
+        lo = -0.5 - IMAGE_MARGIN_PX
+        outside = ((p[:, 0] < lo) | (p[:, 0] > w - 0.5 + IMAGE_MARGIN_PX)
+                   | (p[:, 1] < lo) | (p[:, 1] > h - 0.5 + IMAGE_MARGIN_PX))
+        if outside.any():
+            i = int(np.flatnonzero(outside)[0])
+            text = (f"{int(outside.sum())} of {len(p)} {side} points lie outside the {w}x{h} image of the {side} "
+                    f"camera (first: match {i + 1} at ({p[i, 0]:.6g}, {p[i, 1]:.6g}))")
+            if outside.mean() > MAX_OUTSIDE_FRACTION:
+                raise InputError(f"{text}; are the matches and the intrinsics from images of the same size?")
+            warnings.append(text)
+    both = np.concatenate([np.asarray(points_left, np.float64), np.asarray(points_right, np.float64)], axis=1)
+    distinct = len(np.unique(both, axis=0))
+    if distinct < MIN_DISTINCT:
+        raise InputError(f"only {distinct} distinct matches among {len(both)} (need {MIN_DISTINCT}): "
+                         "no pose can be estimated from repeated matches")
+    return warnings
+
+
 def _check_out_dir(out_dir, overwrite):
     """The output folder as a Path; InputError if it is a file or holds results (without overwrite)."""
     out = Path(out_dir)
@@ -105,7 +177,7 @@ def _check_out_dir(out_dir, overwrite):
             raise InputError(f"{out}: already holds results ({', '.join(present)}); use --overwrite to replace them")
     parent = out.parent if str(out.parent) else Path(".")
     if not parent.is_dir():
-        raise InputError(f"{out}: parent folder {parent} does not exist")
+        raise InputError(f"{out}: parent folder {parent} " + ("is not a folder" if parent.exists() else "does not exist"))
     return out
 
 
@@ -148,21 +220,53 @@ def commit_folder(tmp, out, names=OUTPUT_FILES):
     """Move the files ``names`` of the temporary folder ``tmp`` into ``out``, in that order.
 
     A new ``out`` is the renamed ``tmp`` (all files appear at once); into an existing one the
-    files are moved one by one, ``result.json`` last, and stale files of an earlier run
-    that this run did not write are removed.
+    files are moved one by one, the last name (``result.json``, the mark of a complete run)
+    last, and stale files of an earlier run that this run did not write are removed. The
+    earlier run's mark is removed first, and if a move fails (a full disk, an unwritable
+    folder, Ctrl-C) the files already moved are removed again, with ``out`` itself when this
+    call made it: ``out`` never holds a mark beside files of another run, nor half a run.
     """
+    out = Path(out)
     if not out.exists():
         try:
             os.rename(tmp, out)
             return
         except OSError:
-            out.mkdir(exist_ok=True)  # created meanwhile: fall through to per-file moves
-    for name in names:
-        src = tmp / name
-        if src.exists():
-            os.replace(src, out / name)
-        elif (out / name).exists():
-            (out / name).unlink()  # a stale file of an earlier run (overwrite)
+            pass  # e.g. made meanwhile: per-file moves below
+    created = not out.is_dir()
+    if created:
+        out.mkdir()
+    moved, touched = [], False
+    mark, old_mark = out / names[-1], tmp / f".old-{names[-1]}"
+    try:
+        if mark.exists() and (tmp / names[-1]).exists():
+            os.replace(mark, old_mark)  # kept until the new run is complete, restored if nothing changed
+        for name in names:
+            src = tmp / name
+            if src.exists():
+                os.replace(src, out / name)
+                moved.append(name)
+                touched = True
+            elif (out / name).exists():
+                (out / name).unlink()  # a stale file of an earlier run (overwrite)
+                touched = True
+    except BaseException:
+        for name in moved:
+            try:
+                (out / name).unlink()
+            except OSError:
+                pass
+        if not touched and old_mark.exists():
+            try:
+                os.replace(old_mark, mark)  # the earlier run is whole again
+            except OSError:
+                pass
+        if created:
+            try:
+                out.rmdir()
+            except OSError:
+                pass
+        raise
     shutil.rmtree(tmp, ignore_errors=True)
 
 
@@ -190,11 +294,32 @@ def opencv_comparison(R, t, pl, pr, cam_l, cam_r, *, inliers=None, time_s=None, 
         return {"ok": False, "method": cvp.method, "error": f"compare: {type(exc).__name__}: {exc}"}
 
 
+def _temporary_prefix(out):
+    return f".{out.name}.tmp-"
+
+
+def remove_temporaries(out):
+    """Remove the temporary folders of ``out`` left by a run that was killed (SIGKILL, power loss).
+
+    They are the hidden ``.<name>.tmp-*`` folders beside ``out`` (:func:`make_temporary_folder`);
+    a run in progress into the same ``out`` is not supported, so any found is stale.
+    """
+    out = Path(out)
+    parent = out.parent if str(out.parent) else Path(".")
+    prefix = _temporary_prefix(out)
+    try:
+        found = [p for p in parent.iterdir() if p.name.startswith(prefix) and p.is_dir() and not p.is_symlink()]
+    except OSError:
+        return
+    for p in found:
+        shutil.rmtree(p, ignore_errors=True)
+
+
 def make_temporary_folder(out):
     """An empty folder beside ``out`` (same file system, so a rename moves it), mode as mkdir's."""
     out_parent = out.parent if str(out.parent) else Path(".")
     try:
-        tmp = Path(tempfile.mkdtemp(dir=out_parent, prefix=f".{out.name}.tmp-"))
+        tmp = Path(tempfile.mkdtemp(dir=out_parent, prefix=_temporary_prefix(out)))
     except OSError as exc:
         raise InputError(f"{out}: cannot write the results ({exc.strerror or exc})") from None
     umask = os.umask(0)
@@ -263,6 +388,7 @@ def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, 
     t0 = time.perf_counter()
     baseline_mm = _check_baseline(baseline_mm)
     out = _check_out_dir(out_dir, overwrite)
+    warnings = _check_in_image(pl, pr, cam_l, cam_r)
     options = dict(robust or {})
     options.setdefault("rng", rng)
     result = estimate_from_pixels(pl, pr, cam_l, cam_r, **options)
@@ -272,7 +398,6 @@ def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, 
     timings["opencv_s"] = time.perf_counter() - t1
     timings["stereo_ro"] = result.diagnostics.get("timings", {})
 
-    warnings = []
     has_pose = bool(np.all(np.isfinite(result.R)) and np.all(np.isfinite(result.t)))
     if not has_pose:
         warnings.append(f"extrinsics.yml not written: status {result.status} has no baseline direction")
@@ -294,6 +419,7 @@ def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, 
     if extra:
         record.update(extra)
 
+    remove_temporaries(out)
     tmp = make_temporary_folder(out)
     try:
         if has_pose:
