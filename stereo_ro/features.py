@@ -22,7 +22,10 @@ from __future__ import annotations
 
 import csv
 import io
+import os
+import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -196,18 +199,80 @@ def create_detector(name="sift", max_features=8000):
 # Images
 
 
+@contextmanager
+def _captured_stderr():
+    """Collect what C libraries print on file descriptor 2 (libpng, libjpeg) meanwhile.
+
+    Yields a list that holds the captured text afterwards: the decoders' messages belong in
+    the one line of an error, not as loose lines before it.
+    """
+    found = []
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr at all: nothing to capture
+        yield found
+        return
+    try:
+        with tempfile.TemporaryFile() as f:
+            os.dup2(f.fileno(), 2)
+            try:
+                yield found
+            finally:
+                os.dup2(saved, 2)
+                f.seek(0)
+                found.append(f.read(2000).decode("utf-8", "replace"))
+    finally:
+        os.close(saved)
+
+
+def _truncation(data):
+    """Why ``data`` is a cut-off PNG or JPEG file, or None.
+
+    OpenCV decodes a JPEG file that ends early into an image whose missing part is flat
+    grey (libjpeg's "Premature end of JPEG file" is only a warning): matching it would give
+    a result from half an image. A PNG needs its IEND chunk; a JPEG an end-of-image marker
+    after its last start-of-scan (bytes after it, as some cameras append, are allowed).
+    """
+    if data.startswith(b"\x89PNG\r\n\x1a\n"):
+        return None if data.rfind(b"IEND") > 8 else "truncated PNG file (no IEND chunk)"
+    if data.startswith(b"\xff\xd8"):
+        sos = data.rfind(b"\xff\xda")
+        if sos < 0 or data.rfind(b"\xff\xd9") < sos:
+            return "truncated JPEG file (no end-of-image marker after the image data)"
+    return None
+
+
 def load_image(path, name="image"):
     """Read an image file unchanged (8/16-bit, grey/colour); InputError naming the file if it cannot.
 
     ``name`` prefixes the message (the argument it came from); None leaves just the file.
+    Empty, truncated (PNG, JPEG) and undecodable files are refused; what the decoder says
+    goes into the one line of the error, not onto stderr. The file is read by Python and
+    decoded by ``cv2.imdecode``, so any name the file system takes works (spaces, non-ASCII).
     """
     p = Path(path)
     where = f"{p}" if name is None else f"{name}: {p}"
+    if p.is_dir():
+        raise InputError(f"{where}: a folder, not an image file")
     if not p.is_file():
         raise InputError(f"{where}: no such file")
-    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{where}: cannot read the file ({exc.strerror or exc})") from None
+    if not data:
+        raise InputError(f"{where}: file is empty (0 bytes), not an image")
+    problem = _truncation(data)
+    if problem:
+        raise InputError(f"{where}: {problem}")
+    with _captured_stderr() as said:
+        try:
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        except cv2.error:
+            img = None
     if img is None:
-        raise InputError(f"{where}: not an image OpenCV can read")
+        text = " ".join(" ".join(said).split())
+        raise InputError(f"{where}: not an image OpenCV can read" + (f" ({text[:160]})" if text else ""))
     return img
 
 
