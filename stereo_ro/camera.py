@@ -81,6 +81,8 @@ FOLD_ANGLES = 256
 FOLD_MAX_DEG = 89.9
 # cv2.projectPoints' Jacobian is (2N, 10 + coefficients): computed in chunks of points.
 _CHUNK = 20000
+# The largest focal length or principal point (px) a camera may have (1e12: far beyond any lens).
+MAX_PIXELS = 1e12
 
 
 def pixel_scale_from_jacobian(jacobian):
@@ -170,6 +172,8 @@ class Camera:
             raise InputError(f"K: expected rows [fx, 0, cx], [0, fy, cy], [0, 0, 1], got {K.tolist()}")
         if K[0, 1] != 0.0:
             raise InputError(f"K: skew K[0, 1] = {K[0, 1]:g} is not supported (OpenCV's models ignore it)")
+        if np.abs(K).max() > MAX_PIXELS:  # fx * fy would overflow; no lens is that long
+            raise InputError(f"K: values beyond {MAX_PIXELS:g} px are not a camera, got {K.tolist()}")
         if abs(np.linalg.det(K)) < 1e-12 * max(1.0, K[0, 0] * K[1, 1]):
             raise InputError("K: singular")
         try:

@@ -241,6 +241,18 @@ def _unknown(path, line, where, key, known):
     return InputError(f"{path}:{line}: {where}{key}: unknown key{hint}; expected one of {', '.join(known)}")
 
 
+def _refuse_python_tag(path, node, where):
+    """InputError for a ``!!python/...`` tag on a section (or the whole file): nothing is evaluated.
+
+    Values are built by the safe constructor, which refuses such tags itself ("could not
+    determine a constructor"); a tag on a section would otherwise read as "expected a mapping".
+    """
+    tag = node.tag or ""
+    if tag.startswith("tag:yaml.org,2002:python/"):
+        raise InputError(f"{path}:{_line(node)}: {where}tag !!{tag[len('tag:yaml.org,2002:'):]} refused: "
+                         "nothing in a configuration is evaluated")
+
+
 def load_rig_config(path):
     """Read and validate a rig configuration file.
 
@@ -269,6 +281,7 @@ def load_rig_config(path):
         raise InputError(f"{p}:{line}: malformed YAML ({problem})") from None
     if root is None:
         raise InputError(f"{p}:1: file is empty")
+    _refuse_python_tag(p, root, "")
     if not isinstance(root, yaml.MappingNode):
         raise InputError(f"{p}:{_line(root)}: expected a mapping of sections ({', '.join(SCHEMA)})")
     values = {}
@@ -283,6 +296,7 @@ def load_rig_config(path):
             continue
         if section not in SCHEMA:
             raise _unknown(p, line, "", section, ("version",) + tuple(SCHEMA))
+        _refuse_python_tag(p, node, f"{section}: ")
         if not isinstance(node, yaml.MappingNode):
             raise InputError(f"{p}:{line}: {section}: expected a mapping of keys ({', '.join(SCHEMA[section])})")
         got = {}

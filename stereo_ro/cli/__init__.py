@@ -15,7 +15,7 @@ def main():
 
 
 @main.command()
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default="stereo_ro_demo", show_default=True,
+@click.option("--out", "out_dir", type=click.Path(), default="stereo_ro_demo", show_default=True,
               help="Where the sample rig's results go (replaced if present).")
 @click.option("--synthetic", is_flag=True, help="Solve a synthetic scene of rays instead (no images).")
 @click.option("--kind", type=click.Choice(SCENE_KINDS), default="general", show_default=True,

@@ -29,8 +29,8 @@ def describe(result):
 
 
 @click.command(short_help="Rig extrinsics from a folder of image pairs.")
-@click.argument("config", type=click.Path(dir_okay=False))
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+@click.argument("config", type=click.Path())
+@click.option("--out", "out_dir", type=click.Path(), default=None,
               help="Output folder (default: the folder of output.extrinsics, else <config name>_ro).")
 @jobs_option
 @resume_option

@@ -11,6 +11,7 @@ import functools
 import logging
 import sys
 import traceback
+import warnings
 
 import click
 
@@ -19,10 +20,10 @@ from ..errors import InputError
 EXIT_OK, EXIT_INPUT, EXIT_DEGENERATE = 0, 2, 3
 
 intrinsics_option = click.option(
-    "--intrinsics", "intrinsics", required=True, type=click.Path(dir_okay=False),
+    "--intrinsics", "intrinsics", required=True, type=click.Path(),
     help="Calibration of the two cameras: OpenCV intrinsics.yml (M1 D1 M2 D2), ROS camera_info, Kalibr or "
          "stereo_ro JSON (one camera is used for both views).")
-out_option = click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+out_option = click.option("--out", "out_dir", type=click.Path(), default=None,
                           help="Output folder (default: <input name>_ro beside the input).")
 class Length(click.ParamType):
     """A length with its unit, ``120mm``, ``12 cm``, ``0.12m`` or ``4.7in``, converted to millimetres."""
@@ -96,7 +97,13 @@ def run_pipeline(call, verbosity, describe=None):
     ``describe(result)`` gives the lines printed on success (default :func:`summary`).
     """
     try:
-        result = call()
+        with warnings.catch_warnings():
+            if verbosity <= 0:
+                # NumPy's and the solvers' RuntimeWarnings (overflow, a singular step) are for
+                # -v: the status and the one error line say what went wrong. The pool's
+                # workers take this filter over (stereo_ro.batch).
+                warnings.simplefilter("ignore", RuntimeWarning)
+            result = call()
     except (InputError, OSError) as exc:
         if verbosity > 0:
             click.echo(traceback.format_exc(), err=True, nl=False)

@@ -18,8 +18,8 @@ from .options import (
 
 
 @click.command(short_help="Relative orientation from two images.")
-@click.argument("left", type=click.Path(dir_okay=False))
-@click.argument("right", type=click.Path(dir_okay=False))
+@click.argument("left", type=click.Path())
+@click.argument("right", type=click.Path())
 @intrinsics_option
 @out_option
 @baseline_option

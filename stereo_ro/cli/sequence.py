@@ -36,7 +36,7 @@ def describe(result):
 @intrinsics_option
 @click.option("--step", type=click.IntRange(1, None), default=1, show_default=True,
               help="Frame gap: frame i with frame i + STEP.")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+@click.option("--out", "out_dir", type=click.Path(), default=None,
               help="Output folder (default: <folder>_ro beside the folder).")
 @click.option("--detector", default="sift", show_default=True, help="Feature detector.")
 @click.option("--max-features", type=click.IntRange(5, None), default=8000, show_default=True,

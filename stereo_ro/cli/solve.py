@@ -18,7 +18,7 @@ from .options import (
 
 
 @click.command(short_help="Relative orientation from a matches file.")
-@click.argument("matches", type=click.Path(dir_okay=False))
+@click.argument("matches", type=click.Path())
 @intrinsics_option
 @out_option
 @baseline_option
