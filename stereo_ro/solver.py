@@ -499,7 +499,7 @@ def _minimum(lT, rT, q, d, cost_unit, starts, source):
     ``lT, rT`` are the unit rays laid out (3, N).
     """
     qs, ds = family_members(q, d)
-    counts, Rs, ts = _family_cheirality(lT, rT, *geometry.pose_from_horn(q, d))
+    counts, Rs, ts = _family_cheirality(lT, rT, *_pose_from_horn(q, d))
     j = int(np.argmax(counts))
     return Minimum(q=qs[j], d=ds[j], R=Rs[j], t=ts[j], cost_unit=cost_unit, cost=None, cheirality=counts,
                    starts=starts, source=source)
@@ -508,6 +508,59 @@ def _minimum(lT, rT, q, d, cost_unit, starts, source):
 def _cheirality_counts(l, r, qs, ds):
     Rs, ts = geometry.pose_from_horn(qs, ds)
     return geometry.cheirality_counts(l, r, Rs, ts)
+
+
+def _pose_from_horn(q, d):
+    """:func:`geometry.pose_from_horn` of one ``(q, d)``, the same operations on Python floats.
+
+    The hot path of every candidate: NumPy's per-call overhead is most of the cost on 4-vectors.
+    """
+    w, x, y, z = q.tolist()
+    dw, dx, dy, dz = d.tolist()
+    # b = vector part of d q* (eq. 10), t = -b
+    bx = dw * -x + dx * w + dy * -z - dz * -y
+    by = dw * -y - dx * -z + dy * w + dz * -x
+    bz = dw * -z + dx * -y - dy * -x + dz * w
+    s = np.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / s, x / s, y / s, z / s
+    R = np.array([[w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z]])
+    return R, np.array([-bx, -by, -bz])
+
+
+def _horn_from_pose(R, t):
+    """:func:`geometry.horn_from_pose` of one pose on Python floats: Shepperd's method, then canonical.
+
+    The largest of ``4 w^2, 4 x^2, 4 y^2, 4 z^2`` (from the trace and the diagonal) is
+    taken first, so nothing is divided by a small number; ``d = b q`` with
+    ``b = -t / |t|`` (eq. 8). Equal to it up to rounding for a rotation matrix.
+    """
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R.tolist()
+    trace = m00 + m11 + m22
+    if trace >= m00 and trace >= m11 and trace >= m22:
+        w = 0.5 * np.sqrt(1.0 + trace)
+        f = 0.25 / w
+        q = (w, (m21 - m12) * f, (m02 - m20) * f, (m10 - m01) * f)
+    elif m00 >= m11 and m00 >= m22:
+        x = 0.5 * np.sqrt(1.0 + m00 - m11 - m22)
+        f = 0.25 / x
+        q = ((m21 - m12) * f, x, (m01 + m10) * f, (m02 + m20) * f)
+    elif m11 >= m22:
+        y = 0.5 * np.sqrt(1.0 - m00 + m11 - m22)
+        f = 0.25 / y
+        q = ((m02 - m20) * f, (m01 + m10) * f, y, (m12 + m21) * f)
+    else:
+        z = 0.5 * np.sqrt(1.0 - m00 - m11 + m22)
+        f = 0.25 / z
+        q = ((m10 - m01) * f, (m02 + m20) * f, (m12 + m21) * f, z)
+    q = np.array(q)
+    q = quat.canonical(q / np.sqrt(q @ q))
+    w, x, y, z = q.tolist()
+    bx, by, bz = (-t / np.sqrt(t @ t)).tolist()
+    # d = (0, b) q = (-b . v, w b + b x v)
+    return q, np.array([-(bx * x + by * y + bz * z), w * bx + by * z - bz * y, w * by + bz * x - bx * z,
+                        w * bz + bx * y - by * x])
 
 
 def _family_cheirality(lT, rT, R, t):
@@ -893,7 +946,7 @@ def relative_orientation(
             Rk, tk = Rs[j], ts[j]
             bk, res_jac = -tk, None
             counts = _family_cheirality(lT, rT, Rk, tk)[0]
-        qk, dk = geometry.horn_from_pose(Rk, -bk)
+        qk, dk = _horn_from_pose(Rk, -bk)
         if res_jac is None:
             res_jac = _sampson(data, Rk, bk, jacobian=True)[::3]
         m.cost = float(res_jac[0] @ res_jac[0])

@@ -503,6 +503,27 @@ def test_median_equals_numpy_median():
         assert np.isnan(_median(x))
 
 
+def test_solver_pose_conversions_equal_geometry():
+    from stereo_ro.solver import _horn_from_pose, _pose_from_horn
+
+    rng = np.random.default_rng(70)
+    qs = list(horn.random_quaternions(300, rng))
+    # half turns and the axes: Shepperd's method has to switch branches
+    qs += [np.array(v, float) for v in ([1e-9, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [0, 1, 1, 0],
+                                        [1, 0, 0, 0], [0, 0, 0.6, 0.8], [0.5, 0.5, 0.5, 0.5])]
+    for q in qs:
+        q = quat.normalize(q)
+        d = horn.random_d(q[None], rng)[0]
+        R, t = _pose_from_horn(q, d)
+        R0, t0 = geometry.pose_from_horn(q, d)
+        assert np.array_equal(R, R0) and np.array_equal(t, t0)  # the same operations
+        t = 3.0 * t  # any length
+        qh, dh = _horn_from_pose(R, t)
+        qh0, dh0 = geometry.horn_from_pose(R, t)
+        assert_allclose(qh, qh0, atol=1e-14)
+        assert_allclose(dh, dh0, atol=1e-14)
+
+
 def test_solver_triangulation_equals_geometry_triangulate_midpoint():
     from stereo_ro.solver import _triangulate
 
