@@ -629,6 +629,8 @@ def load_matches(path, *, min_rows=MIN_MATCHES):
         format, bad header, wrong column count, non-numeric, NaN or inf, too few rows.
     """
     p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{p}: a folder, not a matches file")
     if not p.is_file():
         raise InputError(f"{p}: no such file")
     if p.suffix.lower() == ".npz":
