@@ -252,6 +252,9 @@ def _direction_covariances(name, rays, sigma, pixel_scale, jacobian):
             raise InputError(f"sigma_{name} is in pixels: give pixel_scale_{name} or ray_jacobian_{name} too")
     if sigma is None:
         return unit, unit, pixels
+    if np.ndim(sigma) == 0:  # one sigma for all rays: a scalar factor (the common case)
+        s = float(_check_per_ray(f"sigma_{name}", sigma, 1)[0])
+        return (unit if s == 1.0 else unit * (s * s)), unit, pixels
     return unit * _check_per_ray(f"sigma_{name}", sigma, n) ** 2, unit, pixels
 
 
