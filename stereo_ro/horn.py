@@ -171,11 +171,16 @@ def moment_matrix_from_rays(rays_left, rays_right, weights=None):
     -------
     (4, 4, 4, 4) ndarray
     """
-    l = np.asarray(rays_left, dtype=np.float64)
-    r = np.asarray(rays_right, dtype=np.float64)
-    k = (l[:, :, None] * r[:, None, :]).reshape(-1, 9)
-    kw = k if weights is None else k * np.asarray(weights, dtype=np.float64)[:, None]
-    return (_RAY_PRODUCTS.T @ (kw.T @ k) @ _RAY_PRODUCTS).reshape(4, 4, 4, 4)
+    lT = np.ascontiguousarray(np.asarray(rays_left, dtype=np.float64).T)
+    rT = np.ascontiguousarray(np.asarray(rays_right, dtype=np.float64).T)
+    return _moment_matrix_rows(lT, rT, weights)
+
+
+def _moment_matrix_rows(lT, rT, weights=None):
+    """:func:`moment_matrix_from_rays` of rays laid out (3, N): the products as contiguous rows."""
+    k = (lT[:, None, :] * rT[None, :, :]).reshape(9, -1)
+    kw = k if weights is None else k * np.asarray(weights, dtype=np.float64)
+    return (_RAY_PRODUCTS.T @ (kw @ k.T) @ _RAY_PRODUCTS).reshape(4, 4, 4, 4)
 
 
 def moment_cost(P, q, d):

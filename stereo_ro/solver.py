@@ -194,7 +194,7 @@ def _check_rays(name, rays):
     if not peak.all():
         raise InputError(f"{name}: {int(np.sum(peak == 0))} zero-length ray(s)")
     a = a / peak[:, None]
-    return a / np.linalg.norm(a, axis=1)[:, None]
+    return a / np.sqrt(np.einsum("ij,ij->i", a, a))[:, None]
 
 
 def _count_distinct_pairs(l, r, enough=None):
@@ -895,7 +895,7 @@ def relative_orientation(
     rng = np.random.default_rng(rng)
 
     # Global search with unit weights: every start iterates on the 16x16 moment matrix.
-    P = horn.moment_matrix_from_rays(l, r)
+    P = horn._moment_matrix_rows(lT, rT)  # horn.moment_matrix_from_rays on the (3, N) rays
     M = horn.coplanarity_matrices(l, r) if weighting == "paper" else None  # for its weight updates
     scale = np.trace(P.reshape(16, 16)) or 1.0
     P_scaled = P / scale  # keeps the tolerances of the iteration independent of N
