@@ -3,6 +3,7 @@
 Every test is seeded (``derandomize=True``) so that a failure reproduces on every run.
 """
 
+import json
 import re
 import tempfile
 from pathlib import Path
@@ -370,3 +371,154 @@ def test_relative_orientation_huge_ray_in_degenerate_set_raises_input_error():
     except InputError:
         return
     _assert_rotation(ro.R)
+
+
+# ---------------------------------------------------------------------------
+# Issue 9, the front end: calibration files, images, and the whole solve of a matches list
+
+
+CALIBRATION_KEYS = ["M1", "M2", "D1", "D2", "K1", "K2", "camera_matrix", "distortion_coefficients", "image_width",
+                    "image_height", "image_width1", "image_height1", "image_width2", "image_height2", "R", "T",
+                    "cam0", "cam1", "intrinsics", "distortion_coeffs", "resolution", "rows", "cols", "data", "dt",
+                    "format", "model1", "T_units"]
+MATRIX_VALUES = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6),
+                          st.sampled_from([0, 1, 800, -800, 640, 480]))
+
+
+@st.composite
+def calibration_text(draw):
+    """FileStorage-, ROS- or Kalibr-like YAML with random keys and (often malformed) values."""
+    header = draw(st.sampled_from(["", "%YAML:1.0\n---\n", "%YAML 1.2\n---\n", "%YAML:1.0\n"]))
+    lines = []
+    for _ in range(draw(st.integers(0, 8))):
+        key = draw(st.one_of(st.sampled_from(CALIBRATION_KEYS), st.text(TEXT_CHARS, min_size=1, max_size=6)))
+        kind = draw(st.sampled_from(["matrix", "scalar", "list", "mapping", "junk"]))
+        if kind == "matrix":
+            rows, cols = draw(st.integers(0, 4)), draw(st.integers(0, 4))
+            data = draw(st.lists(MATRIX_VALUES, min_size=0, max_size=12))
+            lines.append(f"{key}: !!opencv-matrix\n   rows: {rows}\n   cols: {cols}\n   dt: "
+                         f"{draw(st.sampled_from(['d', 'f', 'i', 'u', 'x']))}\n   data: {data!r}")
+        elif kind == "scalar":
+            lines.append(f"{key}: {draw(MATRIX_VALUES)!r}")
+        elif kind == "list":
+            lines.append(f"{key}: {draw(st.lists(MATRIX_VALUES, max_size=9))!r}")
+        elif kind == "mapping":
+            lines.append(f"{key}:\n  rows: 3\n  cols: 3\n  data: {draw(st.lists(MATRIX_VALUES, max_size=9))!r}")
+        else:
+            lines.append(draw(st.text(TEXT_CHARS, max_size=20)))
+    return header + "\n".join(lines) + "\n"
+
+
+@settings(max_examples=150, **SETTINGS)
+@given(text=st.one_of(calibration_text(), RAW_YAML), suffix=st.sampled_from([".yml", ".yaml", ".json", ".txt"]))
+@example(text="%YAML:1.0\n---\nM1: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [800, 0, 640, 0, 800, "
+              "480, 0, 0, 1]\nD1: [0, 0, 0, 0, 0]\nM2: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: "
+              "[800, 0, 640, 0, 800, 480, 0, 0, 1]\nD2: [0, 0, 0, 0, 0]\nM1: 3\n", suffix=".yml")
+@example(text="%YAML:1.0\n---\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [800, 0, "
+              "640, 0, 800, 480, 0, 0, 1]\ndistortion_coefficients: [0.1, 0, 0, 0, 0]\n", suffix=".yml")
+def test_read_calibration_answers_or_names_the_file(text, suffix):
+    from stereo_ro.io import Calibration, read_calibration
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / f"calib_prop{suffix}"
+        path.write_bytes(text.encode("utf-8"))
+        try:
+            cal = read_calibration(path, size=(1280, 960))
+        except InputError as exc:
+            assert str(path) in str(exc), str(exc)
+            event("InputError")
+            return
+        event("read")
+        assert isinstance(cal, Calibration)
+        assert np.all(np.isfinite(cal.left.K)) and cal.left.fx > 0 and cal.left.fy > 0
+
+
+@pytest.fixture(scope="module")
+def png_and_jpeg():
+    import cv2
+
+    img = (np.random.default_rng(0).random((40, 48)) * 255).astype(np.uint8)
+    return cv2.imencode(".png", img)[1].tobytes(), cv2.imencode(".jpg", img)[1].tobytes()
+
+
+@settings(max_examples=120, **{**SETTINGS, "suppress_health_check": [HealthCheck.too_slow,
+                                                                   HealthCheck.function_scoped_fixture]})
+@given(which=st.sampled_from([0, 1]), cut=st.floats(0.0, 1.0), flips=st.lists(st.tuples(st.floats(0, 1),
+                                                                                         st.integers(0, 255)),
+                                                                               max_size=4),
+       suffix=st.sampled_from([".png", ".jpg", ".tif", ""]))
+def test_load_image_answers_or_names_the_file(png_and_jpeg, which, cut, flips, suffix, capfd):
+    """Cut or damaged PNG/JPEG bytes: an image of the right size, or one InputError line; the
+    decoders' messages never reach the real stderr."""
+    from stereo_ro.features import load_image
+
+    data = bytearray(png_and_jpeg[which][: int(len(png_and_jpeg[which]) * cut)])
+    for where, value in flips:
+        if data:
+            data[min(len(data) - 1, int(where * len(data)))] = value
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / f"img_prop{suffix}"
+        path.write_bytes(bytes(data))
+        capfd.readouterr()
+        try:
+            img = load_image(path, name=None)
+        except InputError as exc:
+            assert str(exc).startswith(f"{path}: ") and "\n" not in str(exc), str(exc)
+            event("InputError")
+        else:
+            event("image")
+            assert img.shape[:2] == (40, 48)
+        assert capfd.readouterr().err == ""
+
+
+@st.composite
+def pixel_matches(draw):
+    from stereo_ro.scene import make_scene
+
+    s = make_scene("general", n=draw(st.integers(5, 40)), sigma_px=draw(st.sampled_from([0.0, 1.0, 30.0])),
+                   rng=draw(st.integers(0, 3)))
+    pl, pr = s.pixels_left.copy(), s.pixels_right.copy()
+    kind = draw(st.sampled_from(["clean", "shuffled", "repeated", "outside", "nan", "huge", "same_point"]))
+    rng = np.random.default_rng(draw(st.integers(0, 2**16)))
+    if kind == "shuffled":
+        pr = pr[rng.permutation(len(pr))]
+    elif kind == "repeated":
+        idx = rng.integers(draw(st.integers(1, 6)), size=len(pl))
+        pl, pr = pl[idx], pr[idx]
+    elif kind == "outside":
+        k = draw(st.integers(1, len(pl)))
+        pl[:k] *= draw(st.sampled_from([-1.0, 2.0, 1e6]))
+    elif kind == "nan":
+        pl[draw(st.integers(0, len(pl) - 1)), draw(st.integers(0, 1))] = draw(st.sampled_from([np.nan, np.inf]))
+    elif kind == "huge":
+        pr[0] = 1e300
+    elif kind == "same_point":
+        pl[:] = pl[0]
+    return pl, pr, s
+
+
+@settings(max_examples=25, **SETTINGS)
+@given(m=pixel_matches(), dist=st.sampled_from([[], [-0.1, 0.01, 0, 0], [-1.0, 0, 0, 0]]))
+def test_solve_matches_writes_a_status_or_raises_input_error_and_writes_nothing(m, dist):
+    """The front end of `stereo-ro solve`: a result with a status in result.json, or an InputError
+    with nothing written (no folder, no temporary)."""
+    from stereo_ro.camera import Camera
+    from stereo_ro.pipeline import solve_matches
+
+    pl, pr, s = m
+    try:
+        cams = (Camera(s.K_left, dist, s.size_left), Camera(s.K_right, np.zeros(5), s.size_right))
+    except InputError:
+        return
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "run"
+        try:
+            record = solve_matches(pl, pr, cams, out_dir=out, rng=0)
+        except InputError as exc:
+            event(f"InputError: {re.sub(r'[0-9.e+-]+', 'N', str(exc))[:60]}")
+            assert not out.exists()
+        else:
+            event(record["status"])
+            assert record["status"] in STATUSES
+            assert json.loads((out / "result.json").read_text())["status"] == record["status"]
+        assert not [p for p in Path(d).iterdir() if p.name.startswith(".")]
