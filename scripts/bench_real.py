@@ -53,6 +53,7 @@ Usage
     .venv/bin/python scripts/bench_real.py --quick            # a few pairs of each, ~2 min
     .venv/bin/python scripts/bench_real.py --datasets kitti --repeats 5
     .venv/bin/python scripts/bench_real.py --datasets kitti rendered --sweep --no-pipelines --no-memory
+    .venv/bin/python scripts/bench_real.py --datasets kitti --profile --no-methods --no-pipelines
 """
 
 from __future__ import annotations
@@ -225,7 +226,8 @@ def run_method(method, pl, pr, cam_l, cam_r, seed):
             return None, None, time.perf_counter() - t0, {"error": f"{type(exc).__name__}: {exc}"}
         ok = np.all(np.isfinite(res.R)) and np.all(np.isfinite(res.t))
         return (res.R if ok else None), (res.t if ok else None), time.perf_counter() - t0, \
-            {"status": res.status, "inliers": int(np.sum(res.inliers)), "sigma_px": float(res.sigma_px)}
+            {"status": res.status, "inliers": int(np.sum(res.inliers)), "sigma_px": float(res.sigma_px),
+             "baseline_sigma_deg": float(res.baseline_sigma_deg), "rotation_sigma_deg": float(res.rotation_sigma_deg)}
     if method in ("RANSAC", "USAC_MAGSAC"):
         cv2.setRNGSeed(int(seed))
         out = opencv_relative_pose(pl, pr, cam_l, cam_r, method=method, threshold_px=THRESHOLD_PX, prob=PROB,
@@ -445,8 +447,28 @@ def evaluate_methods(pl, pr, pair, methods, seed, repeats):
             R, t, dt, extra = run_method(m, pl, pr, pair.cam_l, pair.cam_r, seed)
             times.append(dt)
         rot, base = errors_deg(R, t, pair)
+        extra = dict(extra, t=None if t is None else np.asarray(t, float))
         out[m] = (rot, base, float(np.median(times)), extra)
     return out
+
+
+def epipole_offsets(records, pairs):
+    """Rows of the systematic-error table: the epipole (the image of the direction of motion) of each
+    method against the ground truth's, ``f * (t_x, t_y) / t_z`` in pixels; one camera (kitti)."""
+    rows = []
+    for m, recs in records.items():
+        d = []
+        for (extra, pair) in zip(recs, pairs):
+            t = extra.get("t")
+            if t is None or abs(t[2]) < 1e-9:
+                continue
+            f = pair.cam_l.fx
+            d.append(f * t[:2] / t[2] - f * pair.t[:2] / pair.t[2])
+        d = np.array(d).reshape(-1, 2)
+        sig = [e["baseline_sigma_deg"] for e in recs if "baseline_sigma_deg" in e]
+        rows.append([m, len(d), fmt(d[:, 0].mean(), 2), fmt(d[:, 1].mean(), 2), fmt(d[:, 0].std(), 2),
+                     fmt(d[:, 1].std(), 2), fmt(np.median(sig)) if sig else "-"])
+    return rows
 
 
 def section_methods(name, pairs, settings, methods, args, front):
@@ -457,6 +479,7 @@ def section_methods(name, pairs, settings, methods, args, front):
     by_group = {}
     pooled_feat, pooled_corner = ([], []), ([], [])
     counts = []
+    extras = {}
     for k, pair in enumerate(pairs):
         m, _, _ = front[pair.name]
         counts.append(len(m))
@@ -465,6 +488,7 @@ def section_methods(name, pairs, settings, methods, args, front):
         for x, v in ev.items():
             res_feat[x].append(v[:3])
             by_group.setdefault(pair.group, {}).setdefault(x, []).append(v[:3])
+            extras.setdefault(x, []).append(v[3])
         pooled_feat[0].append(m.points_left)
         pooled_feat[1].append(m.points_right)
         msg = " ".join(f"{x} {v[0]:.3f}/{v[1]:.3f}" for x, v in ev.items())
@@ -482,6 +506,11 @@ def section_methods(name, pairs, settings, methods, args, front):
         lines.append(table(METHOD_HEADER, method_rows(res_corner, methods)) + "\n")
     lines.append(f"#### {name}: per pair, {feat_label}\n")
     lines.append(table(METHOD_HEADER, method_rows(res_feat, methods)) + "\n")
+    if pairs[0].group.startswith("gap"):  # kitti: one camera, forward motion
+        lines.append(f"#### {name}: the epipole against the ground truth's (px; systematic part of the baseline "
+                     "error)\n")
+        lines.append(table(["method", "pairs", "mean dx", "mean dy", "std dx", "std dy",
+                            "median reported baseline sigma (deg)"], epipole_offsets(extras, pairs)) + "\n")
     if len(by_group) > 1:
         rows = []
         for g in sorted(by_group, key=lambda s: (len(s), s)):
@@ -573,12 +602,17 @@ def section_memory(name, pairs, settings, n):
 SWEEP = [
     {"max_features": 8000, "matcher": "bf", "ratio": 0.8, "mutual": True},
     {"max_features": 8000, "matcher": "flann", "ratio": 0.8, "mutual": True},
-    {"max_features": 4000, "matcher": "bf", "ratio": 0.8, "mutual": True},
-    {"max_features": 4000, "matcher": "flann", "ratio": 0.8, "mutual": True},
-    {"max_features": 2000, "matcher": "bf", "ratio": 0.8, "mutual": True},
-    {"max_features": 8000, "matcher": "bf", "ratio": 0.7, "mutual": True},
-    {"max_features": 8000, "matcher": "bf", "ratio": 0.9, "mutual": True},
+    {"max_features": 8000, "matcher": "flann", "ratio": 0.8, "mutual": False},
     {"max_features": 8000, "matcher": "bf", "ratio": 0.8, "mutual": False},
+    {"max_features": 4000, "matcher": "flann", "ratio": 0.8, "mutual": True},
+    {"max_features": 2000, "matcher": "flann", "ratio": 0.8, "mutual": True},
+    {"max_features": 8000, "matcher": "flann", "ratio": 0.7, "mutual": True},
+    {"max_features": 8000, "matcher": "flann", "ratio": 0.9, "mutual": True},
+    # binary descriptors: FLANN means LSH there
+    {"detector": "orb", "max_features": 8000, "matcher": "bf", "ratio": 0.8, "mutual": True},
+    {"detector": "orb", "max_features": 8000, "matcher": "flann", "ratio": 0.8, "mutual": True},
+    {"detector": "akaze", "max_features": 8000, "matcher": "bf", "ratio": 0.8, "mutual": True},
+    {"detector": "akaze", "max_features": 8000, "matcher": "flann", "ratio": 0.8, "mutual": True},
 ]
 
 
@@ -619,9 +653,11 @@ def section_detection_profile(name, pairs, settings, args):
 
 def section_sweep(name, pairs, settings, args):
     rows = []
+    pool = pairs[0].group == "chessboard" and len(pairs) > 1
     for cfg in SWEEP:
         s = dict(settings, **cfg)
         det, mat, est, rot, base, n = [], [], [], [], [], []
+        pooled = ([], [])
         for k, pair in enumerate(pairs):
             ds, ms = [], []
             for r in range(max(1, args.repeats)):
@@ -631,19 +667,30 @@ def section_sweep(name, pairs, settings, args):
             det.append(np.median(ds))
             mat.append(np.median(ms))
             n.append(len(m))
+            pooled[0].append(m.points_left)
+            pooled[1].append(m.points_right)
             R, t, dt, _ = run_method("stereo_ro", m.points_left, m.points_right, pair.cam_l, pair.cam_r, k) \
                 if len(m) >= 5 else (None, None, 0.0, {})
             a, b = errors_deg(R, t, pair)
             rot.append(a)
             base.append(b)
             est.append(dt)
-        log(f"  sweep {name} {cfg}: {np.median(n):.0f} matches, {np.median(rot):.3f}/{np.median(base):.3f} deg")
-        rows.append([cfg["max_features"], cfg["matcher"], cfg["ratio"], "yes" if cfg["mutual"] else "no",
-                     int(np.median(n)), fmt(np.median(rot)), fmt(np.median(base)), fmt(np.percentile(base, 90)),
-                     fmt(1e3 * np.median(det), 1), fmt(1e3 * np.median(mat), 1), fmt(1e3 * np.median(est), 1)])
-    return [f"#### {name}: front-end settings with stereo_ro's estimator ({len(pairs)} pairs)\n",
-            table(["max_features", "matcher", "ratio", "mutual", "matches", "rot median", "baseline median",
-                   "baseline p90", "detection (ms)", "matching (ms)", "estimation (ms)"], rows) + "\n"]
+        row = [s["detector"], cfg["max_features"], cfg["matcher"], cfg["ratio"], "yes" if cfg["mutual"] else "no",
+               int(np.median(n)), fmt(np.median(rot)), fmt(np.median(base)), fmt(np.percentile(base, 90))]
+        if pool:  # the chessboard pairs share one pose: all matches together, stereo_ro with 3 seeds
+            pl, pr = np.concatenate(pooled[0]), np.concatenate(pooled[1])
+            e = [errors_deg(*run_method("stereo_ro", pl, pr, pairs[0].cam_l, pairs[0].cam_r, sd)[:2], pairs[0])
+                 for sd in range(3)]
+            row += [fmt(np.median([x[0] for x in e])), fmt(np.median([x[1] for x in e]))]
+        row += [fmt(1e3 * np.median(det), 1), fmt(1e3 * np.median(mat), 1), fmt(1e3 * np.median(est), 1)]
+        log(f"  sweep {name} {cfg}: " + " ".join(map(str, row)))
+        rows.append(row)
+    header = ["detector", "max_features", "matcher", "ratio", "mutual", "matches", "rot median", "baseline median",
+              "baseline p90"] + (["pooled rot", "pooled baseline"] if pool else []) + \
+        ["detection (ms)", "matching (ms)", "estimation (ms)"]
+    title = (f"#### {name}: front-end settings with stereo_ro's estimator ({len(pairs)} pairs; per pair; median of "
+             f"{max(1, args.repeats)} timing runs)\n")
+    return [title, table(header, rows) + "\n"]
 
 
 # ---------------------------------------------------------------------------
@@ -670,6 +717,7 @@ def parse(argv):
     ap.add_argument("--no-memory", dest="memory", action="store_false")
     ap.add_argument("--memory-pairs", type=int, default=5)
     ap.add_argument("--report", action="store_true", help="let solve_pair write report.html too (timed as other)")
+    ap.add_argument("--profile", action="store_true", help="SIFT detection: detect + compute against detectAndCompute")
     ap.add_argument("--sweep", action="store_true", help="front-end settings sweep (features, matcher, ratio)")
     args = ap.parse_args(argv)
     if args.quick:
@@ -737,8 +785,9 @@ def main(argv=None):
                 out += lines
             if args.memory and args.pipelines:
                 out += section_memory(name, pairs, settings, min(args.memory_pairs, len(pairs)))
-            if args.sweep:
+            if args.sweep or args.profile:
                 out += section_detection_profile(name, pairs, settings, args)
+            if args.sweep:
                 out += section_sweep(name, pairs, settings, args)
             print("\n".join(out), flush=True)
             out = []
