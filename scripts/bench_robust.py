@@ -48,14 +48,14 @@ Targets, in every setting: stereo_ro's median rotation and baseline errors at mo
 BA's and no larger than the best of USAC_MAGSAC, USAC_ACCURATE and PoseLib; at most 1 gross
 failure in 20 trials; median time at most 2x USAC_MAGSAC's (the goal beyond that is 1x).
 
-Diagnostics (not targets): stereo_ro's statuses, estimated sigma, samples drawn, stage
+Diagnostics (not targets): stereo_ro's statuses, estimated sigma, final inlier cut, samples drawn, stage
 times and ``stale`` trials (the returned pose was solved on a different number of pairs
 than the returned inliers); with ``--decompose``, untimed re-solves that split stereo_ro's
 error into inlier selection (accepted outliers) and solver (:func:`decompose`).
 
 Usage
 -----
-    python scripts/bench_robust.py                       # the full protocol (20 trials), ~8-9 min
+    python scripts/bench_robust.py                       # the full protocol (20 trials), 8-14 min
     python scripts/bench_robust.py --quick               # a smoke run, ~15 s
     python scripts/bench_robust.py --trials 5 --kinds general forward --outliers 0 70 --sizes 200
     python scripts/bench_robust.py --methods stereo_ro BA --decompose
