@@ -379,6 +379,32 @@ def test_iterate_first_step_is_the_constrained_gauss_newton_step():
 # The step on generators (tangent_system), as the iteration solves eq. 28
 
 
+def test_iterate_merged_starts_lie_within_tolerance_of_a_converged_one():
+    s, q, d = _noisy_scene(n=200, seed=3)
+    P = horn.moment_matrix(horn.coplanarity_matrices(s.rays_left, s.rays_right))
+    P = P / np.trace(P.reshape(16, 16))
+    rng = np.random.default_rng(134)
+    q0 = horn.random_quaternions(32, rng)
+    d0 = horn.best_fit_d(P, q0)
+    tol = 1e-6
+    out = horn.iterate(P, q0, d0, step_tolerance=1e-5, min_progress=0.05, patience=2, merge_tolerance=tol)
+    merged = np.flatnonzero(out.status == "merged")
+    assert merged.size > 0 and np.all(out.merged_into[out.status != "merged"] == -1)
+    for i in merged:
+        j = out.merged_into[i]
+        assert out.status[j] == "converged" and out.iterations[j] <= out.iterations[i]
+        same = 1 - abs(out.q[i] @ out.q[j]) < tol and 1 - abs(out.d[i] @ out.d[j]) < tol
+        twisted = 1 - abs(out.q[i] @ out.d[j]) < tol and 1 - abs(out.d[i] @ out.q[j]) < tol
+        assert same or twisted
+    # without merging, the same starts reach the same minima (to the search's accuracy)
+    full = horn.iterate(P, q0, d0, step_tolerance=1e-5, min_progress=0.05, patience=2)
+    for i in merged:
+        if full.status[i] == "converged":
+            j = out.merged_into[i]
+            c = np.abs([full.q[i] @ out.q[j], full.q[i] @ out.d[j]]).max()
+            assert 1 - c < 1e-6
+
+
 def test_generators_keep_the_constraints_and_the_kernel_fixes_q_and_d():
     rng = np.random.default_rng(130)
     q, d = _orthogonal_pair(rng, 20)
