@@ -567,13 +567,15 @@ def _horn_from_pose(R, t):
 
 
 def _family_cheirality(lT, rT, R, t):
-    """Cheirality counts and poses of the four :func:`family_members` of the pose ``(R, t)``, from two triangulations.
+    """Cheirality counts and poses of the four :func:`family_members` of the pose ``(R, t)``.
 
-    With ``b = -t`` the members ``(q, d), (q, -d), (d, q), (d, -q)`` are the poses
+    With ``b = -t / |t|`` the members ``(q, d), (q, -d), (d, q), (d, -q)`` are the poses
     ``(R, t), (R, -t), (R_b R, -t), (R_b R, t)``, ``R_b = 2 b b^T - I`` being the half
-    turn about the baseline (§1B). Reversing ``t`` flips both depths (exactly, in
-    floating point), so the pairs in front for ``(R, -t)`` are those behind both cameras
-    for ``(R, t)``. The counts are those of :func:`geometry.cheirality_counts`.
+    turn about the baseline (§1B). Reversing ``t`` flips both depths, so the pairs in
+    front for ``(R, -t)`` are those behind both cameras for ``(R, t)``; and since
+    ``b . R_b l' = b . l'``, the depths of all four come from ``b . l'``, ``b . r`` and
+    ``l' . r`` of each ray. The counts are those of :func:`geometry.cheirality_counts`
+    (up to rays at zero depth, which rounding may put on either side).
 
     Parameters
     ----------
@@ -587,25 +589,30 @@ def _family_cheirality(lT, rT, R, t):
     R, t : (4, 3, 3), (4, 3) ndarray
         The members' poses.
     """
-    b = -t / np.linalg.norm(t)
-    R2 = np.stack([R, (2.0 * np.outer(b, b) - np.eye(3)) @ R])
-    t2 = np.stack([t, -t])
-    l_rot = R2 @ lT  # (2, 3, N)
-    lr = np.einsum("kin,in->kn", l_rot, rT)
-    lt = (t2[:, None, :] @ l_rot)[:, 0]
-    rt = t2 @ rT
-    # Depths times det = 1 - (l'.r)^2 >= 0 (unit rays), as in geometry.cheirality_counts.
-    lam_l = -lt + rt * lr
-    lam_r = rt - lr * lt
-    front = ((lam_l > 0) & (lam_r > 0)).sum(axis=1)
-    behind = ((lam_l < 0) & (lam_r < 0)).sum(axis=1)
-    far = 1.0 - lr * lr <= 1e-14
+    b = -t / np.sqrt(t @ t)
+    Rb = 2.0 * np.outer(b, b) - np.eye(3)
+    lp = R @ lT
+    bl = b @ lp
+    br = b @ rT
+    # l'.r for R and for R_b R (R_b l' = 2 b (b.l') - l'); t.l' and t.r are -b.l' and -b.r for both
+    # (up to the sign of t), so all four members' depths come from three numbers per ray.
+    lr = np.einsum("in,in->n", lp, rT)
+    LR = np.stack([lr, 2.0 * bl * br - lr])
+    # Depths times det = 1 - (l'.r)^2 >= 0 (unit rays), as in geometry.cheirality_counts:
+    # lam_l = -t.l' + (t.r)(l'.r), lam_r = t.r - (l'.r)(t.l'); with t = -b (row 0, (R, t)) and
+    # t = +b (row 1, (R_b R, -t)) they are the rows of A_l, A_r and of -A_l, -A_r.
+    A_l = bl - br * LR
+    A_r = LR * bl - br
+    pos = ((A_l > 0) & (A_r > 0)).sum(axis=1)
+    neg = ((A_l < 0) & (A_r < 0)).sum(axis=1)
+    far = 1.0 - LR * LR <= 1e-14
     if far.any():  # no parallax: in front (for both signs of t) when the rays point the same way
-        ahead = (lr > 0) & far
-        front += ahead.sum(axis=1) - (far & (lam_l > 0) & (lam_r > 0)).sum(axis=1)
-        behind += ahead.sum(axis=1) - (far & (lam_l < 0) & (lam_r < 0)).sum(axis=1)
-    counts = np.array([front[0], behind[0], front[1], behind[1]])
-    return counts, R2[[0, 0, 1, 1]], np.stack([t, -t, -t, t])
+        ahead = ((LR > 0) & far).sum(axis=1)
+        pos += ahead - (far & (A_l > 0) & (A_r > 0)).sum(axis=1)
+        neg += ahead - (far & (A_l < 0) & (A_r < 0)).sum(axis=1)
+    counts = np.array([pos[0], neg[0], neg[1], pos[1]])
+    R_twisted = Rb @ R
+    return counts, np.stack([R, R, R_twisted, R_twisted]), np.stack([t, -t, -t, t])
 
 
 def _triangulate(lT, rT, R, t):

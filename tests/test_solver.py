@@ -449,7 +449,7 @@ def _front_counts(l, r, q, d):
 
 
 def test_family_cheirality_equals_four_triangulations():
-    # _family_cheirality counts the four members from two triangulations (reversing t
+    # _family_cheirality counts the four members from three numbers per ray (reversing t
     # flips both depths); it must agree with geometry.cheirality_counts on the members'
     # poses from quaternions, including far points without parallax.
     from stereo_ro.solver import _cheirality_counts, _family_cheirality
