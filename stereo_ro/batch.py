@@ -19,6 +19,7 @@ import signal
 import threading
 import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -170,11 +171,15 @@ def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_m
         remove_temporaries(root / p.name)  # of a killed run: --resume starts the pair afresh
     try:
         _solve_all(todo, args, jobs, finish)
-    except BaseException:
+    except BaseException as exc:
         # Interrupted: the finished pairs stay (whole), the others leave nothing behind.
         for p in todo:
             if p.name not in outcomes:
                 remove_temporaries(root / p.name)
+        if isinstance(exc, BrokenProcessPool):
+            raise InputError(f"{root}: a worker process ended abruptly (killed, e.g. out of memory) with "
+                             f"{len(pairs) - len(outcomes)} of {len(pairs)} pairs unfinished; the finished "
+                             "pairs are kept (--resume completes the run)") from None
         raise
     return [outcomes[p.name] for p in pairs]
 
@@ -226,6 +231,10 @@ def _run_pool(todo, args, jobs, context, finish):
                 signal.signal(signal.SIGINT, previous)
         for f in as_completed(futures):
             finish(*f.result())
+    except BrokenProcessPool:
+        # A worker died (SIGKILL, the OOM killer): the pool has failed every pending pair itself.
+        pool.shutdown(wait=True)
+        raise
     except BaseException:
         for f in futures:
             f.cancel()

@@ -404,6 +404,51 @@ def test_ctrl_c_in_a_multi_pair_job_then_resume(tmp_path):
     np.testing.assert_array_equal(resumed["t"], whole["t"])
 
 
+def _pool_workers(pid):
+    """PIDs of the multiprocessing workers of process ``pid`` (Linux /proc; not the resource tracker)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            cmdline = (stat.parent / "cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        if int(fields[1]) == pid and "spawn_main" in cmdline and "resource_tracker" not in cmdline:
+            found.append(int(stat.parent.name))
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="finds the workers through /proc")
+def test_a_worker_killed_mid_job(tmp_path):
+    """SIGKILL of a worker (what the OOM killer does): one line, exit 2, no debris, --resume completes."""
+    d = make_rig(tmp_path / "rig", 6)
+    out = tmp_path / "cal"
+    proc = _cli("calibrate", d / "rig.yaml", "--out", out, "--jobs", 2, start_new_session=True)
+    try:
+        for _ in range(12000):
+            if list((out / "pairs").glob("*/result.json")) or proc.poll() is not None:
+                break
+            time.sleep(0.01)
+        workers = _pool_workers(proc.pid)
+        assert proc.poll() is None and workers, "the job ended before a worker could be killed"
+        os.kill(workers[0], signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    lines = stderr.decode().strip().splitlines()
+    assert proc.returncode == 2, (proc.returncode, lines)
+    assert len(lines) == 1 and lines[0].startswith(f"stereo-ro: error: {out / 'pairs'}: a worker process ended "
+                                                   "abruptly"), lines
+    assert not (out / "result.json").exists() and not hidden(out), hidden(out)
+    for folder in (out / "pairs").iterdir():
+        assert sorted(p.name for p in folder.iterdir()) == ["extrinsics.yml", "matches.npz", "result.json"]
+    r = run("calibrate", d / "rig.yaml", "--out", out, "--resume", "-q")
+    assert r.exit_code == 0, r.stderr
+    assert json.loads((out / "result.json").read_text())["status"] == "ok"
+
+
 # ---------------------------------------------------------------------------
 # Images
 
