@@ -404,6 +404,33 @@ def test_ctrl_c_in_a_multi_pair_job_then_resume(tmp_path):
     np.testing.assert_array_equal(resumed["t"], whole["t"])
 
 
+def test_ctrl_c_in_a_single_process_job(tmp_path, monkeypatch):
+    """--jobs 1: Ctrl-C while the second pair's files are being written (in the temporary folder)."""
+    d = make_rig(tmp_path / "rig", 3)
+    out = tmp_path / "cal"
+    import stereo_ro.pipeline as pipeline
+
+    real, calls = pipeline._write_matches, []
+
+    def interrupted(path, *args):
+        calls.append(path)
+        real(path, *args)  # half the pair's files exist in its temporary folder
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline, "_write_matches", interrupted)
+    r = run("calibrate", d / "rig.yaml", "--out", out)
+    assert r.exit_code == 130, (r.exit_code, r.stderr)
+    assert r.stderr.strip().splitlines() == [
+        "stereo-ro: interrupted; finished pairs are kept (--resume completes the run)"]
+    assert Path(calls[1]).parent.name.startswith(".p01.tmp-")
+    assert sorted(p.name for p in (out / "pairs").iterdir()) == ["p00"] and not hidden(out), hidden(out)
+    monkeypatch.setattr(pipeline, "_write_matches", real)
+    r = run("calibrate", d / "rig.yaml", "--out", out, "--resume", "-q")
+    assert r.exit_code == 0, r.stderr
+    assert [p["resumed"] for p in json.loads((out / "result.json").read_text())["pairs"]] == [True, False, False]
+
+
 def _pool_workers(pid):
     """PIDs of the multiprocessing workers of process ``pid`` (Linux /proc; not the resource tracker)."""
     found = []
