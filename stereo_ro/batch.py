@@ -62,7 +62,11 @@ class PairOutcome:
 
 
 def _solve_one(name, left, right, cameras, out_dir, features, robust, baseline_mm, seed, overwrite):
-    """One pair in a worker: the record, or the input error as text (never raises InputError)."""
+    """One pair in a worker: the record, or the error as one line of text (never raises an Exception).
+
+    Any other exception than InputError is a bug of stereo_ro met by this pair; it becomes the
+    pair's error (the job goes on, the pooled result leaves the pair out, the warning names it).
+    """
     from .pipeline import solve_pair
 
     try:
@@ -71,6 +75,9 @@ def _solve_one(name, left, right, cameras, out_dir, features, robust, baseline_m
         return name, record, None
     except InputError as exc:
         return name, None, " ".join(str(exc).split())
+    except Exception as exc:  # noqa: BLE001  (a bug met by one pair must not end a long job)
+        text = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
+        return name, None, f"{left}: internal error of stereo_ro on this pair ({text}); please report it"
 
 
 def _read_existing(out_dir):

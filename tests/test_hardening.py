@@ -964,6 +964,46 @@ def test_verbose_gives_the_traceback_and_quiet_errors_still_say_one_line(synthet
     assert_error(r, path)
 
 
+def _solver_bug(*args, **kwargs):
+    raise RecursionError("maximum recursion depth exceeded (a stand-in for a solver bug)")
+
+
+def test_a_bug_in_the_solver_is_one_line_and_the_traceback_only_with_v(synthetic, tmp_path, monkeypatch):
+    import stereo_ro.pipeline as pipeline
+
+    monkeypatch.setattr(pipeline, "estimate_from_pixels", _solver_bug)
+    r, out = solve(synthetic[0], tmp_path)
+    assert r.exit_code == 1, (r.exit_code, r.stderr)
+    assert r.stderr.strip().splitlines() == [
+        "stereo-ro: internal error: RecursionError: maximum recursion depth exceeded (a stand-in for a solver "
+        "bug) (run with -v for the traceback; please report it)"]
+    assert_nothing_written(out)
+    r, _ = solve(synthetic[0], tmp_path, None, None, "-v")
+    assert r.exit_code == 1 and "Traceback" in r.stderr and "_solver_bug" in r.stderr
+
+
+def test_a_bug_met_by_one_pair_does_not_end_the_job(tmp_path, monkeypatch):
+    d = make_rig(tmp_path / "rig", 3)
+    import stereo_ro.pipeline as pipeline
+
+    real = pipeline.estimate_from_pixels
+    calls = []
+
+    def second_fails(*args, **kwargs):
+        calls.append(1)
+        return _solver_bug() if len(calls) == 2 else real(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "estimate_from_pixels", second_fails)
+    r = run("calibrate", d / "rig.yaml", "--out", tmp_path / "cal")
+    assert r.exit_code == 0, r.stderr
+    record = json.loads((tmp_path / "cal" / "result.json").read_text())
+    bad = record["pairs"][1]
+    assert bad["status"] == "input_error" and "internal error of stereo_ro on this pair (RecursionError" in bad["message"]
+    assert record["pairs_used"] == ["p00", "p02"]
+    assert "stereo-ro: warning: pair p01: " in r.stderr and "Traceback" not in r.stderr
+    assert not hidden(tmp_path / "cal")
+
+
 # ---------------------------------------------------------------------------
 # Load: a long multi-pair job, scaled down (scripts/bench_load.py runs the same at any size)
 

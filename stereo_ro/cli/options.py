@@ -2,7 +2,8 @@
 
 Exit codes: 0 success; 2 bad input (one line ``stereo-ro: error: <file>: <problem>`` on
 stderr, the traceback only with ``-v``); 3 the estimate failed or is degenerate (one line with
-the status and the reason; ``result.json`` is still written).
+the status and the reason; ``result.json`` is still written); 1 a bug of stereo_ro (one line,
+the traceback with ``-v``); 130 interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import click
 
 from ..errors import InputError
 
-EXIT_OK, EXIT_INPUT, EXIT_DEGENERATE = 0, 2, 3
+EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_DEGENERATE = 0, 1, 2, 3
 
 intrinsics_option = click.option(
     "--intrinsics", "intrinsics", required=True, type=click.Path(),
@@ -116,6 +117,12 @@ def run_pipeline(call, verbosity, describe=None):
     except KeyboardInterrupt:
         click.echo("stereo-ro: interrupted; finished pairs are kept (--resume completes the run)", err=True)
         raise SystemExit(130) from None
+    except Exception as exc:  # noqa: BLE001  (a bug: one line, the traceback with -v)
+        if verbosity > 0:
+            click.echo(traceback.format_exc(), err=True, nl=False)
+        text = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
+        click.echo(f"stereo-ro: internal error: {text} (run with -v for the traceback; please report it)", err=True)
+        raise SystemExit(EXIT_INTERNAL) from None
     if verbosity >= 0 and result["status"] in ("ok", "near_planar"):
         click.echo((describe or summary)(result))
     for line in result.get("warnings", []) if verbosity >= 0 and describe is not None else []:
