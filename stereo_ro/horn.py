@@ -42,6 +42,7 @@ __all__ = [
     "moment_cost",
     "normal_blocks",
     "bordered_system",
+    "tangent_system",
     "orthogonalize",
     "iterate",
     "IterationResult",
@@ -368,7 +369,7 @@ def tangent_system(P, q, d):
 
 
 def _root(P):
-    """``L`` (16, 16) with ``L L^T = Phi``, from the eigendecomposition (negative rounding clipped), and ``[lift L, kernel]``.
+    """``L`` with ``L L^T = Phi`` (eigendecomposition, negative rounding clipped), and ``[lift L, kernel]``.
 
     The iteration evaluates ``z^T Phi z`` as ``|L^T z|^2``: a sum of squares, accurate
     relative to itself, where ``z^T Phi z`` computed directly is only resolved to about

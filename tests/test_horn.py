@@ -380,7 +380,7 @@ def test_iterate_first_step_is_the_constrained_gauss_newton_step():
 
 
 def test_iterate_merged_starts_lie_within_tolerance_of_a_converged_one():
-    s, q, d = _noisy_scene(n=200, seed=3)
+    s, _, _ = _noisy_scene(n=200, seed=3)
     P = horn.moment_matrix(horn.coplanarity_matrices(s.rays_left, s.rays_right))
     P = P / np.trace(P.reshape(16, 16))
     rng = np.random.default_rng(134)
