@@ -36,8 +36,10 @@ from .pairing import PAIRINGS
 
 __all__ = ["RigConfig", "load_rig_config", "PRESETS", "SCHEMA", "PAIRINGS"]
 
+# sift: FLANN, what detect_and_match's matcher="auto" picks for SIFT on images with >= 1500 keypoints
+# (stereo_ro.features.MATCHER_AUTO, measured: half the matching time, the same accuracy).
 PRESETS = {
-    "sift": {"detector": "sift", "max_features": 8000, "ratio": 0.8, "mutual": True, "matcher": "bf"},
+    "sift": {"detector": "sift", "max_features": 8000, "ratio": 0.8, "mutual": True, "matcher": "flann"},
     "orb": {"detector": "orb", "max_features": 5000, "ratio": 0.8, "mutual": True, "matcher": "bf"},
     "akaze": {"detector": "akaze", "max_features": 8000, "ratio": 0.8, "mutual": True, "matcher": "bf"},
 }

@@ -2,10 +2,11 @@
 
 - :func:`detect_and_match`: a detector/descriptor of the installed OpenCV wheel
   (:func:`available_detectors`; SIFT by default), nearest-neighbour matching with the
-  descriptor's own norm (L2 for float descriptors, Hamming for binary ones; brute force
-  by default, FLANN on request), Lowe's ratio test, a mutual (cross) check, a cap on the
-  number of features and optional masks. Deterministic: the same images give the same
-  matches in the same order (keypoints sorted, brute-force matching, ties broken by index).
+  descriptor's own norm (L2 for float descriptors, Hamming for binary ones; by default FLANN
+  kd-trees for many L2 descriptors and brute force otherwise, see ``MATCHER_AUTO``), Lowe's
+  ratio test, a mutual (cross) check, a cap on the number of features and optional masks.
+  Deterministic: the same images give the same matches in the same order (keypoints sorted,
+  FLANN's index seeded, ties broken by index).
 - :func:`chessboard_correspondences` (``cv2.findChessboardCornersSB``) and
   :func:`charuco_correspondences` (``cv2.aruco.CharucoDetector``): target corners matched
   by their identity in both views.
@@ -57,6 +58,17 @@ MIN_MATCHES = 5
 SIFT_OFFSET_PX = 0.25
 # cv2.setRNGSeed before FLANN builds its index (runs differ without it: measured).
 FLANN_SEED = 0
+# matcher="auto" (the default): FLANN kd-trees for L2 (float) descriptors when both images have
+# at least MATCHER_AUTO_MIN_KEYPOINTS keypoints, brute force otherwise. Measured with
+# scripts/bench_real.py --sweep (docs/BENCHMARKS.md, "Real images"), SIFT with the mutual check:
+# with ~3000 keypoints per image FLANN takes half the matching time or less (kitti: 180-204 ms
+# per pair against brute force's 368-394 ms) at the same accuracy (51 kitti pairs: median
+# rotation/baseline error 0.024/0.277 deg against 0.025/0.281); below ~1500 descriptors brute
+# force is the faster (and it is exact: chessboard_rig, ~550 keypoints, 16 against 33 ms per
+# pair). For binary descriptors FLANN's LSH is no more accurate and not reliably faster (AKAZE
+# 124 against 55 ms, ORB 809 against 889 ms per kitti pair), so they keep brute force.
+MATCHER_AUTO = {"L2": "flann"}
+MATCHER_AUTO_MIN_KEYPOINTS = 1500
 
 
 @dataclass
@@ -371,7 +383,7 @@ def _knn(desc_a, desc_b, norm, matcher):
 
 
 def detect_and_match(img_left, img_right, detector="sift", *, max_features=8000, ratio=0.8, mutual=True,
-                     mask_left=None, mask_right=None, matcher="bf", unique_points=True,
+                     mask_left=None, mask_right=None, matcher="auto", unique_points=True,
                      correct_sift_offset=True):
     """Detect features in both images and match them.
 
@@ -390,10 +402,13 @@ def detect_and_match(img_left, img_right, detector="sift", *, max_features=8000,
         Keep only matches that are also the nearest neighbour from right to left.
     mask_left, mask_right : ndarray or path, optional
         Where to detect (non-zero), the size of each image.
-    matcher : {"bf", "flann"}
-        Brute force (exact, the default) or FLANN (kd-trees for float descriptors, LSH for
-        binary ones; approximate, for many features). FLANN draws from OpenCV's global RNG,
-        which is seeded here (``cv2.setRNGSeed(FLANN_SEED)``) so that runs agree.
+    matcher : {"auto", "bf", "flann"}
+        Brute force (exact) or FLANN (kd-trees for float descriptors, LSH for binary ones;
+        approximate, for many features). ``"auto"`` (default): FLANN for L2 descriptors
+        (SIFT) when both images have at least ``MATCHER_AUTO_MIN_KEYPOINTS`` keypoints, brute
+        force otherwise (``MATCHER_AUTO``, measured). FLANN draws from
+        OpenCV's global RNG, which is seeded here (``cv2.setRNGSeed(FLANN_SEED)``) so that
+        runs agree. ``info["matcher"]`` is the matcher used.
     unique_points : bool
         Drop a match whose left or right pixel equals that of a better match. SIFT gives
         one keypoint per dominant orientation at the same place, and without the mutual
@@ -422,8 +437,8 @@ def detect_and_match(img_left, img_right, detector="sift", *, max_features=8000,
         raise InputError(f"ratio: expected 0 < ratio <= 1, got {ratio}")
     if int(max_features) < MIN_MATCHES:
         raise InputError(f"max_features: expected at least {MIN_MATCHES}, got {max_features}")
-    if matcher not in ("bf", "flann"):
-        raise InputError(f"matcher: expected 'bf' or 'flann', got {matcher!r}")
+    if matcher not in ("auto", "bf", "flann"):
+        raise InputError(f"matcher: expected 'auto', 'bf' or 'flann', got {matcher!r}")
     gl = to_grey8(img_left, "img_left")
     gr = to_grey8(img_right, "img_right")
     ml = _check_mask(mask_left, gl.shape, "mask_left")
@@ -434,6 +449,9 @@ def detect_and_match(img_left, img_right, detector="sift", *, max_features=8000,
     norm = ext.defaultNorm()
     norm_name = {cv2.NORM_L2: "L2", cv2.NORM_L1: "L1", cv2.NORM_HAMMING: "HAMMING",
                  cv2.NORM_HAMMING2: "HAMMING2"}.get(norm, str(norm))
+    if matcher == "auto":
+        many = min(len(kl), len(kr)) >= MATCHER_AUTO_MIN_KEYPOINTS
+        matcher = MATCHER_AUTO.get(norm_name, "bf") if many else "bf"
     info = {"detector": str(detector).lower(), "norm": norm_name, "matcher": matcher,
             "keypoints": (len(kl), len(kr)), "candidates": 0, "after_ratio": 0, "after_mutual": 0}
     empty = Matches(np.empty((0, 2)), np.empty((0, 2)), np.empty(0), None, info)

@@ -5,4 +5,4 @@ features:
   max_features: 8000
   ratio: 0.8
   mutual: true
-  matcher: bf
+  matcher: flann
