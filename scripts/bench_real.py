@@ -651,6 +651,30 @@ def section_detection_profile(name, pairs, settings, args):
                     f"{sum(rows['same'])}/{len(rows['same'])} images"]]) + "\n"]
 
 
+def section_matcher_profile(name, pair, settings, args):
+    """Brute force against FLANN, both directions (the mutual check), on the first n SIFT descriptors of a pair."""
+    det, ext = features.create_detector("sift", settings["max_features"])
+    _, da = features._detect(features.to_grey8(pair.left), None, det, ext, settings["max_features"])
+    _, db = features._detect(features.to_grey8(pair.right), None, det, ext, settings["max_features"])
+    rows = []
+    for n in (250, 500, 1000, 1500, 2000, 3000):
+        if n > min(len(da), len(db)):
+            break
+        a, b = da[:n], db[:n]
+        t = {}
+        for m in ("bf", "flann"):
+            ts = []
+            for _ in range(max(3, args.repeats)):
+                t0 = time.perf_counter()
+                features._knn(a, b, cv2.NORM_L2, m)
+                features._knn(b, a, cv2.NORM_L2, m)
+                ts.append(time.perf_counter() - t0)
+            t[m] = float(np.median(ts))
+        rows.append([n, fmt(1e3 * t["bf"], 1), fmt(1e3 * t["flann"], 1), fmt(t["bf"] / t["flann"], 2)])
+    return [f"#### {name}: kNN matching both ways, SIFT descriptors of pair {pair.name} (median ms)\n",
+            table(["descriptors per image", "brute force", "FLANN", "bf / FLANN"], rows) + "\n"]
+
+
 def section_sweep(name, pairs, settings, args):
     rows = []
     pool = pairs[0].group == "chessboard" and len(pairs) > 1
@@ -787,6 +811,7 @@ def main(argv=None):
                 out += section_memory(name, pairs, settings, min(args.memory_pairs, len(pairs)))
             if args.sweep or args.profile:
                 out += section_detection_profile(name, pairs, settings, args)
+                out += section_matcher_profile(name, pairs[0], settings, args)
             if args.sweep:
                 out += section_sweep(name, pairs, settings, args)
             print("\n".join(out), flush=True)
