@@ -122,7 +122,7 @@ def _views(outcomes, cam_l, cam_r, flagged):
     does not hold every image of the job in memory at once.
     """
     from .features import load_image
-    from .report import PairView, _default_figures_for
+    from .report import PairView, default_figures_for
 
     records = []
     for o in outcomes:
@@ -132,7 +132,7 @@ def _views(outcomes, cam_l, cam_r, flagged):
         if o.name in flagged:
             record.setdefault("warnings", []).append(f"left out of the pooled pose: {flagged[o.name]}")
         records.append(plain(record))
-    with_figs = _default_figures_for([PairView(name=o.name, record=r) for o, r in zip(outcomes, records)], flagged)
+    with_figs = default_figures_for([PairView(name=o.name, record=r) for o, r in zip(outcomes, records)], flagged)
     views = []
     for i, (o, record) in enumerate(zip(outcomes, records)):
         images = [None, None]

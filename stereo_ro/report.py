@@ -851,7 +851,12 @@ def _used_names(pooled):
     return {str(u) for u in used} if isinstance(used, (list, tuple)) else None
 
 
-def _default_figures_for(pairs, flagged):
+def default_figures_for(pairs, flagged):
+    """Indices of the pairs that get full figures by default.
+
+    Every pair up to ``FIGURES_ALL_UP_TO`` pairs; beyond that the first ``FIGURES_FIRST``,
+    the flagged (names in ``flagged``) and the failed ones, so a long job's report stays small.
+    """
     names = set()
     if len(pairs) <= FIGURES_ALL_UP_TO:
         return set(range(len(pairs)))
@@ -863,7 +868,7 @@ def _default_figures_for(pairs, flagged):
 
 def _resolve_figures_for(pairs, figures_for, flagged):
     if figures_for is None:
-        return _default_figures_for(pairs, flagged)
+        return default_figures_for(pairs, flagged)
     wanted = set()
     by_name = {p.name: i for i, p in enumerate(pairs)}
     for item in figures_for:

@@ -123,11 +123,12 @@ def run_pipeline(call, verbosity, describe=None):
         text = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
         click.echo(f"stereo-ro: internal error: {text} (run with -v for the traceback; please report it)", err=True)
         raise SystemExit(EXIT_INTERNAL) from None
-    if verbosity >= 0 and result["status"] in ("ok", "near_planar"):
+    usable = result["status"] in ("ok", "near_planar")
+    if verbosity >= 0 and usable:
         click.echo((describe or summary)(result))
-    for line in result.get("warnings", []) if verbosity >= 0 and describe is not None else []:
-        click.echo(f"stereo-ro: warning: {line}", err=True)
-    if result["status"] not in ("ok", "near_planar"):
+        for line in result.get("warnings", []):  # a failure says its reason in one line, below
+            click.echo(f"stereo-ro: warning: {line}", err=True)
+    if not usable:
         click.echo(f"stereo-ro: {result['status']}: {result['message']} (see {result['out_dir']}/result.json)",
                    err=True)
         raise SystemExit(EXIT_DEGENERATE)
