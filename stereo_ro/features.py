@@ -60,13 +60,13 @@ SIFT_OFFSET_PX = 0.25
 FLANN_SEED = 0
 # matcher="auto" (the default): FLANN kd-trees for L2 (float) descriptors when both images have
 # at least MATCHER_AUTO_MIN_KEYPOINTS keypoints, brute force otherwise. Measured with
-# scripts/bench_real.py --sweep (docs/BENCHMARKS.md, "Real images"), SIFT with the mutual check:
-# with ~3000 keypoints per image FLANN takes half the matching time or less (kitti: 180-204 ms
-# per pair against brute force's 368-394 ms) at the same accuracy (51 kitti pairs: median
-# rotation/baseline error 0.024/0.277 deg against 0.025/0.281); below ~1500 descriptors brute
-# force is the faster (and it is exact: chessboard_rig, ~550 keypoints, 16 against 33 ms per
-# pair). For binary descriptors FLANN's LSH is no more accurate and not reliably faster (AKAZE
-# 124 against 55 ms, ORB 809 against 889 ms per kitti pair), so they keep brute force.
+# scripts/bench_real.py --sweep and --profile (docs/BENCHMARKS.md, "Real images"), SIFT with the
+# mutual check: with 3000 descriptors per image FLANN's kNN both ways takes 166 ms against brute
+# force's 377 ms, at the same accuracy (51 kitti pairs: median rotation/baseline error 0.024/0.277
+# deg against 0.025/0.281); the two cross at ~1200 descriptors (1000: 40 against 31 ms; 1500: 59
+# against 73 ms), and below that brute force is faster and exact (chessboard_rig, ~550 keypoints).
+# For binary descriptors FLANN's LSH is no more accurate and not reliably faster (AKAZE 124 against
+# 55 ms, ORB 809 against 889 ms per kitti pair), so they keep brute force.
 MATCHER_AUTO = {"L2": "flann"}
 MATCHER_AUTO_MIN_KEYPOINTS = 1500
 
