@@ -368,6 +368,21 @@ def _detect(img, mask, det, ext, max_features):
     return list(kps), desc
 
 
+def _nearest(desc_a, desc_b, norm, matcher):
+    """Index in ``desc_b`` of the nearest neighbour of each row of ``desc_a``, (N,).
+
+    For L2 descriptors (SIFT) an exact search by one matrix product, ``|a|^2 - 2 a.b + |b|^2``:
+    a few hundred queries cost a few milliseconds this way, against tens for building and
+    searching a FLANN index or OpenCV's brute force. Other norms go through :func:`_knn`.
+    """
+    if norm != cv2.NORM_L2 or len(desc_a) == 0:
+        return _knn(desc_a, desc_b, norm, matcher, k=1)[0][:, 0]
+    a = np.asarray(desc_a, dtype=np.float32)
+    b = np.asarray(desc_b, dtype=np.float32)
+    d2 = np.einsum("ij,ij->j", b.T, b.T)[None, :] - 2.0 * (a @ b.T)  # |a|^2 is the same along a row
+    return np.argmin(d2, axis=1)
+
+
 def _knn(desc_a, desc_b, norm, matcher, k=2):
     """The ``k`` nearest neighbours in ``desc_b`` of each row of ``desc_a``: (index (N, k), distance (N, k)).
 
@@ -490,7 +505,7 @@ def detect_and_match(img_left, img_right, detector="sift", *, max_features=8000,
         # Only the right features that some kept match points at need their way back.
         wanted = np.unique(idx[keep, 0])
         back_of = np.full(len(dr), -1)
-        back_of[wanted] = _knn(dr[wanted], dl, norm, matcher, k=1)[0][:, 0]
+        back_of[wanted] = _nearest(dr[wanted], dl, norm, matcher)
         keep &= back_of[np.clip(idx[:, 0], 0, None)] == np.arange(len(idx))
     info["after_mutual"] = int(keep.sum())
     i = np.flatnonzero(keep)
