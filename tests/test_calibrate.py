@@ -286,3 +286,25 @@ def test_sequence_on_kitti_against_ground_truth(tmp_path):
         assert np.rad2deg(direction_angle(np.array([row["tx"], row["ty"], row["tz"]]), np.asarray(g["t_21"]))) < 1.2
         checked += 1
     assert checked >= 1
+
+
+def test_sequence_options_step_jobs_resume(tmp_path):
+    out = tmp_path / "seq2"
+    args = ("sequence", SAMPLE / "left", "--intrinsics", SAMPLE / "intrinsics.yml", "--out", out, "--step", 2,
+            "--max-features", 3000, "-q")
+    r = run(*args)
+    assert r.exit_code == 0 and r.output == "", r.stderr
+    rows = json.loads((out / "sequence.json").read_text())["rows"]
+    assert [(x["frame_a"], x["frame_b"]) for x in rows] == [("pair_01.png", "pair_03.png")]
+    assert run(*args).exit_code == 2  # existing results are refused
+    r = run(*args, "--resume")
+    assert r.exit_code == 0, r.stderr
+    record = json.loads((out / "result.json").read_text())
+    assert record["step"] == 2 and record["rows"] == rows  # resumed: the same table
+    tables = []
+    for jobs in (1, 2):
+        r = run("sequence", SAMPLE / "left", "--intrinsics", SAMPLE / "intrinsics.yml", "--out", tmp_path / f"j{jobs}",
+                "--jobs", jobs, "-q")
+        assert r.exit_code == 0, r.stderr
+        tables.append(json.loads((tmp_path / f"j{jobs}" / "sequence.json").read_text())["rows"])
+    assert len(tables[0]) == 2 and tables[0] == tables[1]  # --jobs 2 gives the same table
