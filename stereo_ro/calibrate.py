@@ -79,6 +79,23 @@ def _all_failed(outcomes):
         raise InputError(f"{outcomes[0].error}{more}")
 
 
+def _start_over(out, overwrite, resume):
+    """Before an overwriting run: the earlier ``result.json`` goes first, so that an interrupted
+    run is never mistaken for a complete one (``--resume`` completes it)."""
+    if overwrite and not resume and (out / "result.json").is_file():
+        (out / "result.json").unlink()
+
+
+def _drop_stale_pairs(out, pairs):
+    """Pair folders of an earlier run that this run's pairing does not have."""
+    root = out / PAIRS_FOLDER
+    names = {p.name for p in pairs}
+    if root.is_dir():
+        for d in root.iterdir():
+            if d.is_dir() and not d.name.startswith(".") and d.name not in names:
+                shutil.rmtree(d, ignore_errors=True)
+
+
 def _pair_summary(o):
     r = o.record
     base = {"name": o.name, "left": o.left, "right": o.right, "folder": f"{PAIRS_FOLDER}/{o.name}",
@@ -234,9 +251,8 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
     pairing = pair_images(cfg.images["left"], cfg.images.get("right"), cfg.images.get("pairing", "auto"))
     robust = dict(cfg.robust)
     seed = robust.pop("rng", 0)
-    if overwrite and out.is_dir() and (out / PAIRS_FOLDER).is_dir() and not resume:
-        shutil.rmtree(out / PAIRS_FOLDER)  # pairs of an earlier run that this one may not have
     out.mkdir(exist_ok=True)
+    _start_over(out, overwrite, resume)
     t1 = time.perf_counter()
     outcomes = run_pairs(pairing.pairs, (cam_l, cam_r), out, features=cfg.features, robust=robust,
                          baseline_mm=cfg.baseline_mm, seed=seed, jobs=jobs, resume=resume, overwrite=overwrite,
@@ -314,6 +330,8 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
         timings["total_s"] = time.perf_counter() - t0
         _write_json(tmp / "result.json", record)
 
+    if overwrite:
+        _drop_stale_pairs(out, pairing.pairs)
     _finish(out, names, write)
     result = plain(record)
     result["out_dir"] = str(out)
@@ -419,9 +437,8 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
     cam, _, source = load_calibration(calibration)
     out = _check_out(out_dir, overwrite, resume, SEQUENCE_FILES)
     pairs = sequence_frames(folder, step)
-    if overwrite and (out / PAIRS_FOLDER).is_dir() and not resume:
-        shutil.rmtree(out / PAIRS_FOLDER)
     out.mkdir(exist_ok=True)
+    _start_over(out, overwrite, resume)
     outcomes = run_pairs(pairs, (cam, cam), out, features=features, robust=robust, seed=seed, jobs=jobs,
                          resume=resume, overwrite=overwrite, progress=progress)
     _all_failed(outcomes)
@@ -451,6 +468,8 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
         record["timings"] = {"total_s": time.perf_counter() - t0}
         _write_json(tmp / "result.json", record)
 
+    if overwrite:
+        _drop_stale_pairs(out, pairs)
     _finish(out, SEQUENCE_FILES, write)
     result = plain(record)
     result["out_dir"] = str(out)

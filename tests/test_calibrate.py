@@ -308,3 +308,23 @@ def test_sequence_options_step_jobs_resume(tmp_path):
         assert r.exit_code == 0, r.stderr
         tables.append(json.loads((tmp_path / f"j{jobs}" / "sequence.json").read_text())["rows"])
     assert len(tables[0]) == 2 and tables[0] == tables[1]  # --jobs 2 gives the same table
+
+
+def test_an_interrupted_overwrite_is_not_mistaken_for_a_complete_run(sample_run, tmp_path, monkeypatch):
+    import stereo_ro.calibrate as calibrate_module
+
+    src, _ = sample_run
+    out = tmp_path / "ow2"
+    shutil.copytree(src, out)
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(calibrate_module, "run_pairs", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        calibrate_rig(SAMPLE / "rig.yaml", out, overwrite=True)
+    assert not (out / "result.json").exists()  # the earlier run's marker is gone first
+    assert (out / "pairs" / "pair_01" / "result.json").is_file()  # its pairs stay for --resume
+    monkeypatch.undo()
+    record = calibrate_rig(SAMPLE / "rig.yaml", out, resume=True)
+    assert record["R"] == json.loads((src / "result.json").read_text())["R"]
