@@ -365,10 +365,8 @@ def load_run_matches(run_dir):
 
 def _pair_report(tmp, record, pl, pr, inliers, cam_l, cam_r, images):
     """``report.html`` of one run; a failure to draw is a warning, never a failed run."""
-    try:
-        from .report import PairView, write_report
-    except ImportError:  # pragma: no cover - the report module ships with the package
-        return False
+    from .report import PairView, write_report
+
     try:
         name = record.get("name") or Path(str(record["inputs"].get("left") or record["inputs"].get("matches")
                                                or "pair")).stem
