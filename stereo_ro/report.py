@@ -924,43 +924,69 @@ def _to_pooled(record, pooled):
     return drot, dbase
 
 
-def _fig_consistency(pairs, pooled, flagged, width=900, panel_h=170):
-    """Deviation of each pair from the pooled pose (rotation, baseline direction), with 3-sigma bars."""
+def _pair_tests(pairs, pooled):
+    """Each pair's ``delta_chi2`` of the pooled solve (None where the pair was not tested)."""
+    tests = {str(t.get("name")): _num(t.get("delta_chi2")) for t in (pooled or {}).get("pair_tests") or []
+             if isinstance(t, dict)}
+    return [tests.get(p.name) for p in pairs]
+
+
+def _fig_consistency(pairs, pooled, flagged, width=900, panel_h=150):
+    """Each pair against the pooled pose: rotation and baseline deviation with 3-sigma bars, and the
+    test that decides (delta chi-square, 5 dof, on a log scale, with its threshold)."""
     n = len(pairs)
     devs = [_to_pooled(p.record, pooled) for p in pairs]
     if n < 2 or sum(d[0] is not None for d in devs) < 2:
         return None
-    img = np.full((2 * panel_h + 40, width, 3), 255, np.uint8)
+    chi = _pair_tests(pairs, pooled)
+    threshold = _num((pooled or {}).get("flag_threshold_chi2"))
+    panels = [("rotation_sigma_deg", 0, "rotation from pooled [deg]"),
+              ("baseline_sigma_deg", 1, "baseline from pooled [deg]")]
+    if threshold and any(c is not None for c in chi):
+        panels.append((None, 2, "delta chi-square against the pooled pose (5 dof, log scale)"))
+    img = np.full((len(panels) * (panel_h + 10) + 30, width, 3), 255, np.uint8)
     x0, x1 = 70, width - 20
-    keys = (("rotation_sigma_deg", 0, "rotation from pooled [deg]"),
-            ("baseline_sigma_deg", 1, "baseline from pooled [deg]"))
-    for panel, (sig_key, k, label) in enumerate(keys):
-        top_y, bot_y = 20 + panel * (panel_h + 10), 20 + panel * (panel_h + 10) + panel_h - 25
-        vals = [d[k] for d in devs]
-        bars = [3 * (_num(p.record.get(sig_key)) or 0.0) for p in pairs]
-        hi = max([v + b for v, b in zip(vals, bars) if v is not None] + [1e-6]) * 1.1
+    short_names = all(len(p.name) <= 4 for p in pairs)
 
-        def X(i):
-            return x0 + (i + 0.5) / n * (x1 - x0)
+    def X(i):
+        return x0 + (i + 0.5) / n * (x1 - x0)
+
+    for panel, (sig_key, k, label) in enumerate(panels):
+        top_y, bot_y = 20 + panel * (panel_h + 10), 20 + panel * (panel_h + 10) + panel_h - 25
+        if k == 2:
+            vals = [None if c is None else math.log10(max(c, 0.1)) + 1.0 for c in chi]  # 0.1 -> 0 on the axis
+            bars = [0.0] * n
+            hi = max([v for v in vals if v is not None] + [math.log10(threshold) + 1.0]) * 1.1
+        else:
+            vals = [d[k] for d in devs]
+            bars = [3 * (_num(p.record.get(sig_key)) or 0.0) for p in pairs]
+            hi = max([v + b for v, b in zip(vals, bars) if v is not None] + [1e-6]) * 1.1
 
         def Y(v, hi=hi, top_y=top_y, bot_y=bot_y):
             return bot_y - min(v, hi) / hi * (bot_y - top_y)
 
         cv2.line(img, (x0, bot_y), (x1, bot_y), (0, 0, 0), 1)
         cv2.line(img, (x0, top_y), (x0, bot_y), (0, 0, 0), 1)
-        step = _nice_step(hi, 4)
-        for tv in np.arange(0.0, hi + 1e-12, step):
+        ticks = ([(math.log10(t) + 1.0, f"{t:g}") for t in (0.1, 1, 10, 100, 1000, 10000)
+                  if math.log10(t) + 1.0 <= hi] if k == 2 else
+                 [(tv, f"{tv:.2g}") for tv in np.arange(0.0, hi + 1e-12, _nice_step(hi, 4))])
+        for tv, lab in ticks:
             y = int(round(Y(tv)))
             cv2.line(img, (x0 - 4, y), (x0, y), (0, 0, 0), 1)
-            lab = f"{tv:.2g}"
             (tw, _), _ = cv2.getTextSize(lab, _FONT, 0.35, 1)
             _text(img, lab, (x0 - 7 - tw, y + 4), 0.35, (0, 0, 0), outline=False)
+        if k == 2:
+            y = int(round(Y(math.log10(threshold) + 1.0)))
+            for xs in range(x0, x1, 12):  # dashed: the flagging threshold
+                cv2.line(img, (xs, y), (min(xs + 6, x1), y), _RED, 1)
         _text(img, label, (x0 + 6, top_y + 2), 0.42, (0, 0, 0), outline=False)
         every = max(1, int(math.ceil(n / 25)))
         for i, (p, v, b) in enumerate(zip(pairs, vals, bars)):
             x = int(round(X(i)))
             if i % every == 0:
-                _text(img, str(i), (x - 4, bot_y + 14), 0.33, (0, 0, 0), outline=False)
+                tick = p.name if short_names else str(i)
+                (tw, _), _ = cv2.getTextSize(tick, _FONT, 0.33, 1)
+                _text(img, tick, (x - tw // 2, bot_y + 14), 0.33, (0, 0, 0), outline=False)
             if v is None:
                 cv2.drawMarker(img, (x, bot_y - 4), _GREY, cv2.MARKER_TILTED_CROSS, 7, 1)
                 continue
@@ -968,7 +994,8 @@ def _fig_consistency(pairs, pooled, flagged, width=900, panel_h=170):
             if b > 0:
                 cv2.line(img, (x, int(round(Y(max(v - b, 0))))), (x, int(round(Y(v + b)))), colour, 1)
             cv2.circle(img, (x, int(round(Y(v)))), 3, colour, -1, cv2.LINE_AA)
-    _text(img, "pair index", (width // 2 - 30, img.shape[0] - 6), 0.42, (0, 0, 0), outline=False)
+    _text(img, "pair" if short_names else "pair index", (width // 2 - 30, img.shape[0] - 6), 0.42, (0, 0, 0),
+          outline=False)
     return img
 
 
@@ -1205,10 +1232,13 @@ def write_report(path, pairs: list[PairView], *, pooled: dict | None = None, tit
             mime, data = _encode(fig, False, jpeg_quality)
             body.append(f"<figure><img src='data:{mime};base64,{data}' width={fig.shape[1]} height={fig.shape[0]} "
                         "alt='consistency with the pooled pose'><figcaption><b>consistency</b>: each pair's "
-                        "rotation (top) and baseline direction (bottom) from the pooled pose, with its own "
-                        "±3-sigma bar; green: usable pairs, orange: failed status, red: flagged in the pooled "
-                        "solution, grey cross: no pose. A bar that does not reach 0 is a pair that disagrees "
-                        "with the others beyond its own precision.</figcaption></figure>")
+                        "rotation (top) and baseline direction (middle) from the pooled pose, with its own "
+                        "±3-sigma bar (the RMS angle of its covariance); bottom: the test that flags a pair, "
+                        "the increase of its weighted error when held to the pooled pose (chi-square with 5 "
+                        "degrees of freedom for a consistent pair; dashed: the threshold). The test uses the "
+                        "full covariance, so a pair whose angles look within their bars can still disagree "
+                        "along its best-determined direction. Green: usable pairs, orange: failed status, "
+                        "red: flagged and left out, grey cross: no pose or not tested.</figcaption></figure>")
     body.append(_opencv_section(pairs, anchors))
     for i, view in enumerate(pairs):
         body.append(_pair_section(i, view, flagged, i in with_figs, jpeg_quality, max_width, budget))
