@@ -277,6 +277,26 @@ def test_pooled_result_and_flagged_pairs(scene_pair, tmp_path):
     assert len(decoded_images(parse(text))) == len(FIGURES) + 1  # pair_a's figures and the consistency plot
 
 
+def test_consistency_figure_shows_the_flagging_test(scene_pair):
+    """With the pooled solve's pair tests the figure gets a third panel, and the flagged pair's
+    point lies above the dashed threshold line (red pixels above it in its column)."""
+    from stereo_ro.report import _fig_consistency
+
+    d = scene_pair
+    pooled = dict(copy.deepcopy(d["record"]), flag_threshold_chi2=20.5,
+                  pair_tests=[{"name": "a", "delta_chi2": 3.0}, {"name": "b", "delta_chi2": 900.0}])
+    views = [PairView("a", d["record"]), PairView("b", d["record"])]
+    two = _fig_consistency(views, dict(d["record"]), {"b"})
+    three = _fig_consistency(views, pooled, {"b"})
+    assert three.shape[0] > two.shape[0] * 1.4  # a third panel
+    bottom = three[two.shape[0] - 30:]
+    red = (bottom[:, :, 2] > 200) & (bottom[:, :, 1] < 80) & (bottom[:, :, 0] < 80)
+    rows_b = np.flatnonzero(red[:, int(70 + 1.5 / 2 * (three.shape[1] - 90)) - 1:
+                                int(70 + 1.5 / 2 * (three.shape[1] - 90)) + 2].any(axis=1))
+    dashed = np.flatnonzero(red[:, 75:90].any(axis=1))  # the threshold line at the left edge
+    assert len(rows_b) and len(dashed) and rows_b.min() < dashed.min()
+
+
 def test_figures_for_and_the_size_budget(scene_pair, tmp_path):
     d = scene_pair
     failed = dict(d["record"], status="too_few_inliers", R=None, t=None)
