@@ -8,13 +8,36 @@ The math core (``quaternion``, ``horn``, ``solver``, ``minimal``, ``robust``, ``
 OpenCV front end.
 """
 
-from .camera import Camera, estimate_from_pixels
-from .errors import InputError
-from .features import Matches, detect_and_match, load_matches
-from .opencv_ref import Comparison, OpenCVPose, compare, opencv_relative_pose
-from .minimal import FivePairBatch, FivePairSolutions, essential_candidates, five_pair_solutions
-from .robust import RobustResult, estimate_relative_orientation
-from .solver import Minimum, RelativeOrientation, relative_orientation
+import importlib
+
+# Where each public name lives. They are imported on first use (PEP 562), so ``import
+# stereo_ro.cli`` or a math-core module does not pay for OpenCV and SciPy it may not need:
+# ``stereo-ro --help`` starts at once, and Ctrl-C at start-up meets click, not a half import.
+_EXPORTS = {
+    "Camera": "camera", "estimate_from_pixels": "camera",
+    "InputError": "errors",
+    "Matches": "features", "detect_and_match": "features", "load_matches": "features",
+    "Comparison": "opencv_ref", "OpenCVPose": "opencv_ref", "compare": "opencv_ref",
+    "opencv_relative_pose": "opencv_ref",
+    "FivePairBatch": "minimal", "FivePairSolutions": "minimal", "essential_candidates": "minimal",
+    "five_pair_solutions": "minimal",
+    "RobustResult": "robust", "estimate_relative_orientation": "robust",
+    "Minimum": "solver", "RelativeOrientation": "solver", "relative_orientation": "solver",
+}
+
+
+def __getattr__(name):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'stereo_ro' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value  # once imported, a plain attribute
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))
+
 
 __version__ = "0.1.0"
 

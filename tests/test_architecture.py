@@ -32,3 +32,23 @@ def test_convention_math_core_imports_no_front_end(name):
 def test_the_check_sees_an_import():
     # The rule has teeth: camera.py (front end) does import cv2.
     assert "cv2" in set(imported_modules(Path(stereo_ro.__file__).parent / "camera.py"))
+
+
+def test_the_command_line_starts_without_opencv_or_scipy():
+    """``import stereo_ro.cli`` (what the ``stereo-ro`` script does before click runs) loads
+    neither OpenCV nor SciPy: the package exports are imported on first use, so ``--help`` is
+    quick and a Ctrl-C at start-up lands in click, which exits without a traceback."""
+    import subprocess
+    import sys
+
+    code = "import sys, stereo_ro.cli; print(sorted(m for m in ('cv2', 'scipy') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_package_exports_resolve():
+    import stereo_ro
+
+    for name in stereo_ro.__all__:
+        assert getattr(stereo_ro, name) is not None, name
+    assert set(stereo_ro.__all__) <= set(dir(stereo_ro))
