@@ -283,8 +283,7 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
     else:
         from .rig import pool_pairs
 
-        solver_options = {k: v for k, v in cfg.solver.items()}
-        pooled = pool_pairs(obs, rng=seed, **solver_options)
+        pooled = pool_pairs(obs, rng=seed, **cfg.pooling, **cfg.solver)
         s = pooled.solution
         used = set(pooled.used)
         flagged = {f["name"]: f["reason"] for f in pooled.flagged}

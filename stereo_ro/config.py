@@ -14,6 +14,7 @@ Layout (``configs/rig.example.yaml``, ``configs/README.md``)::
                 pattern_size: [COLUMNS, ROWS] (chessboard)}
     robust:    {threshold_px, confidence, max_samples, seed}
     solver:    {starts, max_starts, start_strategy: random|group|hemisphere, weighting: exact|paper|none}
+    pooling:   {flag_probability: (0, 1), max_flagged_fraction: [0, 1)}
     output:    {extrinsics: PATH.yml, header: "1.0"|"1.2", formats: [opencv, ros, kalibr, json]}
 
 A CAMERA given inline is ``{K: [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dist: [k1, k2, p1, p2, ...],
@@ -150,6 +151,8 @@ SCHEMA = {
     "solver": {"starts": (_number(0, integer=True), False), "max_starts": (_number(0, integer=True), False),
                "start_strategy": (_choice("random", "group", "hemisphere"), False),
                "weighting": (_choice("exact", "paper", "none"), False)},
+    "pooling": {"flag_probability": (_number(0.0, 1.0, hi_open=True), False),
+                "max_flagged_fraction": (_number(0.0, 1.0, lo_open=False, hi_open=True), False)},
     "output": {"extrinsics": (_yml, False), "header": (_choice("1.0", "1.2"), False),
                "formats": (_formats, False)},
 }
@@ -180,6 +183,8 @@ class RigConfig:
         (``seed`` becomes ``rng``).
     solver : dict
         Keyword arguments of :func:`stereo_ro.relative_orientation` (Horn's solve on the inliers).
+    pooling : dict
+        ``flag_probability`` and ``max_flagged_fraction`` of :func:`stereo_ro.rig.pool_pairs`.
     output : dict
         ``extrinsics`` (absolute Path or None), ``header``, ``formats``.
     """
@@ -193,6 +198,7 @@ class RigConfig:
     features: dict = field(default_factory=dict)
     robust: dict = field(default_factory=dict)
     solver: dict = field(default_factory=dict)
+    pooling: dict = field(default_factory=dict)
     output: dict = field(default_factory=dict)
 
     def load_calibration(self):
@@ -352,4 +358,5 @@ def load_rig_config(path):
                      cameras={k: rig[k] for k in inline} or None, images=images,
                      image_size=tuple(rig["image_size"]) if "image_size" in rig else None,
                      baseline_mm=float(rig["baseline_mm"]) if "baseline_mm" in rig else None,
-                     features=feats, robust=robust, solver=dict(values.get("solver", {})), output=out)
+                     features=feats, robust=robust, solver=dict(values.get("solver", {})),
+                     pooling=dict(values.get("pooling", {})), output=out)

@@ -328,3 +328,18 @@ def test_an_interrupted_overwrite_is_not_mistaken_for_a_complete_run(sample_run,
     monkeypatch.undo()
     record = calibrate_rig(SAMPLE / "rig.yaml", out, resume=True)
     assert record["R"] == json.loads((src / "result.json").read_text())["R"]
+
+
+def test_pooling_options_from_the_config(tmp_path):
+    """pooling.flag_probability sets the test's threshold (chi-square(5) quantile) and
+    pooling.max_flagged_fraction its cap: at p = 0.01 (threshold 0.55) consistent pairs fail
+    it too, and the cap of one half keeps one of the two."""
+    from scipy.stats import chi2
+
+    cfg = make_rig(tmp_path, extra="pooling: {flag_probability: 0.01, max_flagged_fraction: 0.5}\n")
+    record = calibrate_rig(cfg, tmp_path / "out")
+    assert abs(record["flag_threshold_chi2"] - chi2.ppf(0.01, 5)) < 1e-9
+    assert len(record["pairs_flagged"]) == 1 and len(record["pairs_used"]) == 1
+    (tmp_path / "bad.yaml").write_text(cfg.read_text().replace("0.01", "1.5"))
+    r = run("calibrate", tmp_path / "bad.yaml", "--out", tmp_path / "o2")
+    assert r.exit_code == 2 and "pooling.flag_probability: expected a number in (0.0, 1.0)" in r.stderr
