@@ -113,6 +113,34 @@ def test_matching_is_deterministic_and_flann_agrees_with_brute_force(small):
     assert np.mean(transfer_errors(small, o) < 2.0) > 0.8
 
 
+def test_exact_nearest_neighbour_equals_brute_force_with_ties_to_the_first():
+    from stereo_ro.features import _nearest
+
+    rng = np.random.default_rng(7)
+    # SIFT-like descriptors: integers 0..255 (OpenCV stores them as float32), plus exact
+    # duplicates so that ties occur; brute force in float64 keeps the first of a tie.
+    b = rng.integers(0, 256, size=(400, 128)).astype(np.float32)
+    b[200:210] = b[100:110]
+    a = np.concatenate([b[100:110], rng.integers(0, 256, size=(300, 128)).astype(np.float32)])
+    d2 = ((a[:, None, :].astype(np.float64) - b[None].astype(np.float64)) ** 2).sum(axis=2)
+    expected = np.argmin(d2, axis=1)
+    assert np.array_equal(_nearest(a, b, cv2.NORM_L2, "bf"), expected)
+    assert np.array_equal(expected[:10], np.arange(100, 110))  # the tie went to the first copy
+
+
+def test_flann_search_equals_opencvs_flann_matcher(small):
+    from stereo_ro.features import FLANN_SEED, _knn, create_detector
+
+    det, _ = create_detector("sift")
+    _, da = det.detectAndCompute(to_grey8(small.images[0]), None)
+    _, db = det.detectAndCompute(to_grey8(small.images[1]), None)
+    idx, dist = _knn(da, db, cv2.NORM_L2, "flann")
+    cv2.setRNGSeed(FLANN_SEED)
+    knn = cv2.FlannBasedMatcher(dict(algorithm=1, trees=4), dict(checks=64)).knnMatch(da, db, k=2)
+    assert np.array_equal(idx, [[m.trainIdx for m in row] for row in knn])
+    assert np.array_equal(dist, [[m.distance for m in row] for row in knn])  # bit for bit
+
+
 def test_ratio_mutual_unique_and_cap(small):
     loose = detect_and_match(*small.images, ratio=1.0, mutual=False, unique_points=False)
     ratio = detect_and_match(*small.images, ratio=0.6, mutual=False, unique_points=False)
