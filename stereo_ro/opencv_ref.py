@@ -356,16 +356,29 @@ def sampson_px(R, t, points_left, points_right, camera_left, camera_right):
         NaN where a pixel is outside its camera's valid region.
     """
     pl, pr = _check_inputs(points_left, points_right, camera_left, camera_right)
-    rl, Jl, vl = camera_left.pixels_to_rays(pl, return_valid=True)
-    rr, Jr, vr = camera_right.pixels_to_rays(pr, return_valid=True)
-    v = vl & vr
-    out = np.full(len(pl), np.nan)
-    if v.any():
+    return _sampson_on(_RayPairs(pl, pr, camera_left, camera_right), R, t)
+
+
+class _RayPairs:
+    """The rays of both views and their pixel covariances, computed once for several poses."""
+
+    def __init__(self, pl, pr, camera_left, camera_right):
+        rl, Jl, vl = camera_left.pixels_to_rays(pl, return_valid=True)
+        rr, Jr, vr = camera_right.pixels_to_rays(pr, return_valid=True)
+        self.n = len(pl)
+        self.valid = v = vl & vr
+        self.rl, self.rr = rl[v], rr[v]
+        self.cov_l = Jl[v] @ np.swapaxes(Jl[v], 1, 2)
+        self.cov_r = Jr[v] @ np.swapaxes(Jr[v], 1, 2)
+
+
+def _sampson_on(rays, R, t):
+    out = np.full(rays.n, np.nan)
+    if rays.valid.any():
         t = np.asarray(t, float)
         b = -t / np.linalg.norm(t)
-        cov_l = Jl[v] @ np.swapaxes(Jl[v], 1, 2)
-        cov_r = Jr[v] @ np.swapaxes(Jr[v], 1, 2)
-        out[v], _, _ = sampson_residuals(rl[v], rr[v], np.asarray(R, float), b, cov_l, cov_r)
+        out[rays.valid], _, _ = sampson_residuals(rays.rl, rays.rr, np.asarray(R, float), b, rays.cov_l,
+                                                  rays.cov_r)
     return out
 
 
@@ -455,7 +468,8 @@ def compare(R, t, opencv_pose, points_left, points_right, camera_left, camera_ri
         raise InputError(f"opencv_pose: computed on {opencv_pose.inliers.shape[0]} points, not these {n}")
     R = np.asarray(R, float)
     t = np.asarray(t, float)
-    d_ours = sampson_px(R, t, pl, pr, camera_left, camera_right)
+    rays = _RayPairs(pl, pr, camera_left, camera_right)  # once for both poses
+    d_ours = _sampson_on(rays, R, t)
     times = {"stereo_ro": None if time_s is None else float(time_s), "opencv": float(opencv_pose.time_s)}
     if not opencv_pose.ok:
         return Comparison(False, opencv_pose.method, float("nan"), float("nan"),
@@ -463,7 +477,7 @@ def compare(R, t, opencv_pose, points_left, points_right, camera_left, camera_ri
                           {"stereo_ro": int(ours.sum()), "opencv": 0, "common": 0}, times, opencv_pose.error,
                           opencv_pose.cv_version)
     common = ours & opencv_pose.inliers
-    d_cv = sampson_px(opencv_pose.R, opencv_pose.t, pl, pr, camera_left, camera_right)
+    d_cv = _sampson_on(rays, opencv_pose.R, opencv_pose.t)
     return Comparison(
         True, opencv_pose.method,
         float(np.rad2deg(geometry.rotation_angle(R, opencv_pose.R))),
