@@ -654,8 +654,8 @@ def section_detection_profile(name, pairs, settings, args):
 def section_matcher_profile(name, pair, settings, args):
     """Brute force against FLANN, both directions (the mutual check), on the first n SIFT descriptors of a pair."""
     det, ext = features.create_detector("sift", settings["max_features"])
-    _, da = features._detect(features.to_grey8(pair.left), None, det, ext, settings["max_features"])
-    _, db = features._detect(features.to_grey8(pair.right), None, det, ext, settings["max_features"])
+    (_, da), (_, db) = features._detect((features.to_grey8(pair.left), features.to_grey8(pair.right)), (None, None),
+                                        det, ext, settings["max_features"])
     rows = []
     for n in (250, 500, 1000, 1500, 2000, 3000):
         if n > min(len(da), len(db)):
