@@ -112,6 +112,13 @@ AUC_THRESHOLDS = (1.0, 2.0, 5.0)  # degrees
 GROSS_ROT_DEG, GROSS_TRANS_DEG = 5.0, 30.0
 BA_RATIO_TARGET = 1.2
 GROSS_TARGET = 1 / 20  # gross failures per trial
+BOOTSTRAP_DRAWS = 2000  # resamples of the trials for the interval of a median ratio
+BOOTSTRAP_SEED = 20261213
+# Reported, not a target: a miss of "no worse than the best reference" whose bootstrap
+# interval reaches this ratio is a tie at the resolution of the trials. The best of three
+# references is itself biased low (the least of three noisy medians): at equal accuracy
+# the point estimate alone is lost more often than won.
+TIE_RATIO = 1.01
 TIME_TARGET = 2.0  # stereo_ro median time / USAC_MAGSAC median time (goal: 1.0)
 USABLE = ("ok", "near_planar")  # statuses whose pose is meant to be used (RobustResult.ok)
 
@@ -383,7 +390,7 @@ def summarize(results, methods):
         trans = np.where(np.isnan(trans), np.inf, trans)
         times = np.array([x["time"] for x in recs], float)
         calls = np.array([x["call_time"] for x in recs], float)
-        st = {"rot": float(np.median(rot)), "trans": float(np.median(trans)),
+        st = {"rot": float(np.median(rot)), "trans": float(np.median(trans)), "rot_all": rot, "trans_all": trans,
               "auc": pose_auc(np.maximum(rot, trans)),
               "gross": int(sum(gross(x) for x in recs)), "trials": len(recs),
               "errors": int(sum(x["error"] is not None for x in recs)),
@@ -432,11 +439,37 @@ def targets(stats):
         best_trans = min(stats[m]["trans"] for m in refs)
         r = (_ratio(ro["rot"], best_rot), _ratio(ro["trans"], best_trans))
         out["refs"] = (r, bool(ro["rot"] <= best_rot and ro["trans"] <= best_trans))
+        out["refs_ci"] = median_ratio_interval(ro, [stats[m] for m in refs])
     out["gross"] = ((ro["gross"], ro["trials"]), bool(ro["gross"] <= GROSS_TARGET * ro["trials"]))
     if "USAC_MAGSAC" in stats:
         r = _ratio(ro["time"], stats["USAC_MAGSAC"]["time"])
         out["time"] = (r, bool(r <= TIME_TARGET))
     return out
+
+
+def median_ratio_interval(ro, refs, draws=BOOTSTRAP_DRAWS, level=0.95):
+    """95 % paired-bootstrap interval of stereo_ro's median error over the best reference's.
+
+    The trials are resampled with replacement (the same trials for every method: the
+    comparison is paired), and in each resample the ratio is taken against whichever
+    reference has the lowest median there, as the target does. Returns
+    ``((rot_lo, rot_hi), (trans_lo, trans_hi))``. An interval that contains 1 means that
+    20 trials cannot tell the two apart (seeded: the same interval on every run).
+    """
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    n = len(ro["rot_all"])
+    if n == 0 or any(len(r["rot_all"]) != n for r in refs):
+        return (np.nan, np.nan), (np.nan, np.nan)
+    idx = rng.integers(0, n, size=(draws, n))
+    out = []
+    for key in ("rot_all", "trans_all"):
+        ours = np.median(ro[key][idx], axis=1)
+        best = np.min([np.median(r[key][idx], axis=1) for r in refs], axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(best > 0, ours / best, np.inf)
+        a = (1.0 - level) / 2.0
+        out.append(tuple(float(v) for v in np.quantile(ratio, [a, 1.0 - a])))
+    return tuple(out)
 
 
 def _ratio(a, b):
@@ -569,6 +602,16 @@ def report(settings, methods, args, elapsed, problems, convention, environment):
                     held[key] += ok
                 else:
                     row += ["n/a", "n/a"]
+                if key == "refs":
+                    ci = tg.get("refs_ci")
+                    if ci is None:
+                        row.append("n/a")
+                    else:
+                        (rl, rh), (tl, th) = ci
+                        row.append(f"{_f(rl, 3)}-{_f(rh, 3)} / {_f(tl, 3)}-{_f(th, 3)}")
+                        # A miss whose interval reaches TIE_RATIO in both errors: the trials
+                        # cannot tell stereo_ro from the best reference to 1 %.
+                        held["refs_tie"] += bool(not tg["refs"][1] and rl <= TIE_RATIO and tl <= TIE_RATIO)
             (g, tr), ok = tg["gross"]
             row += [f"{g}/{tr}", _yes(ok)]
             held["gross"] += ok
@@ -579,15 +622,17 @@ def report(settings, methods, args, elapsed, problems, convention, environment):
                 held["time1"] += bool(r <= 1.0)
             else:
                 row += ["n/a", "n/a"]
-            allok = all(v[1] for v in tg.values())
+            allok = all(v[1] for k, v in tg.items() if k != "refs_ci")
             held["all"] += allok
             row.append(_yes(allok))
             rows.append(row)
-        lines += markdown_table(["scene", "n", "out %", "BA ratio", "<= 1.2", "refs ratio", "<= best", "gross",
+        lines += markdown_table(["scene", "n", "out %", "BA ratio", "<= 1.2", "refs ratio", "<= best",
+                                 "refs ratio 95 % interval", "gross",
                                  "<= 1/20", "time / MAGSAC", "<= 2", "all"], rows)
         k = len(settings)
         lines += ["", f"**Targets held in {k} settings: BA ratio {held['ba']}/{k}, no worse than the best reference "
-                      f"{held['refs']}/{k}, gross failures {held['gross']}/{k}, time <= 2x USAC_MAGSAC "
+                      f"{held['refs']}/{k} (of the misses {held['refs_tie']} with a 95 % interval reaching {TIE_RATIO}: a tie), "
+                      f"gross failures {held['gross']}/{k}, time <= 2x USAC_MAGSAC "
                       f"{held['time']}/{k} (<= 1x: {held['time1']}/{k}); all four {held['all']}/{k}.**", ""]
 
     lines += ["## Problems", "",
