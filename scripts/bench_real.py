@@ -471,6 +471,39 @@ def epipole_offsets(records, pairs):
     return rows
 
 
+def corrected_baseline_errors(records, pairs):
+    """Rows of the leave-one-out table: each method's baseline-direction error against the ground truth
+    shifted by the mean epipole offset of *that method's* estimates on the *other* pairs (one camera, kitti).
+
+    A constant offset of the epipole is what a fixed rotation between the ground truth's frame and the
+    camera's (a calibration of the GPS/INS to the camera, or of the principal point) does to every pair; it
+    is learnt without the pair it corrects, from each method's own estimates, so no method is given
+    anything another is not. A failed estimate counts as FAIL_DEG, as elsewhere."""
+    rows = []
+    for m, recs in records.items():
+        f = pairs[0].cam_l.fx
+        offsets = np.full((len(pairs), 2), np.nan)
+        for i, (extra, pair) in enumerate(zip(recs, pairs)):
+            t = extra.get("t")
+            if t is not None and abs(t[2]) > 1e-9 and abs(pair.t[2]) > 1e-9:
+                offsets[i] = f * t[:2] / t[2] - f * pair.t[:2] / pair.t[2]
+        errs = []
+        for i, (extra, pair) in enumerate(zip(recs, pairs)):
+            t = extra.get("t")
+            others = np.delete(offsets, i, axis=0)
+            others = others[np.isfinite(others).all(axis=1)]
+            if t is None or not len(others):
+                errs.append(FAIL_DEG)
+                continue
+            e = pair.t[:2] / pair.t[2] + others.mean(axis=0) / f
+            t_corr = np.sign(pair.t[2]) * np.array([e[0], e[1], 1.0])
+            errs.append(float(np.rad2deg(np.arccos(np.clip(
+                np.dot(t, t_corr) / (np.linalg.norm(t) * np.linalg.norm(t_corr)), -1.0, 1.0)))))
+        med, p90 = stats(errs)
+        rows.append([m, len(errs), fmt(med), fmt(p90)])
+    return rows
+
+
 def section_methods(name, pairs, settings, methods, args, front):
     """Per-pair methods on stereo_ro's matches (and on corners when the data set has them)."""
     lines = []
@@ -511,6 +544,10 @@ def section_methods(name, pairs, settings, methods, args, front):
                      "error)\n")
         lines.append(table(["method", "pairs", "mean dx", "mean dy", "std dx", "std dy",
                             "median reported baseline sigma (deg)"], epipole_offsets(extras, pairs)) + "\n")
+        lines.append(f"#### {name}: baseline-direction error against the ground truth corrected by the constant "
+                     "epipole offset (leave-one-out, each method's own offset from the other pairs; deg)\n")
+        lines.append(table(["method", "pairs", "baseline median", "baseline p90"],
+                           corrected_baseline_errors(extras, pairs)) + "\n")
     if len(by_group) > 1:
         rows = []
         for g in sorted(by_group, key=lambda s: (len(s), s)):
