@@ -7,9 +7,9 @@ noise scale and any degeneracy.
 
 Stages
 ------
-1. Hypotheses: random five-pair samples, all of their essential matrices at once
-   (the batched closed-form five-point solver of :mod:`stereo_ro.minimal`), in batches
-   of 32 after a first batch of 8.
+1. Hypotheses: random five-pair samples, all of their essential matrices and their
+   preemptive scores in one compiled call per batch (:mod:`stereo_ro.hypotheses`,
+   Nister's five-point route), in batches of 32 after a first batch of 8.
 2. Scoring: MSAC (truncated quadratic) on the Sampson distance in pixels of each
    image, with the per-ray pixel scales: ``e / sqrt(V)`` with ``V`` the variance of the
    epipolar error under 1 px of noise in each image (the solver's error model);
@@ -42,9 +42,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import geometry, minimal, solver
+from . import geometry, solver
 from . import quaternion as quat
 from .errors import InputError
+from .hypotheses import hypothesise
 
 __all__ = ["estimate_relative_orientation", "RobustResult", "STATUSES"]
 
@@ -402,7 +403,7 @@ def estimate_relative_orientation(
     T2 = T * T
 
     subset = rng.choice(n, min(n, PREEMPTIVE_PAIRS), replace=False)
-    lT_sub, rT_sub = lT[:, subset], rT[:, subset]
+    l_sub, r_sub = l[subset], r[subset]
     inv_l_sub, inv_r_sub = inv_l[subset], inv_r[subset]
 
     def score(res):
@@ -417,13 +418,13 @@ def estimate_relative_orientation(
         size = FIRST_BATCH if samples == 0 else BATCH
         idx = _draw_samples(rng, n, size)
         samples += size
-        _, E = minimal.essential_candidates(l[idx], r[idx])
+        # Preemptive scoring: every hypothesis on a fixed random subset of the pairs (in the
+        # compiled solver's call), the few best of the batch on all of them (a good model
+        # stands out on 50 pairs).
+        E, _, sub_costs = hypothesise(l, r, idx, l_sub, r_sub, inv_l_sub, inv_r_sub, T)
         if len(E) == 0:
             continue
         hypotheses += len(E)
-        # Preemptive scoring: every hypothesis on a fixed random subset of the pairs, the
-        # few best of the batch on all of them (a good model stands out on 100 pairs).
-        sub_costs = score(sampson_px(E, lT_sub, rT_sub, inv_l_sub, inv_r_sub))
         top = np.argsort(sub_costs)[:PREEMPTIVE_KEEP]
         costs = score(sampson_px(E[top], lT, rT, inv_l, inv_r))
         k = int(top[np.argmin(costs)])
