@@ -83,3 +83,27 @@ def test_kitti_loader_reads_every_pair(bench):
     assert len(pairs) == 51
     assert {p.group for p in pairs} == {"gap 1", "gap 3", "gap 5"}
     assert all(abs(np.linalg.norm(p.t) - 1) < 1e-12 and p.t[2] < 0 for p in pairs)  # driving forward: x_2 = R x_1 + t
+
+
+def test_leave_one_out_correction_removes_a_constant_epipole_offset_only(bench):
+    """Estimates whose epipole is the truth's shifted by one constant (a fixed misalignment of the
+    ground truth) are exact after the correction; a pair's own error is not learnt from itself."""
+    rng = np.random.default_rng(11)
+    cam = Camera(np.array([[700.0, 0, 600.0], [0, 700.0, 180.0], [0, 0, 1]]), np.zeros(5), (1200, 360))
+    f, shift = 700.0, np.array([-1.6, 2.4])  # px
+    pairs, constant, noisy = [], [], []
+    for k in range(12):
+        t = np.array([*rng.normal(0.0, 0.02, 2), 1.0])
+        t /= np.linalg.norm(t)
+        pairs.append(bench.Pair(f"p{k}", "", "", cam, cam, np.eye(3), t, "gap1"))
+        e = f * t[:2] / t[2] + shift
+        constant.append({"t": np.array([e[0] / f, e[1] / f, 1.0])})
+        e_noisy = e + rng.normal(0.0, 2.0, 2)  # 2 px of noise on top: 0.16 deg at f = 700 px
+        noisy.append({"t": np.array([e_noisy[0] / f, e_noisy[1] / f, 1.0])})
+    raw = [bench.errors_deg(np.eye(3), x["t"], p)[1] for x, p in zip(constant, pairs)]
+    assert min(raw) > 0.2  # 2.9 px at 700 px: 0.24 deg before the correction
+    rows = bench.corrected_baseline_errors({"constant": constant, "noisy": noisy}, pairs)
+    assert rows[0][0] == "constant" and float(rows[0][2]) < 1e-3
+    # With noise the correction leaves the noise (median ~ 1.18 sigma = 0.19 deg for a 2-D
+    # Gaussian of 0.164 deg per axis, a little more for the offset learnt from 11 pairs).
+    assert 0.05 < float(rows[1][2]) < 0.4
