@@ -16,11 +16,19 @@ The solver per sample (Nister 2004, the route of PoseLib's ``relpose_5pt``):
 2. The ten cubic constraints ``det E = 0`` and ``2 E E^T E - tr(E E^T) E = 0`` as a 10x20
    matrix over the cubic monomials in ``(x, y, z, 1)``, by polynomial products over
    monomial tables built here in NumPy.
-3. Gauss-Jordan elimination of its first ten columns; three differences of rows
-   (``<e> - z <f>`` ...) leave a 3x3 matrix of polynomials in ``z`` acting on
-   ``(x, y, 1)``, whose determinant is of degree 10 in ``z``.
-4. Its real roots, isolated by Sturm-sequence bisection and polished by Newton's method
-   kept inside the bracket; ``(x, y)`` from the null vector of the 3x3 matrix at each root.
+3. Elimination of its first ten columns (forward with partial pivoting, back-substitution
+   for the six rows needed); three differences of rows (``<e> - z <f>`` ...) leave a 3x3
+   matrix of polynomials in ``z`` acting on ``(x, y, 1)``, whose determinant is of degree
+   10 in ``z``.
+4. Its real roots, isolated by Sturm-sequence bisection (the chain as a three-term
+   recurrence) and found by Ridders' method in each bracket, then two Newton steps;
+   ``(x, y)`` from the null vector of the 3x3 matrix at each root. The few matrices that
+   are not essential to ``POLISH_TOL`` (clustered roots, large ``|x|, |y|``) are polished
+   by Gauss-Newton on the ten constraints, and dropped if that fails.
+
+The first call in a process compiles the kernels (about 15 s on a loaded 2-core machine)
+and caches them next to this file, or in numba's user cache directory; later processes
+load them in well under a second. With no writable cache location they compile without one.
 
 A degenerate sample (dependent constraints, a singular elimination, no root) gives no
 matrices, never NaN, inf or an exception.
@@ -57,13 +65,14 @@ NULL_TOL = 1e-12
 # bound): a cluster of roots that close is one root (a double root of the polynomial).
 CLUSTER_TOL = 1e-13
 # Ridders' iterations on a root in z: at most this many, ended by a relative step or
-# bracket below ROOT_TOL (a few units of rounding).
+# bracket below ROOT_TOL; two Newton steps then settle the last digits (a looser 1e-8 left
+# 1 % of the roots short of them on random rays).
 ROOT_ITERATIONS = 60
-ROOT_TOL = 1e-15
+ROOT_TOL = 1e-12
 # An E (unit Frobenius norm) whose essential constraints exceed POLISH_TOL is polished by
 # Gauss-Newton in (x, y, z), at most GN_ITERATIONS steps, and dropped if they still exceed
 # ESSENTIAL_TOL (not an essential matrix: a bad root).
-POLISH_TOL = 1e-12
+POLISH_TOL = 1e-10
 GN_ITERATIONS = 4
 ESSENTIAL_TOL = 1e-9
 
@@ -91,6 +100,13 @@ def _tables():
 
 
 _LIN_LIN, _QUAD_LIN = _tables()
+# det E along its first row: minor k of rows 1, 2 without column k, as terms
+# (row, column, row, column, sign, minor) of E[.] E[.] products
+_MINOR_TERMS = np.array([[1, 1, 2, 2, 1, 0], [1, 2, 2, 1, -1, 0], [1, 0, 2, 2, 1, 1], [1, 2, 2, 0, -1, 1],
+                         [1, 0, 2, 1, 1, 2], [1, 1, 2, 0, -1, 2]], np.int64)
+# the same for the 3x3 polynomial matrix: (column in row 1, column in row 2, sign, minor)
+_COFACTOR_TERMS = np.array([[1, 2, 1, 0], [2, 1, -1, 0], [0, 2, 1, 1], [2, 0, -1, 1], [0, 1, 1, 2], [1, 0, -1, 2]],
+                           np.int64)
 
 
 def _jit(fn):
@@ -105,15 +121,41 @@ def _jit(fn):
         return numba.njit(cache=False, nogil=True)(fn)
 
 
+def _jit_reduction(fn):
+    """:func:`_jit` that may reassociate sums and contract to FMAs (a vectorised reduction;
+    the result moves by a few units of rounding). Finite inputs only: no ``nnan``/``ninf``."""
+    flags = {"reassoc", "contract"}
+    try:
+        return numba.njit(cache=True, nogil=True, fastmath=flags)(fn)
+    except RuntimeError:
+        return numba.njit(cache=False, nogil=True, fastmath=flags)(fn)
+
+
 # ---------------------------------------------------------------------------
 # Polynomials
 
 
 @_jit
-def _mul_lin_lin(p, q, out):
-    """``out += p q`` for linear ``p, q`` (4,) into quadratic ``out`` (10,)."""
+def _zero(a):
+    """``a[...] = 0`` for a C-contiguous array (a loop: slice assignment is slow to compile)."""
+    flat = a.reshape(a.size)
+    for i in range(flat.size):
+        flat[i] = 0.0
+
+
+@_jit
+def _copy(src, dst):
+    """``dst[...] = src`` for C-contiguous arrays of one shape."""
+    s, d = src.reshape(src.size), dst.reshape(dst.size)
+    for i in range(s.size):
+        d[i] = s[i]
+
+
+@_jit
+def _mul_lin_lin(p, q, c, out):
+    """``out += c p q`` for linear ``p, q`` (4,) into quadratic ``out`` (10,)."""
     for a in range(4):
-        pa = p[a]
+        pa = c * p[a]
         for b in range(4):
             out[_LIN_LIN[a, b]] += pa * q[b]
 
@@ -250,12 +292,14 @@ def _polish(c, deg, lo, hi, f_lo, f_hi):
         a, b, d = f_mid / big, f_lo / big, f_hi / big
         step = (mid - lo) * a / np.sqrt(a * a - b * d)  # |a| < sqrt(.) as f_lo f_hi < 0
         x_new = mid + step if f_lo > f_hi else mid - step
-        f_new = _horner(c, deg, x_new)
-        if f_new == 0.0:
-            return x_new
-        # A step that lands on an end of the bracket (the exponential fit fails when the
-        # ends differ by many orders of magnitude) is no sign of convergence.
-        inside = lo < x_new < hi
+        if not lo < x_new < hi:
+            # on an end of the bracket (the exponential fit fails when the ends differ by many
+            # orders of magnitude): a bisection step instead
+            x_new, f_new = mid, f_mid
+        else:
+            f_new = _horner(c, deg, x_new)
+            if f_new == 0.0:
+                return x_new
         # the tightest of the sub-brackets of lo, mid, x_new, hi (at most half the old one)
         if x_new < mid:
             p0, f0, p1, f1, p2, f2 = x_new, f_new, mid, f_mid, hi, f_hi
@@ -267,7 +311,7 @@ def _polish(c, deg, lo, hi, f_lo, f_hi):
             lo, f_lo, hi, f_hi = p0, f0, p1, f1
         else:
             lo, f_lo, hi, f_hi = p1, f1, p2, f2
-        if inside and abs(x_new - x) <= ROOT_TOL * max(1.0, abs(x_new)):
+        if abs(x_new - x) <= ROOT_TOL * max(1.0, abs(x_new)):
             break
         if hi - lo <= ROOT_TOL * max(1.0, abs(x_new)):
             break
@@ -433,33 +477,32 @@ def _cubic_constraints(basis, Ep, EEt, minor, M):
         for j in range(3):
             for a in range(4):
                 Ep[i, j, a] = basis[a, 3 * i + j]
-    M[:] = 0.0
-    EEt[:] = 0.0
-    minor[:] = 0.0
-    # E E^T (symmetric), quadratic; its trace into EEt[1, 0] (below the diagonal, unused)
+    _zero(M)
+    _zero(EEt)
+    _zero(minor)
+    # Q = 2 E E^T - tr(E E^T) I (symmetric, quadratic; upper triangle), so that the rows are
+    # (Q E)_ij: three products per entry instead of four
     for i in range(3):
         for j in range(i, 3):
             for k in range(3):
-                _mul_lin_lin(Ep[i, k], Ep[j, k], EEt[i, j])
+                _mul_lin_lin(Ep[i, k], Ep[j, k], 1.0, EEt[i, j])
     for m in range(10):
-        EEt[1, 0, m] = EEt[0, 0, m] + EEt[1, 1, m] + EEt[2, 2, m]
-    tr = EEt[1, 0]
+        tr = EEt[0, 0, m] + EEt[1, 1, m] + EEt[2, 2, m]
+        for i in range(3):
+            for j in range(i, 3):
+                EEt[i, j, m] *= 2.0
+            EEt[i, i, m] -= tr
     for i in range(3):
         for j in range(3):
             row = M[1 + 3 * i + j]
             for k in range(3):
-                _mul_quad_lin(EEt[min(i, k), max(i, k)], Ep[k, j], 2.0, row)
-            _mul_quad_lin(tr, Ep[i, j], -1.0, row)
+                _mul_quad_lin(EEt[min(i, k), max(i, k)], Ep[k, j], 1.0, row)
     # det E by the first row's cofactors
-    _mul_lin_lin(Ep[1, 1], Ep[2, 2], minor[0])
-    _mul_lin_lin(-Ep[1, 2], Ep[2, 1], minor[0])
-    _mul_lin_lin(Ep[1, 0], Ep[2, 2], minor[1])
-    _mul_lin_lin(-Ep[1, 2], Ep[2, 0], minor[1])
-    _mul_lin_lin(Ep[1, 0], Ep[2, 1], minor[2])
-    _mul_lin_lin(-Ep[1, 1], Ep[2, 0], minor[2])
-    _mul_quad_lin(minor[0], Ep[0, 0], 1.0, M[0])
-    _mul_quad_lin(minor[1], Ep[0, 1], -1.0, M[0])
-    _mul_quad_lin(minor[2], Ep[0, 2], 1.0, M[0])
+    for k in range(6):  # one call site each: a loop over the terms compiles faster
+        a, b, c, d, sign, out = _MINOR_TERMS[k]
+        _mul_lin_lin(Ep[a, b], Ep[c, d], float(sign), minor[out])
+    for k in range(3):
+        _mul_quad_lin(minor[k], Ep[0, k], 1.0 if k != 1 else -1.0, M[0])
 
 
 @_jit
@@ -509,7 +552,7 @@ def _z_polynomial(M, P, t, poly):
     eliminated system (leading monomials x^2z, x^2, y^2z, y^2, xyz, xy): each is
     ``x (cubic in z) + y (cubic in z) + (quartic in z)``. ``P[row, column]`` ascending in z.
     """
-    P[:] = 0.0
+    _zero(P)
     for r in range(3):
         e, f = M[4 + 2 * r, 10:], M[5 + 2 * r, 10:]
         for c in range(2):  # x: xz^2, xz, x (columns 0-2 of B); y: yz^2, yz, y (3-5)
@@ -523,17 +566,14 @@ def _z_polynomial(M, P, t, poly):
         P[r, 2, 2] = e[7] - f[8]
         P[r, 2, 3] = e[6] - f[7]
         P[r, 2, 4] = -f[6]
-    t[:] = 0.0
-    _polymul_add(P[1, 1], 4, P[2, 2], 5, 1.0, t[0])
-    _polymul_add(P[1, 2], 5, P[2, 1], 4, -1.0, t[0])
-    _polymul_add(P[1, 0], 4, P[2, 2], 5, 1.0, t[1])
-    _polymul_add(P[1, 2], 5, P[2, 0], 4, -1.0, t[1])
-    _polymul_add(P[1, 0], 4, P[2, 1], 4, 1.0, t[2])
-    _polymul_add(P[1, 1], 4, P[2, 0], 4, -1.0, t[2])
-    poly[:] = 0.0
-    _polymul_add(P[0, 0], 4, t[0], 8, 1.0, poly)
-    _polymul_add(P[0, 1], 4, t[1], 8, -1.0, poly)
-    _polymul_add(P[0, 2], 5, t[2], 7, 1.0, poly)
+    _zero(t)
+    # the 2x2 minors of rows l, m, then the expansion along row k
+    for k in range(6):
+        a, b, sign, out = _COFACTOR_TERMS[k]
+        _polymul_add(P[1, a], 4 if a < 2 else 5, P[2, b], 4 if b < 2 else 5, float(sign), t[out])
+    _zero(poly)
+    for k in range(3):
+        _polymul_add(P[0, k], 4 if k < 2 else 5, t[k], 8 if k < 2 else 7, 1.0 if k != 1 else -1.0, poly)
 
 
 @_jit
@@ -619,7 +659,7 @@ def _gauss_newton(basis, xyz, E):
         _constraint_vector(E, g)
         for a in range(3):
             h = 1e-7 * max(1.0, abs(xyz[a]))
-            new[:] = xyz
+            _copy(xyz, new)
             new[a] += h
             _compose(basis, new[0], new[1], new[2], Eh)
             _constraint_vector(Eh, g1)
@@ -639,7 +679,7 @@ def _gauss_newton(basis, xyz, E):
         if not abs(det) > 0.0:
             break
         for a in range(3):
-            Na[:] = N
+            _copy(N, Na)
             for b in range(3):
                 Na[b, a] = rhs[b]
             new[a] = xyz[a] - _det3(Na) / det
@@ -649,8 +689,8 @@ def _gauss_newton(basis, xyz, E):
         if not new_res < res:
             break
         res = new_res
-        xyz[:] = new
-        E[:] = Eh
+        _copy(new, xyz)
+        _copy(Eh, E)
         if res <= POLISH_TOL:
             break
     return res
@@ -710,24 +750,28 @@ def _five_point(l5, r5, ws, E_out, start):
     return n
 
 
-@_jit
-def _truncated_cost(E, l, r, inv_l, inv_r, T2):
-    """``sum_i min(d_i^2, T2)`` of the Sampson distances in pixels (as ``robust.sampson_px``)."""
+@_jit_reduction
+def _truncated_cost(E, lT, rT, inv_l, inv_r, T2):
+    """``sum_i min(d_i^2, T2)`` of the Sampson distances in pixels (as ``robust.sampson_px``).
+
+    ``lT, rT`` (3, N): one row per component, so the loop over pairs vectorises.
+    """
+    e00, e01, e02, e10, e11, e12, e20, e21, e22 = (E[0, 0], E[0, 1], E[0, 2], E[1, 0], E[1, 1], E[1, 2],
+                                                   E[2, 0], E[2, 1], E[2, 2])
     total = 0.0
-    for i in range(l.shape[0]):
-        l0, l1, l2 = l[i, 0], l[i, 1], l[i, 2]
-        r0, r1, r2 = r[i, 0], r[i, 1], r[i, 2]
-        a0 = E[0, 0] * l0 + E[0, 1] * l1 + E[0, 2] * l2
-        a1 = E[1, 0] * l0 + E[1, 1] * l1 + E[1, 2] * l2
-        a2 = E[2, 0] * l0 + E[2, 1] * l1 + E[2, 2] * l2
-        b0 = E[0, 0] * r0 + E[1, 0] * r1 + E[2, 0] * r2
-        b1 = E[0, 1] * r0 + E[1, 1] * r1 + E[2, 1] * r2
-        b2 = E[0, 2] * r0 + E[1, 2] * r1 + E[2, 2] * r2
+    for i in range(lT.shape[1]):
+        l0, l1, l2 = lT[0, i], lT[1, i], lT[2, i]
+        r0, r1, r2 = rT[0, i], rT[1, i], rT[2, i]
+        a0 = e00 * l0 + e01 * l1 + e02 * l2
+        a1 = e10 * l0 + e11 * l1 + e12 * l2
+        a2 = e20 * l0 + e21 * l1 + e22 * l2
+        b0 = e00 * r0 + e10 * r1 + e20 * r2
+        b1 = e01 * r0 + e11 * r1 + e21 * r2
+        b2 = e02 * r0 + e12 * r1 + e22 * r2
         e = a0 * r0 + a1 * r1 + a2 * r2
         e2 = e * e
         V = (a0 * a0 + a1 * a1 + a2 * a2 - e2) * inv_r[i] + (b0 * b0 + b1 * b1 + b2 * b2 - e2) * inv_l[i]
-        d2 = e2 / max(V, 1e-300)
-        total += min(d2, T2)
+        total += min(e2 / max(V, 1e-300), T2)
     return total
 
 
@@ -741,13 +785,15 @@ def _solve_batch(L, R):
     m = 0
     for p in range(P):
         k = _five_point(L[p], R[p], ws, E, m)
-        pid[m:m + k] = p
+        for j in range(m, m + k):
+            pid[j] = p
         m += k
-    return pid[:m].copy(), E[:m].copy()
+    return pid[:m], E[:m]
 
 
 @_jit
-def _hypothesise(l, r, idx, l_sub, r_sub, inv_l_sub, inv_r_sub, T2):
+def _hypothesise(l, r, idx, lT_sub, rT_sub, inv_l_sub, inv_r_sub, T2):
+    """The kernel of :func:`hypothesise`: each sample solved, each matrix scored as it comes."""
     B = idx.shape[0]
     E = np.empty((MAX_ROOTS * B, 3, 3))
     sample = np.empty(MAX_ROOTS * B, np.int64)
@@ -763,16 +809,16 @@ def _hypothesise(l, r, idx, l_sub, r_sub, inv_l_sub, inv_r_sub, T2):
         k = _five_point(l5, r5, ws, E, m)
         for j in range(m, m + k):
             sample[j] = b
-            cost[j] = _truncated_cost(E[j], l_sub, r_sub, inv_l_sub, inv_r_sub, T2)
+            cost[j] = _truncated_cost(E[j], lT_sub, rT_sub, inv_l_sub, inv_r_sub, T2)
         m += k
-    return E[:m].copy(), sample[:m].copy(), cost[:m].copy()
+    return E[:m], sample[:m], cost[:m]
 
 
 @_jit
-def _truncated_costs(E, l, r, inv_l, inv_r, T2):
+def _truncated_costs(E, lT, rT, inv_l, inv_r, T2):
     out = np.empty(E.shape[0])
     for h in range(E.shape[0]):
-        out[h] = _truncated_cost(E[h], l, r, inv_l, inv_r, T2)
+        out[h] = _truncated_cost(E[h], lT, rT, inv_l, inv_r, T2)
     return out
 
 
@@ -810,7 +856,7 @@ def five_point(rays_left, rays_right):
     return _solve_batch(L, R)
 
 
-def hypothesise(l, r, idx, l_sub, r_sub, inv_l_sub, inv_r_sub, threshold_px):
+def hypothesise(l, r, idx, lT_sub, rT_sub, inv_l_sub, inv_r_sub, threshold_px):
     """Essential matrices of a batch of five-pair samples and their truncated cost on a pair subset.
 
     Parameters
@@ -819,10 +865,11 @@ def hypothesise(l, r, idx, l_sub, r_sub, inv_l_sub, inv_r_sub, threshold_px):
         Unit rays.
     idx : (B, 5) ndarray of int
         The pairs of each sample.
-    l_sub, r_sub : (S, 3) ndarray
-        Unit rays of the scoring subset.
+    lT_sub, rT_sub : (3, S) ndarray
+        Unit rays of the scoring subset, one row per component (as
+        :func:`stereo_ro.robust.sampson_px`).
     inv_l_sub, inv_r_sub : (S,) ndarray
-        ``1 / pixel_scale^2`` of each subset ray (px^-2 rad^2).
+        ``1 / pixel_scale^2`` of each subset ray (rad^2 / px^2).
     threshold_px : float
         The truncation of the Sampson distance, pixels.
 
@@ -838,19 +885,19 @@ def hypothesise(l, r, idx, l_sub, r_sub, inv_l_sub, inv_r_sub, threshold_px):
     """
     f = np.float64
     return _hypothesise(np.ascontiguousarray(l, f), np.ascontiguousarray(r, f), np.ascontiguousarray(idx, np.int64),
-                        np.ascontiguousarray(l_sub, f), np.ascontiguousarray(r_sub, f),
+                        np.ascontiguousarray(lT_sub, f), np.ascontiguousarray(rT_sub, f),
                         np.ascontiguousarray(inv_l_sub, f), np.ascontiguousarray(inv_r_sub, f),
                         float(threshold_px) ** 2)
 
 
-def truncated_costs(E, l, r, inv_l, inv_r, threshold_px):
+def truncated_costs(E, lT, rT, inv_l, inv_r, threshold_px):
     """MSAC costs of essential matrices on ray pairs: ``sum min(d^2, threshold_px^2)``, px^2.
 
     Parameters
     ----------
     E : (H, 3, 3) ndarray
-    l, r : (N, 3) ndarray
-        Unit rays.
+    lT, rT : (3, N) ndarray
+        Unit rays, one row per component.
     inv_l, inv_r : (N,) ndarray
         ``1 / pixel_scale^2`` of each ray (rad^2 / px^2).
     threshold_px : float
@@ -861,5 +908,5 @@ def truncated_costs(E, l, r, inv_l, inv_r, threshold_px):
         With ``d`` the Sampson distance in pixels of :func:`stereo_ro.robust.sampson_px`.
     """
     f = np.float64
-    return _truncated_costs(np.ascontiguousarray(E, f), np.ascontiguousarray(l, f), np.ascontiguousarray(r, f),
+    return _truncated_costs(np.ascontiguousarray(E, f), np.ascontiguousarray(lT, f), np.ascontiguousarray(rT, f),
                             np.ascontiguousarray(inv_l, f), np.ascontiguousarray(inv_r, f), float(threshold_px) ** 2)

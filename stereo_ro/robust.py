@@ -9,7 +9,7 @@ Stages
 ------
 1. Hypotheses: random five-pair samples, all of their essential matrices and their
    preemptive scores in one compiled call per batch (:mod:`stereo_ro.hypotheses`,
-   Nister's five-point route), in batches of 32 after a first batch of 8.
+   Nister's five-point route), in batches of 64 after a first batch of 8.
 2. Scoring: MSAC (truncated quadratic) on the Sampson distance in pixels of each
    image, with the per-ray pixel scales: ``e / sqrt(V)`` with ``V`` the variance of the
    epipolar error under 1 px of noise in each image (the solver's error model);
@@ -45,16 +45,18 @@ import numpy as np
 from . import geometry, solver
 from . import quaternion as quat
 from .errors import InputError
-from .hypotheses import hypothesise
+from .hypotheses import hypothesise, truncated_costs
 
 __all__ = ["estimate_relative_orientation", "RobustResult", "STATUSES"]
 
 STATUSES = ("ok", "near_planar", "pure_rotation", "low_parallax", "ambiguous_twisted_pair", "too_few_inliers")
 
-# Samples drawn per batch: one call of the batched five-point solver. The first batch is
-# smaller: without outliers the stopping bound is met after a handful of samples
-# (4 at 99 % inliers), and a full batch would cost as much as the final solve.
-BATCH = 32
+# Samples drawn per batch: one call of the compiled solver (:func:`hypotheses.hypothesise`).
+# At ~6 us per sample the per-batch Python work (drawing, the full scoring of the preemptive
+# winners) is what a larger batch saves: 64 against 32 measured ~10 % off the RANSAC stage at
+# 70 % outliers; no batch goes past the stopping bound. The first batch is smaller: without
+# outliers the bound is met after a handful of samples (4 at 99 % inliers).
+BATCH = 64
 FIRST_BATCH = 8
 # Preemptive scoring: pairs in the subset every hypothesis is scored on, and how many of
 # a batch's hypotheses are then scored on all pairs.
@@ -403,7 +405,7 @@ def estimate_relative_orientation(
     T2 = T * T
 
     subset = rng.choice(n, min(n, PREEMPTIVE_PAIRS), replace=False)
-    l_sub, r_sub = l[subset], r[subset]
+    lT_sub, rT_sub = np.ascontiguousarray(lT[:, subset]), np.ascontiguousarray(rT[:, subset])
     inv_l_sub, inv_r_sub = inv_l[subset], inv_r[subset]
 
     def score(res):
@@ -415,18 +417,20 @@ def estimate_relative_orientation(
     needed = max_samples
     t_lo = 0.0
     while samples < min(needed, max_samples) or samples < min_samples:
-        size = FIRST_BATCH if samples == 0 else BATCH
+        # A batch stops at the bound (it is checked between batches): no samples past it.
+        target = max(min(needed, max_samples), min_samples)
+        size = FIRST_BATCH if samples == 0 else int(min(BATCH, target - samples))
         idx = _draw_samples(rng, n, size)
         samples += size
         # Preemptive scoring: every hypothesis on a fixed random subset of the pairs (in the
         # compiled solver's call), the few best of the batch on all of them (a good model
         # stands out on 50 pairs).
-        E, _, sub_costs = hypothesise(l, r, idx, l_sub, r_sub, inv_l_sub, inv_r_sub, T)
+        E, _, sub_costs = hypothesise(l, r, idx, lT_sub, rT_sub, inv_l_sub, inv_r_sub, T)
         if len(E) == 0:
             continue
         hypotheses += len(E)
         top = np.argsort(sub_costs)[:PREEMPTIVE_KEEP]
-        costs = score(sampson_px(E[top], lT, rT, inv_l, inv_r))
+        costs = truncated_costs(E[top], lT, rT, inv_l, inv_r, T)
         k = int(top[np.argmin(costs)])
         if costs.min() >= best_cost:
             continue

@@ -19,8 +19,9 @@ Tolerances, with u = 2^-53 (unit roundoff):
   orthonormal basis keeps it there after the combination and normalisation.
 * Essential constraints ``det E``, ``2 E E^T E - tr(E E^T) E`` of unit ``E``: rounding alone
   gives a few u; the error of the root adds about ``kappa u``; the kernel's own contract is
-  ``ESSENTIAL_TOL`` (1e-9; it polishes above ``POLISH_TOL`` = 1e-12 and drops what stays
-  above). Asserted: all within ESSENTIAL_TOL, 99 % within ``1e4 u``-level POLISH_TOL.
+  ``ESSENTIAL_TOL`` (1e-9; it polishes above ``POLISH_TOL`` = 1e-10 and drops what stays
+  above ESSENTIAL_TOL). Asserted: all within ESSENTIAL_TOL, 99 % within POLISH_TOL (most
+  within 1e-12: ``kappa`` below 1e4).
 * Costs: the same formula as :func:`stereo_ro.robust.sampson_px` in another order, each term
   to ~10 u relative, summed over 50 pairs: relative ``1e-12`` leaves a factor 20 of room.
 """
@@ -145,7 +146,8 @@ def test_batch_kernel_costs_are_sampson_px():
     idx[0] = np.setdiff1d(np.arange(300), bad)[:5]  # one sample of inliers
     sub = rng.choice(300, 50, replace=False)
     T = 3.0
-    E, sample, cost = hypotheses.hypothesise(l, r, idx, l[sub], r[sub], inv_l[sub], inv_r[sub], T)
+    lT, rT = np.ascontiguousarray(l.T), np.ascontiguousarray(r.T)
+    E, sample, cost = hypotheses.hypothesise(l, r, idx, lT[:, sub], rT[:, sub], inv_l[sub], inv_r[sub], T)
     assert len(E) > 64  # about four real matrices per sample
     # the same matrices as the solver alone, sample by sample (five_point renormalises the
     # rays, so to the matching tolerance rather than bit for bit)
@@ -154,9 +156,12 @@ def test_batch_kernel_costs_are_sampson_px():
     for b in range(len(idx)):
         d = _distances(E_alone[pid == b], E[sample == b])
         assert np.all(d <= MATCH_TOL), (b, d)
-    res = sampson_px(E, np.ascontiguousarray(l[sub].T), np.ascontiguousarray(r[sub].T), inv_l[sub], inv_r[sub])
+    res = sampson_px(E, lT[:, sub], rT[:, sub], inv_l[sub], inv_r[sub])
     expected = np.sum(np.minimum(res**2, T * T), axis=1)
     assert np.allclose(cost, expected, rtol=1e-12, atol=0)
+    # the same on all the pairs (the full scoring of the preemptive winners)
+    full = np.sum(np.minimum(sampson_px(E, lT, rT, inv_l, inv_r) ** 2, T * T), axis=1)
+    assert np.allclose(hypotheses.truncated_costs(E, lT, rT, inv_l, inv_r, T), full, rtol=1e-12, atol=0)
     # the truncation: no cost above 50 T^2; the noise-free inlier sample has the true E, at
     # zero cost on the subset's inliers (about half of it)
     assert cost.max() <= 50 * T * T
@@ -186,7 +191,7 @@ def test_degenerate_sample_gives_nothing(name):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         pid, E = hypotheses.five_point(l, r)
-        Eb, sample, cost = hypotheses.hypothesise(l, r, np.arange(5)[None], l, r, np.ones(5), np.ones(5), 3.0)
+        Eb, sample, cost = hypotheses.hypothesise(l, r, np.arange(5)[None], l.T, r.T, np.ones(5), np.ones(5), 3.0)
     assert len(E) == len(Eb) == len(sample) == len(cost) == 0
 
 
