@@ -100,13 +100,6 @@ def _tables():
 
 
 _LIN_LIN, _QUAD_LIN = _tables()
-# det E along its first row: minor k of rows 1, 2 without column k, as terms
-# (row, column, row, column, sign, minor) of E[.] E[.] products
-_MINOR_TERMS = np.array([[1, 1, 2, 2, 1, 0], [1, 2, 2, 1, -1, 0], [1, 0, 2, 2, 1, 1], [1, 2, 2, 0, -1, 1],
-                         [1, 0, 2, 1, 1, 2], [1, 1, 2, 0, -1, 2]], np.int64)
-# the same for the 3x3 polynomial matrix: (column in row 1, column in row 2, sign, minor)
-_COFACTOR_TERMS = np.array([[1, 2, 1, 0], [2, 1, -1, 0], [0, 2, 1, 1], [2, 0, -1, 1], [0, 1, 1, 2], [1, 0, -1, 2]],
-                           np.int64)
 
 
 def _jit(fn):
@@ -188,6 +181,31 @@ def _horner(c, deg, x):
 
 
 @_jit
+def _estrin10(c, x):
+    """Value of the ascending polynomial ``c[:11]`` at ``x`` by Estrin's scheme.
+
+    The root finder's evaluations are a chain of dependent steps: Horner's ten FMAs in a
+    row take about twice the latency of Estrin's four levels.
+    """
+    x2 = x * x
+    x4 = x2 * x2
+    b0 = (c[0] + c[1] * x) + (c[2] + c[3] * x) * x2
+    b1 = (c[4] + c[5] * x) + (c[6] + c[7] * x) * x2
+    b2 = (c[8] + c[9] * x) + c[10] * x2
+    return (b0 + b1 * x4) + b2 * (x4 * x4)
+
+
+@_jit
+def _rounding_level(c, x):
+    """``64 u sum_i |c_i| |x|^i`` for ``c`` (11,): the size of rounding errors in evaluating it at ``x``."""
+    ax = abs(x)
+    v = 0.0
+    for i in range(10, -1, -1):
+        v = v * ax + abs(c[i])
+    return 64.0 * 1.1102230246251565e-16 * v
+
+
+@_jit
 def _sturm_chain(p, deg, S, q):
     """The Sturm chain of the ascending polynomial ``p[:deg + 1]`` as a three-term recurrence.
 
@@ -212,6 +230,8 @@ def _sturm_chain(p, deg, S, q):
     lead = p[deg]
     for i in range(deg + 1):
         S[0, i] = p[i] / lead
+    for i in range(deg + 1, S.shape[1]):
+        S[0, i] = 0.0  # for _estrin10
     for i in range(deg):
         S[1, i] = (i + 1) * S[0, i + 1] / deg
     for k in range(1, deg):
@@ -283,7 +303,7 @@ def _polish(c, deg, lo, hi, f_lo, f_hi):
     x_new = 0.5 * (lo + hi)
     for _ in range(ROOT_ITERATIONS):
         mid = 0.5 * (lo + hi)
-        f_mid = _horner(c, deg, mid)
+        f_mid = _estrin10(c, mid)
         if f_mid == 0.0:
             return mid
         # (mid - lo) f_mid / sqrt(f_mid^2 - f_lo f_hi), scaled: a degree-10 polynomial at a
@@ -297,7 +317,7 @@ def _polish(c, deg, lo, hi, f_lo, f_hi):
             # orders of magnitude): a bisection step instead
             x_new, f_new = mid, f_mid
         else:
-            f_new = _horner(c, deg, x_new)
+            f_new = _estrin10(c, x_new)
             if f_new == 0.0:
                 return x_new
         # the tightest of the sub-brackets of lo, mid, x_new, hi (at most half the old one)
@@ -311,7 +331,10 @@ def _polish(c, deg, lo, hi, f_lo, f_hi):
             lo, f_lo, hi, f_hi = p0, f0, p1, f1
         else:
             lo, f_lo, hi, f_hi = p1, f1, p2, f2
-        if abs(x_new - x) <= ROOT_TOL * max(1.0, abs(x_new)):
+        # A small step is convergence only at a root: |f| at the rounding level of its
+        # evaluation (a fit that keeps landing near one end of a wide bracket also takes
+        # small steps, far from the root).
+        if abs(x_new - x) <= ROOT_TOL * max(1.0, abs(x_new)) and abs(f_new) <= _rounding_level(c, x_new):
             break
         if hi - lo <= ROOT_TOL * max(1.0, abs(x_new)):
             break
@@ -366,8 +389,8 @@ def _real_roots(p, deg, S, q, stack, counts, roots):
         if count <= 0:
             continue
         if count == 1:
-            f_lo = _horner(S[0], deg, lo)
-            f_hi = _horner(S[0], deg, hi)
+            f_lo = _estrin10(S[0], lo)
+            f_hi = _estrin10(S[0], hi)
             if f_hi == 0.0:
                 roots[n] = hi
                 n += 1
@@ -498,11 +521,15 @@ def _cubic_constraints(basis, Ep, EEt, minor, M):
             for k in range(3):
                 _mul_quad_lin(EEt[min(i, k), max(i, k)], Ep[k, j], 1.0, row)
     # det E by the first row's cofactors
-    for k in range(6):  # one call site each: a loop over the terms compiles faster
-        a, b, c, d, sign, out = _MINOR_TERMS[k]
-        _mul_lin_lin(Ep[a, b], Ep[c, d], float(sign), minor[out])
-    for k in range(3):
-        _mul_quad_lin(minor[k], Ep[0, k], 1.0 if k != 1 else -1.0, M[0])
+    _mul_lin_lin(Ep[1, 1], Ep[2, 2], 1.0, minor[0])
+    _mul_lin_lin(Ep[1, 2], Ep[2, 1], -1.0, minor[0])
+    _mul_lin_lin(Ep[1, 0], Ep[2, 2], 1.0, minor[1])
+    _mul_lin_lin(Ep[1, 2], Ep[2, 0], -1.0, minor[1])
+    _mul_lin_lin(Ep[1, 0], Ep[2, 1], 1.0, minor[2])
+    _mul_lin_lin(Ep[1, 1], Ep[2, 0], -1.0, minor[2])
+    _mul_quad_lin(minor[0], Ep[0, 0], 1.0, M[0])
+    _mul_quad_lin(minor[1], Ep[0, 1], -1.0, M[0])
+    _mul_quad_lin(minor[2], Ep[0, 2], 1.0, M[0])
 
 
 @_jit
@@ -567,13 +594,18 @@ def _z_polynomial(M, P, t, poly):
         P[r, 2, 3] = e[6] - f[7]
         P[r, 2, 4] = -f[6]
     _zero(t)
-    # the 2x2 minors of rows l, m, then the expansion along row k
-    for k in range(6):
-        a, b, sign, out = _COFACTOR_TERMS[k]
-        _polymul_add(P[1, a], 4 if a < 2 else 5, P[2, b], 4 if b < 2 else 5, float(sign), t[out])
+    # the 2x2 minors of rows l, m, then the expansion along row k (explicit calls: constant
+    # lengths let the compiler unroll them)
+    _polymul_add(P[1, 1], 4, P[2, 2], 5, 1.0, t[0])
+    _polymul_add(P[1, 2], 5, P[2, 1], 4, -1.0, t[0])
+    _polymul_add(P[1, 0], 4, P[2, 2], 5, 1.0, t[1])
+    _polymul_add(P[1, 2], 5, P[2, 0], 4, -1.0, t[1])
+    _polymul_add(P[1, 0], 4, P[2, 1], 4, 1.0, t[2])
+    _polymul_add(P[1, 1], 4, P[2, 0], 4, -1.0, t[2])
     _zero(poly)
-    for k in range(3):
-        _polymul_add(P[0, k], 4 if k < 2 else 5, t[k], 8 if k < 2 else 7, 1.0 if k != 1 else -1.0, poly)
+    _polymul_add(P[0, 0], 4, t[0], 8, 1.0, poly)
+    _polymul_add(P[0, 1], 4, t[1], 8, -1.0, poly)
+    _polymul_add(P[0, 2], 5, t[2], 7, 1.0, poly)
 
 
 @_jit

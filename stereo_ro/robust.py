@@ -52,9 +52,10 @@ __all__ = ["estimate_relative_orientation", "RobustResult", "STATUSES"]
 STATUSES = ("ok", "near_planar", "pure_rotation", "low_parallax", "ambiguous_twisted_pair", "too_few_inliers")
 
 # Samples drawn per batch: one call of the compiled solver (:func:`hypotheses.hypothesise`).
-# At ~6 us per sample the per-batch Python work (drawing, the full scoring of the preemptive
-# winners) is what a larger batch saves: 64 against 32 measured ~10 % off the RANSAC stage at
-# 70 % outliers; no batch goes past the stopping bound. The first batch is smaller: without
+# At ~5-6 us per sample the per-batch Python work (drawing, the full scoring of the
+# preemptive winners) is what a larger batch saves: at 70 % outliers, n = 1000, 64 measured
+# 8.4 us per sample against 32's 8.8 (one run on a loaded machine; 128 no better within its
+# noise). No batch goes past the stopping bound. The first batch is smaller: without
 # outliers the bound is met after a handful of samples (4 at 99 % inliers).
 BATCH = 64
 FIRST_BATCH = 8
