@@ -26,6 +26,10 @@ The solver per sample (Nister 2004, the route of PoseLib's ``relpose_5pt``):
    are not essential to ``POLISH_TOL`` (clustered roots, large ``|x|, |y|``) are polished
    by Gauss-Newton on the ten constraints, and dropped if that fails.
 
+Cost per sample, scoring on 50 pairs included: about 5.3 us (2-core Xeon, single thread;
+the NumPy solver alone takes 40-50 us): null space 0.5, cubic constraints 0.9, elimination
+0.7, polynomial 0.2, roots 1.9, matrices 0.5, scoring 0.5.
+
 The first call in a process compiles the kernels (about 15 s on a loaded 2-core machine)
 and caches them next to this file, or in numba's user cache directory; later processes
 load them in well under a second. With no writable cache location they compile without one.
