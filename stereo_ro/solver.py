@@ -306,8 +306,12 @@ class _RayData:
 
     l: np.ndarray
     r: np.ndarray
-    cov_l: np.ndarray
-    cov_r: np.ndarray
+    cov_l: np.ndarray | None
+    cov_r: np.ndarray | None
+    # Isotropic covariances ``(I - l l^T) inv_l`` and ``(I - r r^T) inv_r`` given by their
+    # (N,) scales instead (``cov_l = cov_r = None``): :func:`_sampson_isotropic`.
+    inv_l: np.ndarray | None = None
+    inv_r: np.ndarray | None = None
 
     @classmethod
     def build(cls, rays_left, rays_right, cov_left, cov_right):
@@ -323,6 +327,47 @@ def _cross_rows(a, b):
     return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
+def _sampson_isotropic(data, R, b, *, jacobian=False, basis=None):
+    """:func:`_sampson` for isotropic covariances ``S_l = (I - l l^T) inv_l``, ``S_r = (I - r r^T) inv_r``.
+
+    For unit rays and a unit ``b`` the quadratic forms reduce to norms: with ``u = r x b``,
+    ``v = b x l'`` and ``e = u . l' = v . r``, ``V = (|u|^2 - e^2) inv_l + (|v|^2 - e^2) inv_r``
+    (the variance of :func:`stereo_ro.robust.sampson_px`). Under the updates of :func:`_sampson`,
+    ``d|v|^2/domega = 2 (b.l') v``, ``d|u|^2/db = -2 (b.r) r`` and ``d|v|^2/db = -2 (b.l') l'``
+    (along the tangent plane of ``b``), so
+    ``J_omega = (de/domega (1 + e^2 (inv_l + inv_r) / V) - e (b.l') inv_r v / V) / sqrt V`` and
+    ``J_beta = B^T ((l' x r) (1 + e^2 (inv_l + inv_r) / V) + e (inv_l (b.r) r + inv_r (b.l') l') / V) / sqrt V``.
+    No (3, 3, N) products: about half the time of the general form, equal to it up to rounding
+    (``tests/test_solver.py``).
+    """
+    x, y, z = b.tolist()
+    Kb = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])  # [b]x
+    lp = R @ data.l
+    u = Kb.T @ data.r  # r x b
+    v = Kb @ lp  # b x l'
+    e = np.einsum("in,in->n", u, lp)
+    e2 = e * e
+    inv_l, inv_r = data.inv_l, data.inv_r
+    V = (np.einsum("in,in->n", u, u) - e2) * inv_l + (np.einsum("in,in->n", v, v) - e2) * inv_r
+    V = np.maximum(V, np.finfo(float).tiny)
+    sq = np.sqrt(V)
+    res = e / sq
+    if not jacobian:
+        return res, e, V
+    B = geometry.tangent_basis(b) if basis is None else basis
+    r = data.r
+    bl = b @ lp
+    br = b @ r
+    gain = 1.0 + e2 * (inv_l + inv_r) / V
+    k = e / V
+    Jt = np.empty((5, e.size))
+    # de/domega = l' x (r x b) = r (b.l') - b (l'.r)
+    Jt[:3] = (r * bl - b[:, None] * np.einsum("in,in->n", lp, r)) * gain - v * (k * inv_r * bl)
+    Jt[3:] = B.T @ (_cross_rows(lp, r) * gain + r * (k * inv_l * br) + lp * (k * inv_r * bl))
+    Jt /= sq
+    return res, e, V, Jt
+
+
 def _sampson(data, R, b, *, jacobian=False, basis=None):
     """:func:`sampson_residuals` on :class:`_RayData`; the Jacobian comes as (5, N).
 
@@ -331,6 +376,8 @@ def _sampson(data, R, b, *, jacobian=False, basis=None):
     under ``b <- b + B beta``, ``de/dbeta = B^T (l' x r)``; ``dV`` follows from the same
     rules (``tests/test_solver.py`` checks it by finite differences).
     """
+    if data.cov_l is None:
+        return _sampson_isotropic(data, R, b, jacobian=jacobian, basis=basis)
     x, y, z = b.tolist()
     Kb = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])  # [b]x, without geometry.skew's stacking
     lp = R @ data.l
@@ -486,6 +533,61 @@ def _median(x):
     if np.isnan(p[-1]):  # the largest place holds a NaN if there is one
         return np.nan
     return float(p[hi]) if lo == hi else float(0.5 * (p[lo] + p[hi]))
+
+
+_EYE3 = np.eye(3)
+
+
+def _homography_rows(lT, rT, weights=None):
+    """:func:`geometry.homography_from_rays` of unit rays laid out (3, N), from 3x3 and 9x9 moments.
+
+    With ``A_i = [r_i]x (l_i^T (x) I)`` and a unit ``r_i``, ``A_i^T A_i = (l_i l_i^T) (x)
+    (I - r_i r_i^T)``: the normal matrix ``sum_i w_i A_i^T A_i`` is ``(sum_i w_i l_i l_i^T)
+    (x) I`` minus the moments of ``l_i (x) r_i`` (whose entry ``3a + b`` is ``l_a r_b``, the
+    index of ``H[b, a]`` in ``vec(H)``). Two products of (9, N) rows instead of the (N, 3, 9)
+    stack of ``A_i``: the same matrix up to rounding, a fifth of the time.
+
+    Parameters
+    ----------
+    lT, rT : (3, N) ndarray
+        Unit rays, by component.
+    weights : (N,) ndarray, optional
+
+    Returns
+    -------
+    H : (3, 3) ndarray
+        Middle singular value 1, the sign of points in front (as :func:`geometry.homography_from_rays`).
+    sin_residual : (N,) ndarray
+        ``|r_i x H l_i| / |H l_i|``.
+    """
+    k = (lT[:, None, :] * rT[None, :, :]).reshape(9, -1)
+    kw, lw = (k, lT) if weights is None else (k * weights, lT * weights)
+    normal = (lw @ lT.T)[:, None, :, None] * _EYE3[None, :, None, :]  # the Kronecker product with I
+    normal = normal.reshape(9, 9) - kw @ k.T
+    _, vecs = np.linalg.eigh(normal)
+    H = vecs[:, 0].reshape(3, 3, order="F")
+    H = H / np.linalg.svd(H, compute_uv=False)[1]
+    Hl = H @ lT
+    if np.count_nonzero(np.einsum("in,in->n", rT, Hl) > 0) < lT.shape[1] / 2:
+        H, Hl = -H, -Hl
+    c = _cross_rows(rT, Hl)
+    sin_residual = np.sqrt(np.einsum("in,in->n", c, c) / np.einsum("in,in->n", Hl, Hl))
+    return H, sin_residual
+
+
+def _robust_homography_rows(lT, rT, iterations=4):
+    """:func:`geometry.robust_homography_from_rays` of unit rays laid out (3, N) (:func:`_homography_rows`).
+
+    Returns
+    -------
+    H : (3, 3) ndarray
+    sin_residual : (N,) ndarray
+    """
+    H, res = _homography_rows(lT, rT)
+    for _ in range(iterations):
+        c = 2.5 * max(_median(res), 1e-12)
+        H, res = _homography_rows(lT, rT, weights=1.0 / (1.0 + (res / c) ** 2))
+    return H, res
 
 
 @functools.lru_cache(maxsize=16)
@@ -916,7 +1018,7 @@ def relative_orientation(
         if R0.shape != (3, 3) or t0.shape != (3,) or not (np.all(np.isfinite(R0)) and np.all(np.isfinite(t0))) \
                 or np.linalg.norm(t0) == 0 or abs(np.linalg.det(R0) - 1) > 1e-6:
             raise InputError("initial_pose: expected a finite rotation (3, 3) and a non-zero t (3,)")
-        q0, d0 = geometry.horn_from_pose(R0, t0)
+        q0, d0 = _horn_from_pose(R0, t0)
         q_all, d_all = q0[None], d0[None]
         c_all = np.array([horn.moment_cost(P, q0, d0)])
         labels, reps = np.zeros(1, int), [(q0, d0)]
@@ -1000,15 +1102,16 @@ def relative_orientation(
     # A homography on an even subset first: far from planar, that settles it cheaply; a
     # least-squares fit that is not far off is re-weighted against outliers.
     subset = _planar_subset(n)
-    H_fit, sin_res = geometry.homography_from_rays(l[subset], r[subset])
+    lT_sub, rT_sub = lT[:, subset], rT[:, subset]
+    H_fit, sin_res = _homography_rows(lT_sub, rT_sub)
     homography_median = _median(sin_res * scale_r[subset])
     if homography_median < PLANAR_ROBUST_GATE * PLANAR_MEDIAN_RATIO * best_median:
-        H_fit, sin_res = geometry.robust_homography_from_rays(l[subset], r[subset])
-        homography_median = float(np.median(sin_res * scale_r[subset]))
+        H_fit, sin_res = _robust_homography_rows(lT_sub, rT_sub)
+        homography_median = _median(sin_res * scale_r[subset])
     near_planar = homography_median < PLANAR_MEDIAN_RATIO * best_median
     if near_planar and len(subset) < n and initial_pose is None:
-        H_fit, sin_res = geometry.robust_homography_from_rays(l, r)
-        homography_median = float(np.median(sin_res * scale_r))
+        H_fit, sin_res = _robust_homography_rows(lT, rT)
+        homography_median = _median(sin_res * scale_r)
         near_planar = homography_median < PLANAR_MEDIAN_RATIO * best_median
     if near_planar and initial_pose is None:
         planar = []

@@ -524,6 +524,46 @@ def test_solver_pose_conversions_equal_geometry():
         assert_allclose(dh, dh0, atol=1e-14)
 
 
+@pytest.mark.parametrize("kind", ["near_planar", "general"])
+def test_solver_homography_equals_geometry_homography_from_rays(kind):
+    from stereo_ro.solver import _homography_rows, _robust_homography_rows
+
+    s = make_scene(kind, n=300, sigma_px=1.0, rng=71)
+    l, r = s.rays_left, s.rays_right
+    lT, rT = np.ascontiguousarray(l.T), np.ascontiguousarray(r.T)
+    weights = np.random.default_rng(72).uniform(0.1, 1.0, 300)
+    # The same normal matrix summed in another order: equal to rounding (|H| ~ 1, sines <= 1).
+    for w in (None, weights):
+        H0, res0 = geometry.homography_from_rays(l, r, weights=w)
+        H, res = _homography_rows(lT, rT, weights=w)
+        assert_allclose(H, H0, atol=1e-12)
+        assert_allclose(res, res0, atol=1e-12)
+    H0, res0 = geometry.robust_homography_from_rays(l, r, iterations=3)
+    H, res = _robust_homography_rows(lT, rT, iterations=3)
+    assert_allclose(H, H0, atol=1e-12)
+    assert_allclose(res, res0, atol=1e-12)
+
+
+def test_sampson_isotropic_equals_the_general_form():
+    from stereo_ro.solver import _RayData, _sampson
+
+    s = make_scene("unequal_cameras", n=200, sigma_px=1.0, rng=73)
+    lT, rT = np.ascontiguousarray(s.rays_left.T), np.ascontiguousarray(s.rays_right.T)
+    rng = np.random.default_rng(74)
+    inv_l = rng.uniform(0.5, 2.0, 200) / s.focal_left**2  # per-ray scales, as the robust passes weight them
+    inv_r = rng.uniform(0.5, 2.0, 200) / s.focal_right**2
+    eye = np.eye(3)[:, :, None]
+    general = _RayData(lT, rT, (eye - lT[:, None] * lT[None]) * inv_l, (eye - rT[:, None] * rT[None]) * inv_r)
+    isotropic = _RayData(lT, rT, None, None, inv_l, inv_r)
+    R = geometry.exp_so3(0.02 * rng.standard_normal(3)) @ s.R_right_from_left
+    b = -s.t_right_from_left + 0.05 * rng.standard_normal(3)
+    b /= np.linalg.norm(b)
+    expected = _sampson(general, R, b, jacobian=True)
+    got = _sampson(isotropic, R, b, jacobian=True)
+    for a, e in zip(got, expected):  # res, e, V, J: the same quantities by other products
+        assert_allclose(a, e, rtol=1e-12, atol=1e-12 * np.abs(e).max())
+
+
 def test_solver_triangulation_equals_geometry_triangulate_midpoint():
     from stereo_ro.solver import _triangulate
 
