@@ -21,10 +21,11 @@ Stages
 5. Noise scale: a two-component mixture (Gaussian inliers, uniform outliers) fitted by
    EM to the residuals of the best model. A fixed 1 px threshold at sigma = 1 px would
    drop a third of the inliers.
-6. The answer: near planarity (a robust homography of the inliers comes close), Horn's
-   global weighted solve on the pairs within ``3 sigma``, its minima (and a homography's
-   poses) judged on all pairs; otherwise the RANSAC model, in the basin of the global
-   minimum. From there EM on the mixture: each pair weighted by its posterior inlier
+6. The answer: near planarity (a robust homography of the inliers comes close), the
+   RANSAC model and the two motions of a robust homography of the pairs within
+   ``3 sigma``, the motions refined on their own inliers, judged on all pairs (the
+   minima of Horn's global weighted solve on those pairs lie there: ``NEAR_PLANAR_SEARCH``);
+   otherwise the RANSAC model, in the basin of the global minimum. From there EM on the mixture: each pair weighted by its posterior inlier
    probability (of its studentised residual) in a weighted refinement until the weights
    settle, then the weighted Horn solve. The final inliers are the pairs more likely
    inliers than not, in front of both cameras and without a parallax far beyond the
@@ -86,6 +87,14 @@ STUDENTISE = True
 # and the largest change of a posterior weight that counts as converged.
 SOFT_PASSES = 4
 SOFT_WEIGHT_TOL = 0.02
+# The final stage of a near-planar scene: "local" refines the RANSAC model and the
+# homography's motions (:func:`_planar_candidates`); "global" runs Horn's multi-start search
+# on the 3-sigma set and judges its minima and the homography's motions (:func:`_best_candidate`).
+# Measured on 100 seeded near_planar trials per setting of scripts/bench_robust.py (0, 30,
+# 50, 70 % outliers, n = 200 and 1000): the same minimum in 798 of 800, the same gross
+# failures in every setting; the two others are neighbouring minima 0.05-0.07 deg apart
+# (one nearer the truth each way). "local" costs about half of "global".
+NEAR_PLANAR_SEARCH = "local"
 # Two poses closer than this (radians, rotation and baseline) are one minimum.
 SAME_POSE_RAD = 1e-4
 # Fewest inliers for a result that is not flagged.
@@ -139,7 +148,9 @@ class RobustResult:
     diagnostics : dict
         ``samples``, ``hypotheses``, ``local_optimisations``, ``inlier_ratio``,
         ``homography_median_px``, ``rotation_only_rms_px``, ``median_parallax_deg``,
-        ``timings`` (seconds per stage).
+        ``final_path`` (``"fast"``: the RANSAC model refined, far from planar;
+        ``"planar_local"`` or ``"planar_global"``: the near-planar candidates, see
+        ``NEAR_PLANAR_SEARCH``), ``timings`` (seconds per stage).
     """
 
     status: str
@@ -494,8 +505,10 @@ def estimate_relative_orientation(
             half_width = 25.0 * sigma  # estimate_sigma's outlier range for this start
             new_cut = _posterior_cut(new_sigma, fraction, half_width)
             new_weights = inlier_posterior(res, new_sigma, fraction, half_width)
-            new = (np.abs(res) < new_cut) & _in_front(l, r, *pose, new_cut * np.sqrt(inv_r))
-            new &= ~_parallax_outliers(l, r, pose[0], new, new_cut * np.sqrt(inv_r))
+            noise_angle = new_cut * np.sqrt(inv_r)
+            front, _, parallax = _front_and_parallax(lT, rT, *pose)
+            new = (np.abs(res) < new_cut) & (front | (parallax < np.rad2deg(noise_angle)))
+            new &= ~_parallax_outliers(parallax, new, noise_angle)
             if new.sum() < 6:
                 break
             converged = (weights is not None and np.array_equal(new, inliers)
@@ -515,7 +528,7 @@ def estimate_relative_orientation(
             return solve_on(inliers, pose, sigma / np.sqrt(np.maximum(weights[inliers], 1e-12))), inliers, sigma, cut
         if solution is None or pose[0] is not solution.R:  # no soft pass: the pose on its 3-sigma set
             res = sampson_px(geometry.essential_matrix(*pose)[None], lT, rT, inv_l, inv_r)[0]
-            inliers = (np.abs(res) < cut) & _in_front(l, r, *pose, cut * np.sqrt(inv_r))
+            inliers = (np.abs(res) < cut) & _in_front(lT, rT, *pose, cut * np.sqrt(inv_r))
             solution = solve_on(inliers, pose, sigma)
         return solution, inliers, sigma, cut
 
@@ -525,6 +538,7 @@ def estimate_relative_orientation(
         # and refining it is the weighted Horn solution (Horn's global search and the
         # candidates' judgement cost 40 % of the time without outliers). Near planarity has
         # several minima close together: the full path below.
+        final_path = "fast"
         if not _maybe_planar(l, r, inliers, res, s_r):
             R0, t0_ = _pose_from_essential(best_E, l, r)
             solution, inl_fast, sigma_fast, cut = soft((R0, t0_), inliers, sigma, None)
@@ -533,6 +547,15 @@ def estimate_relative_orientation(
             else:
                 solution = None
         if solution is None:
+            final_path = f"planar_{NEAR_PLANAR_SEARCH}"
+        if solution is None and NEAR_PLANAR_SEARCH == "local":
+            # The competing minima of a near-planar scene lie near the RANSAC model and the
+            # decompositions of the inliers' homography: a few local refinements, judged on
+            # all the pairs, stand in for Horn's global search (see NEAR_PLANAR_SEARCH).
+            R0, t0_ = _pose_from_essential(best_E, l, r)
+            pose = _planar_candidates((R0, t0_), l, r, lT, rT, inv_l, inv_r, INLIER_SIGMAS * sigma, inliers)
+            solution, inliers, sigma, cut = soft(pose, inliers, sigma, None)
+        elif solution is None:
             # Horn's global search once, on the hard 3-sigma set: every minimum (the planar
             # alternatives among them) is then judged on all the pairs, where a model that
             # gathers outliers loses the pairs it puts behind a camera.
@@ -553,7 +576,7 @@ def estimate_relative_orientation(
     # inlier mask has already dropped the pairs behind a camera for the chosen member).
     res_final = sampson_px(geometry.essential_matrix(solution.R, solution.t)[None], lT, rT, inv_l, inv_r)[0]
     epipolar = np.abs(res_final) < cut
-    counts = solver._cheirality_counts(l[epipolar], r[epipolar], *solver.family_members(solution.q, solution.d))
+    counts = solver._family_cheirality(lT[:, epipolar], rT[:, epipolar], solution.R, solution.t)[0]
     best_count, second = int(counts[0]), int(np.max(counts[1:]))
     status, message = "ok", f"{n_in} of {len(l)} pairs are inliers (within {cut:.3g} px, sigma = {sigma:.3g} px)"
     R, t = solution.R, solution.t
@@ -586,21 +609,67 @@ def estimate_relative_orientation(
         diagnostics={
             "samples": samples, "hypotheses": hypotheses, "local_optimisations": lo_runs,
             "inlier_ratio": n_in / len(l), "epipolar_inliers": int(epipolar.sum()), "homography_median_px": solution.info.get("homography_median"),
-            "rotation_only_rms_px": rot_rms, "median_parallax_deg": parallax, "timings": timings,
+            "rotation_only_rms_px": rot_rms, "median_parallax_deg": parallax, "final_path": final_path,
+            "timings": timings,
         },
     )
 
 
-def _in_front(l, r, R, t, noise_angle):
+def _front_and_parallax(lT, rT, R, t):
+    """Which pairs triangulate in front of both cameras, for ``(R, t)`` and for ``(R, -t)``, and their parallax.
+
+    The signs of the midpoint depths of :func:`geometry.triangulate_midpoint` (times its
+    determinant ``1 - (l'.r)^2 >= 0`` for unit rays): ``(t.r)(l'.r) - t.l'`` along the
+    left ray and ``t.r - (l'.r)(t.l')`` along the right one; reversing ``t`` flips both,
+    so one evaluation serves both signs. Rays without parallax are in front for either
+    sign when they point the same way (a far point).
+
+    Parameters
+    ----------
+    lT, rT : (3, N) ndarray
+        Unit rays, by component.
+    R, t : (3, 3), (3,) ndarray
+
+    Returns
+    -------
+    front, front_reversed : (N,) ndarray of bool
+    parallax_deg : (N,) ndarray
+        :func:`_parallax_deg`: the angle between ``R l`` and ``r``, degrees.
+    """
+    lp = R @ lT
+    lr = np.einsum("in,in->n", lp, rT)
+    lt = t @ lp
+    rt = t @ rT
+    depth_l = rt * lr - lt
+    depth_r = rt - lr * lt
+    front = (depth_l > 0) & (depth_r > 0)
+    front_reversed = (depth_l < 0) & (depth_r < 0)
+    c = solver._cross_rows(lp, rT)
+    sin = np.sqrt(np.einsum("in,in->n", c, c))
+    far = 1.0 - lr * lr <= 1e-14
+    if far.any():
+        front |= far & (lr > 0)
+        front_reversed |= far & (lr > 0)
+    return front, front_reversed, np.rad2deg(np.arctan2(sin, lr))
+
+
+def _in_front(lT, rT, R, t, noise_angle):
     """Pairs that triangulate in front of both cameras, or whose parallax is within the noise.
 
     Parameters
     ----------
+    lT, rT : (3, N) ndarray
+        Unit rays, by component.
+    R, t : (3, 3), (3,) ndarray
     noise_angle : (N,) ndarray
         Radians: below this parallax the sign of a depth means nothing (a far point).
+
+    Returns
+    -------
+    (N,) ndarray of bool
     """
-    _, zl, zr = geometry.triangulate_midpoint(l, r, R, t)
-    return ((zl > 0) & (zr > 0)) | (_parallax_deg(l, r, R) < np.rad2deg(noise_angle))
+    front, _, parallax = _front_and_parallax(lT, rT, R, t)
+    return front | (parallax < np.rad2deg(noise_angle))
 
 
 def _maybe_planar(l, r, inliers, res, s_r):
@@ -613,19 +682,19 @@ def _maybe_planar(l, r, inliers, res, s_r):
     """
     idx = np.flatnonzero(inliers)
     sub = idx[np.linspace(0, len(idx) - 1, min(len(idx), PLANAR_GATE_RAYS)).astype(int)]
-    _, sin_res = geometry.robust_homography_from_rays(l[sub], r[sub], iterations=2)
+    _, sin_res = solver._robust_homography_rows(np.ascontiguousarray(l[sub].T), np.ascontiguousarray(r[sub].T),
+                                                iterations=2)
     limit = solver.PLANAR_MEDIAN_RATIO * float(np.median(np.abs(res[sub])))
     return float(np.median(sin_res * s_r[sub])) < PLANAR_GATE_RATIO * limit
 
 
-def _parallax_outliers(l, r, R, inliers, noise_angle):
+def _parallax_outliers(parallax_deg, inliers, noise_angle):
     """Inliers whose parallax is far beyond the inliers' own (see ``PARALLAX_TAIL_RATIO``).
 
     Parameters
     ----------
-    l, r : (N, 3) ndarray
-        Unit rays.
-    R : (3, 3) ndarray
+    parallax_deg : (N,) ndarray
+        :func:`_parallax_deg` of every pair at the pose, degrees.
     inliers : (N,) ndarray of bool
     noise_angle : (N,) ndarray
         Radians: the epipolar cut as an angle in the right image.
@@ -635,15 +704,102 @@ def _parallax_outliers(l, r, R, inliers, noise_angle):
     (N,) ndarray of bool
         All False when none, or too many to be outliers.
     """
-    out = np.zeros(len(l), bool)
+    out = np.zeros(len(parallax_deg), bool)
     if inliers.sum() < 20:  # a percentile of a handful says nothing
         return out
-    par = _parallax_deg(l, r, R)
-    limit = PARALLAX_TAIL_RATIO * np.percentile(par[inliers], 95) + np.rad2deg(noise_angle)
+    par = parallax_deg
+    limit = PARALLAX_TAIL_RATIO * _percentile(par[inliers], 95.0) + np.rad2deg(noise_angle)
     tail = inliers & (par > limit)
     if tail.sum() <= max(2, PARALLAX_TAIL_MAX_FRACTION * inliers.sum()):
         out = tail
     return out
+
+
+def _percentile(x, q):
+    """``np.percentile(x, q)`` (linear interpolation) of a 1-D array by one partition: a fifth of the time."""
+    pos = (x.size - 1) * q / 100.0
+    lo = int(np.floor(pos))
+    hi = min(lo + 1, x.size - 1)
+    p = np.partition(x, [lo, hi])
+    return float(p[lo] + (p[hi] - p[lo]) * (pos - lo))
+
+
+def _msac_judge(R, t, l, r, lT, rT, inv_l, inv_r, threshold):
+    """MSAC score on all pairs of the better of ``(R, t)`` and ``(R, -t)``, pairs behind a camera counted as outliers.
+
+    The two signs have the same Sampson distances and opposite depths
+    (:func:`_front_and_parallax`): one evaluation judges both.
+
+    Returns
+    -------
+    score : float
+        ``sum e^2`` over the pairs within ``threshold`` (pixels) and in front, plus
+        ``threshold^2`` for each of the others.
+    good : (N,) ndarray of bool
+        Those pairs.
+    t : (3,) ndarray
+        ``t`` or ``-t``, whichever scores lower (``t`` on a tie).
+    """
+    res = sampson_px(geometry.essential_matrix(R, t)[None], lT, rT, inv_l, inv_r)[0]
+    front, front_reversed, parallax = _front_and_parallax(lT, rT, R, t)
+    within = np.abs(res) < threshold
+    far = parallax < np.rad2deg(threshold * np.sqrt(inv_r))  # depth signs mean nothing there
+    best = None
+    for sign, ahead in ((1.0, front), (-1.0, front_reversed)):
+        good = within & (ahead | far)
+        score = float(np.sum(res[good] ** 2) + (len(res) - good.sum()) * threshold**2)
+        if best is None or score < best[0]:
+            best = (score, good, sign * t)
+    return best
+
+
+def _planar_candidates(pose, l, r, lT, rT, inv_l, inv_r, threshold, inliers):
+    """The near-planar scene's best pose among the RANSAC model and the homography's motions.
+
+    In a near-planar scene the minima of the coplanarity error that compete with the true
+    one sit near the motions of the homography that explains the inliers (the planar
+    ambiguity: two motions, each with ``t`` and ``-t``). Candidates: ``pose`` (the RANSAC
+    model) and, for each motion of :func:`geometry.decompose_homography` of a robust
+    homography of the inliers, the sign of ``t`` that puts more pairs in front. Each is
+    refined on its own inliers among all the pairs (the planar alternative of a model that
+    has gathered outliers is not a minimum on that model's inliers) and judged by
+    :func:`_msac_judge` on all of them: a model that gathers outliers loses the pairs it
+    puts behind a camera.
+
+    Parameters
+    ----------
+    pose : tuple of (3, 3) and (3,) ndarray
+        ``(R, t)``.
+    l, r : (N, 3) ndarray
+        Unit rays; ``lT, rT`` the same laid out (3, N).
+    inv_l, inv_r : (N,) ndarray
+        ``1 / pixel_scale^2``.
+    threshold : float
+        Inlier cut on the Sampson distance, pixels.
+    inliers : (N,) ndarray of bool
+        The pairs the homography is fitted to.
+
+    Returns
+    -------
+    (R, t) : tuple of (3, 3) and (3,) ndarray
+    """
+    H, _ = solver._robust_homography_rows(lT[:, inliers], rT[:, inliers])
+    motions = [(Rh, th / np.linalg.norm(th)) for Rh, th, _ in geometry.decompose_homography(H)
+               if np.linalg.norm(th) > 1e-12]
+    # The RANSAC model is judged as it is, already refined on its own inliers: refined again
+    # on its judged inliers it would fit the outliers it gathered, and win near-ties it
+    # should lose (measured: 4 gross failures in 800 near_planar trials, all of them so).
+    best_score, _, t = _msac_judge(*pose, l, r, lT, rT, inv_l, inv_r, threshold)
+    best = (pose[0], t)
+    # decompose_homography lists each motion as (R, t), (R, -t): one judgement picks the sign.
+    for R, t in motions[::2]:
+        score, good, t = _msac_judge(R, t, l, r, lT, rT, inv_l, inv_r, threshold)
+        if good.sum() >= 6:
+            R, b = _refine_on(l[good], r[good], inv_l[good], inv_r[good], R, -t)
+            score, _, t = _msac_judge(R, -b, l, r, lT, rT, inv_l, inv_r, threshold)
+        if score < best_score:
+            best, best_score = (R, t), score
+    return best
 
 
 def _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, threshold, inliers, s_r):
@@ -672,7 +828,7 @@ def _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, threshold, inliers, s_
 
     def judge(R, t):
         res = sampson_px(geometry.essential_matrix(R, t)[None], lT, rT, inv_l, inv_r)[0]
-        good = (np.abs(res) < threshold) & _in_front(l, r, R, t, threshold * np.sqrt(inv_r))
+        good = (np.abs(res) < threshold) & _in_front(lT, rT, R, t, threshold * np.sqrt(inv_r))
         return float(np.sum(res[good] ** 2) + (len(res) - good.sum()) * threshold**2), good
 
     best, best_score = (solution.R, solution.t), judge(solution.R, solution.t)[0]
@@ -718,10 +874,8 @@ def _refine_on(l, r, inv_l, inv_r, R, b, leverage=False):
     With ``leverage``, also the leverage of each pair at the result, (M,): the diagonal
     of the hat matrix ``J^T (J J^T)^-1 J`` of the 5 pose parameters (sums to 5).
     """
-    eye = np.eye(3)[:, :, None]
-    cov_l = (eye - l.T[:, None, :] * l.T[None, :, :]) * inv_l
-    cov_r = (eye - r.T[:, None, :] * r.T[None, :, :]) * inv_r
-    data = solver._RayData(np.ascontiguousarray(l.T), np.ascontiguousarray(r.T), cov_l, cov_r)
+    # Isotropic covariances (I - l l^T) inv_l: the solver's closed form needs only the scales.
+    data = solver._RayData(np.ascontiguousarray(l.T), np.ascontiguousarray(r.T), None, None, inv_l, inv_r)
     R1, b1, _, _, (_, J) = solver._refine_exact(data, R, b, max_iterations=10)
     if not leverage:
         return R1, b1

@@ -263,8 +263,10 @@ def test_fast_path_finds_the_global_search_minimum(monkeypatch):
     rays_r, jac_r, truth = contaminate(s, 0.5, seed=152)
     fast = solve(s, rays_r, jac_r)
     monkeypatch.setattr(robust, "_maybe_planar", lambda *a: True)
+    monkeypatch.setattr(robust, "NEAR_PLANAR_SEARCH", "global")
     full = solve(s, rays_r, jac_r)
     assert fast.status == full.status == "ok"
+    assert (fast.diagnostics["final_path"], full.diagnostics["final_path"]) == ("fast", "planar_global")
     assert np.rad2deg(geometry.rotation_angle(fast.R, full.R)) < 0.05 * full.rotation_sigma_deg
     assert np.rad2deg(geometry.direction_angle(fast.t, full.t)) < 0.05 * full.baseline_sigma_deg
     assert np.sum(fast.inliers != full.inliers) <= 2
@@ -283,3 +285,77 @@ def test_unequal_cameras_residuals_in_pixels_of_each_image():
     assert np.rad2deg(geometry.rotation_angle(out.R, s.R_right_from_left)) < 5 * out.rotation_sigma_deg
     assert np.rad2deg(geometry.direction_angle(out.t, s.t_right_from_left)) < 5 * out.baseline_sigma_deg
     assert np.sum(truth & ~out.inliers) <= 0.01 * truth.sum() + 3
+
+
+# ---------------------------------------------------------------------------
+# The near-planar final stage: local refinements instead of Horn's global search
+
+
+def _rows(s, rays_r=None):
+    """Rays by component and the 1 / pixel_scale^2 of each (the focal lengths), for the helpers."""
+    r = s.rays_right if rays_r is None else rays_r
+    inv_l = np.full(len(r), 1.0 / s.focal_left**2)
+    inv_r = np.full(len(r), 1.0 / s.focal_right**2)
+    return s.rays_left, r, np.ascontiguousarray(s.rays_left.T), np.ascontiguousarray(r.T), inv_l, inv_r
+
+
+def test_front_and_parallax_equal_triangulation_and_parallax_deg():
+    from stereo_ro.robust import _front_and_parallax, _parallax_deg
+    s = make_scene("general", n=200, sigma_px=1.0, rng=171)
+    R, t = s.R_right_from_left, s.t_right_from_left
+    l = np.r_[s.rays_left, s.rays_left[:3]]
+    r = np.r_[s.rays_right, s.rays_left[:3] @ R.T]  # no parallax: far points, in front for either sign
+    front, front_reversed, parallax = _front_and_parallax(np.ascontiguousarray(l.T), np.ascontiguousarray(r.T), R, t)
+    for sign, got in ((1.0, front), (-1.0, front_reversed)):
+        _, zl, zr = geometry.triangulate_midpoint(l, r, R, sign * t)
+        np.testing.assert_array_equal(got, (zl > 0) & (zr > 0))
+    assert front[-3:].all() and front_reversed[-3:].all()
+    np.testing.assert_allclose(parallax, _parallax_deg(l, r, R), rtol=1e-12, atol=1e-12)
+
+
+def test_msac_judge_picks_the_sign_of_t_in_front():
+    from stereo_ro.robust import _msac_judge
+    s = make_scene("general", n=200, sigma_px=1.0, rng=172)
+    R, t = s.R_right_from_left, s.t_right_from_left
+    args = _rows(s) + (3.0,)
+    score, good, t_plus = _msac_judge(R, t, *args)
+    score_m, good_m, t_minus = _msac_judge(R, -t, *args)
+    np.testing.assert_array_equal(t_plus, t)
+    np.testing.assert_array_equal(t_minus, t)  # -t puts the scene behind: the judge turns it round
+    assert score == score_m and np.array_equal(good, good_m)
+    # 1 px noise in each image: all 200 pairs within 3 px but for a Gaussian tail (0.3 %).
+    assert good.sum() >= 195
+
+
+def test_planar_candidates_recover_the_true_pose_of_a_noise_free_near_planar_scene():
+    # Started from the planar ambiguity's other motion (what RANSAC can return on a plane),
+    # the homography's motions refined on their own inliers give back the true pose.
+    from stereo_ro.robust import _planar_candidates
+    s = make_scene("near_planar", n=200, sigma_px=0.0, rng=173)
+    R_true, t_true = s.R_right_from_left, s.t_right_from_left
+    H, _ = geometry.homography_from_rays(s.rays_left, s.rays_right)
+    motions = [(Rh, th / np.linalg.norm(th)) for Rh, th, _ in geometry.decompose_homography(H)]
+    wrong = max(motions, key=lambda m: geometry.rotation_angle(m[0], R_true))
+    assert np.rad2deg(geometry.rotation_angle(wrong[0], R_true)) > 1.0  # a genuinely different start
+    R, t = _planar_candidates(wrong, *_rows(s), 1.0, np.ones(200, bool))
+    # Noise-free: the refinement converges to the exact pose (the solver's noise-free tolerance).
+    assert geometry.rotation_angle(R, R_true) < 1e-8
+    assert geometry.direction_angle(t, t_true) < 1e-8
+
+
+@pytest.mark.parametrize("fraction,seed", [(0.0, 181), (0.3, 182), (0.5, 183), (0.7, 184)])
+def test_near_planar_local_search_finds_the_global_search_minimum(monkeypatch, fraction, seed):
+    # The near-planar final stage refines the RANSAC model and the homography's motions
+    # instead of running Horn's global search; forcing the search must give the same pose,
+    # to a small fraction of its sigma (the two end in the same EM on the same minimum).
+    import stereo_ro.robust as robust
+    s = make_scene("near_planar", n=300, sigma_px=1.0, rng=seed)
+    rays_r, jac_r, truth = contaminate(s, fraction, seed=seed + 100)
+    local = solve(s, rays_r, jac_r)
+    monkeypatch.setattr(robust, "NEAR_PLANAR_SEARCH", "global")
+    full = solve(s, rays_r, jac_r)
+    assert local.status == full.status == "near_planar", (local.message, full.message)
+    assert (local.diagnostics["final_path"], full.diagnostics["final_path"]) == ("planar_local", "planar_global")
+    assert np.rad2deg(geometry.rotation_angle(local.R, full.R)) < 0.1 * full.rotation_sigma_deg
+    assert np.rad2deg(geometry.direction_angle(local.t, full.t)) < 0.1 * full.baseline_sigma_deg
+    assert np.sum(local.inliers != full.inliers) <= 2
