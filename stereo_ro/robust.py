@@ -263,14 +263,16 @@ def estimate_sigma(residuals, sigma0, iterations=30):
     if r.size < 5:
         return float(sigma0), 0.0
     sigma, pi = float(sigma0), 0.5
+    r2 = r * r  # the iterations need only the squares: five array operations each
     for _ in range(iterations):
-        g = pi * np.exp(-0.5 * (r / sigma) ** 2) / (np.sqrt(2 * np.pi) * sigma)
+        g = np.exp(r2 * (-0.5 / (sigma * sigma)))
+        g *= pi / (np.sqrt(2 * np.pi) * sigma)
         u = (1.0 - pi) / (2.0 * L)
         p = g / (g + u)
         sp = p.sum()
         if sp < 5:
             break
-        new_sigma = float(np.sqrt(np.sum(p * r * r) / sp))
+        new_sigma = float(np.sqrt((p @ r2) / sp))
         pi = float(sp / r.size)
         converged = abs(new_sigma - sigma) < 1e-6 * sigma
         sigma = max(new_sigma, 1e-6 * sigma0)

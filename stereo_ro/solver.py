@@ -575,15 +575,20 @@ def _homography_rows(lT, rT, weights=None):
     return H, sin_residual
 
 
-def _robust_homography_rows(lT, rT, iterations=4):
+def _robust_homography_rows(lT, rT, iterations=4, plain=None):
     """:func:`geometry.robust_homography_from_rays` of unit rays laid out (3, N) (:func:`_homography_rows`).
+
+    Parameters
+    ----------
+    plain : tuple of (3, 3) and (N,) ndarray, optional
+        The unweighted fit ``_homography_rows(lT, rT)``, its first step, when already at hand.
 
     Returns
     -------
     H : (3, 3) ndarray
     sin_residual : (N,) ndarray
     """
-    H, res = _homography_rows(lT, rT)
+    H, res = _homography_rows(lT, rT) if plain is None else plain
     for _ in range(iterations):
         c = 2.5 * max(_median(res), 1e-12)
         H, res = _homography_rows(lT, rT, weights=1.0 / (1.0 + (res / c) ** 2))
@@ -1106,7 +1111,7 @@ def relative_orientation(
     H_fit, sin_res = _homography_rows(lT_sub, rT_sub)
     homography_median = _median(sin_res * scale_r[subset])
     if homography_median < PLANAR_ROBUST_GATE * PLANAR_MEDIAN_RATIO * best_median:
-        H_fit, sin_res = _robust_homography_rows(lT_sub, rT_sub)
+        H_fit, sin_res = _robust_homography_rows(lT_sub, rT_sub, plain=(H_fit, sin_res))
         homography_median = _median(sin_res * scale_r[subset])
     near_planar = homography_median < PLANAR_MEDIAN_RATIO * best_median
     if near_planar and len(subset) < n and initial_pose is None:
