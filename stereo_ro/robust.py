@@ -24,8 +24,9 @@ Stages
 6. The answer: near planarity (a robust homography of the inliers comes close), the
    RANSAC model and the two motions of a robust homography of the pairs within
    ``3 sigma``, the motions refined on their own inliers, judged on all pairs (the
-   minima of Horn's global weighted solve on those pairs lie there: ``NEAR_PLANAR_SEARCH``);
-   otherwise the RANSAC model, in the basin of the global minimum. From there EM on the mixture: each pair weighted by its posterior inlier
+   minima of Horn's global weighted solve on those pairs lie there:
+   ``NEAR_PLANAR_SEARCH``); otherwise the RANSAC model, in the basin of the global
+   minimum. From there EM on the mixture: each pair weighted by its posterior inlier
    probability (of its studentised residual) in a weighted refinement until the weights
    settle, then the weighted Horn solve. The final inliers are the pairs more likely
    inliers than not, in front of both cameras and without a parallax far beyond the
@@ -223,6 +224,22 @@ def sampson_px(E, lT, rT, inv_s2_l, inv_s2_r):
     return e / np.sqrt(np.maximum(V, 1e-300))
 
 
+def _sampson_pose_px(R, t, lT, rT, inv_s2_l, inv_s2_r):
+    """:func:`sampson_px` of the one essential matrix ``[t]x R``, (N,): 2-D products and row sums.
+
+    The final stage evaluates single poses; the batched form's (1, 3, N) products and axis
+    sums cost twice as much there. Equal to it up to rounding.
+    """
+    x, y, z = t.tolist()
+    E = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]) @ R
+    El = E @ lT
+    Er = E.T @ rT
+    e = np.einsum("in,in->n", El, rT)
+    e2 = e * e
+    V = (np.einsum("in,in->n", El, El) - e2) * inv_s2_r + (np.einsum("in,in->n", Er, Er) - e2) * inv_s2_l
+    return e / np.sqrt(np.maximum(V, 1e-300))
+
+
 def _pose_from_essential(E, l, r):
     """The member of E's four poses with most pairs in front of both cameras."""
     U, _, Vt = np.linalg.svd(E)
@@ -318,13 +335,16 @@ def _posterior_cut(sigma, fraction, half_width):
 # Degeneracy tests
 
 
-def _rotation_only_rms_px(l, r, s_r):
-    """RMS transfer error (pixels of the right image) of the best rotation-only model r = R l."""
-    U, _, Vt = np.linalg.svd(r.T @ l)
+def _rotation_only_rms_px(lT, rT, s_r):
+    """RMS transfer error (pixels of the right image) of the best rotation-only model r = R l.
+
+    ``lT, rT``: unit rays laid out (3, N); ``s_r``: (N,) pixels per radian. Returns the RMS and ``R``.
+    """
+    U, _, Vt = np.linalg.svd(rT @ lT.T)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
     R = U @ D @ Vt
-    sin_err = np.linalg.norm(geometry.cross(r, l @ R.T), axis=1)
-    return float(np.sqrt(np.mean((sin_err * s_r) ** 2))), R
+    c = solver._cross_rows(rT, R @ lT)
+    return float(np.sqrt(np.mean(np.einsum("in,in->n", c, c) * s_r**2))), R
 
 
 def _parallax_deg(l, r, R):
@@ -498,7 +518,7 @@ def estimate_relative_orientation(
         cut = INLIER_SIGMAS * sigma
         leverage = np.zeros(n)
         for _ in range(SOFT_PASSES):
-            res = sampson_px(geometry.essential_matrix(*pose)[None], lT, rT, inv_l, inv_r)[0]
+            res = _sampson_pose_px(*pose, lT, rT, inv_l, inv_r)
             if STUDENTISE:
                 # Studentised residuals: a pair that drags the fit towards itself (high
                 # leverage) shows a small residual; e / sqrt(1 - h) has the noise's variance.
@@ -529,7 +549,7 @@ def estimate_relative_orientation(
         if weights is not None:
             return solve_on(inliers, pose, sigma / np.sqrt(np.maximum(weights[inliers], 1e-12))), inliers, sigma, cut
         if solution is None or pose[0] is not solution.R:  # no soft pass: the pose on its 3-sigma set
-            res = sampson_px(geometry.essential_matrix(*pose)[None], lT, rT, inv_l, inv_r)[0]
+            res = _sampson_pose_px(*pose, lT, rT, inv_l, inv_r)
             inliers = (np.abs(res) < cut) & _in_front(lT, rT, *pose, cut * np.sqrt(inv_r))
             solution = solve_on(inliers, pose, sigma)
         return solution, inliers, sigma, cut
@@ -541,7 +561,8 @@ def estimate_relative_orientation(
         # candidates' judgement cost 40 % of the time without outliers). Near planarity has
         # several minima close together: the full path below.
         final_path = "fast"
-        if not _maybe_planar(l, r, inliers, res, s_r):
+        maybe_planar, H_gate = _maybe_planar(l, r, inliers, res, s_r)
+        if not maybe_planar:
             R0, t0_ = _pose_from_essential(best_E, l, r)
             solution, inl_fast, sigma_fast, cut = soft((R0, t0_), inliers, sigma, None)
             if not solution.info.get("near_planar"):
@@ -555,7 +576,8 @@ def estimate_relative_orientation(
             # decompositions of the inliers' homography: a few local refinements, judged on
             # all the pairs, stand in for Horn's global search (see NEAR_PLANAR_SEARCH).
             R0, t0_ = _pose_from_essential(best_E, l, r)
-            pose = _planar_candidates((R0, t0_), l, r, lT, rT, inv_l, inv_r, INLIER_SIGMAS * sigma, inliers)
+            pose = _planar_candidates((R0, t0_), l, r, lT, rT, inv_l, inv_r, INLIER_SIGMAS * sigma, inliers,
+                                      H_gate)
             solution, inliers, sigma, cut = soft(pose, inliers, sigma, None)
         elif solution is None:
             # Horn's global search once, on the hard 3-sigma set: every minimum (the planar
@@ -570,13 +592,13 @@ def estimate_relative_orientation(
     timings["final"] = time.perf_counter() - t_fin
 
     # --- degeneracy ---
-    li, ri = l[inliers], r[inliers]
+    lT_in, rT_in = lT[:, inliers], rT[:, inliers]
     n_in = int(inliers.sum())
-    rot_rms, R_rot = _rotation_only_rms_px(li, ri, s_r[inliers])
-    parallax = float(np.median(_parallax_deg(li, ri, solution.R)))
+    rot_rms, R_rot = _rotation_only_rms_px(lT_in, rT_in, s_r[inliers])
+    parallax = solver._median(_front_and_parallax(lT_in, rT_in, solution.R, solution.t)[2])
     # Cheirality of the four members over every pair the epipolar geometry explains (the
     # inlier mask has already dropped the pairs behind a camera for the chosen member).
-    res_final = sampson_px(geometry.essential_matrix(solution.R, solution.t)[None], lT, rT, inv_l, inv_r)[0]
+    res_final = _sampson_pose_px(solution.R, solution.t, lT, rT, inv_l, inv_r)
     epipolar = np.abs(res_final) < cut
     counts = solver._family_cheirality(lT[:, epipolar], rT[:, epipolar], solution.R, solution.t)[0]
     best_count, second = int(counts[0]), int(np.max(counts[1:]))
@@ -681,13 +703,19 @@ def _maybe_planar(l, r, inliers, res, s_r):
     ``PLANAR_GATE_RAYS`` inliers, against ``PLANAR_GATE_RATIO`` times the solver's planarity
     threshold (``PLANAR_MEDIAN_RATIO`` times the median |Sampson distance|): generous, since
     a wrong "far from planar" costs a minimum and a wrong "maybe" only time.
+
+    Returns
+    -------
+    maybe : bool
+    H : (3, 3) ndarray
+        The homography (a start for :func:`_planar_candidates`).
     """
     idx = np.flatnonzero(inliers)
     sub = idx[np.linspace(0, len(idx) - 1, min(len(idx), PLANAR_GATE_RAYS)).astype(int)]
-    _, sin_res = solver._robust_homography_rows(np.ascontiguousarray(l[sub].T), np.ascontiguousarray(r[sub].T),
+    H, sin_res = solver._robust_homography_rows(np.ascontiguousarray(l[sub].T), np.ascontiguousarray(r[sub].T),
                                                 iterations=2)
     limit = solver.PLANAR_MEDIAN_RATIO * float(np.median(np.abs(res[sub])))
-    return float(np.median(sin_res * s_r[sub])) < PLANAR_GATE_RATIO * limit
+    return float(np.median(sin_res * s_r[sub])) < PLANAR_GATE_RATIO * limit, H
 
 
 def _parallax_outliers(parallax_deg, inliers, noise_angle):
@@ -742,7 +770,7 @@ def _msac_judge(R, t, l, r, lT, rT, inv_l, inv_r, threshold):
     t : (3,) ndarray
         ``t`` or ``-t``, whichever scores lower (``t`` on a tie).
     """
-    res = sampson_px(geometry.essential_matrix(R, t)[None], lT, rT, inv_l, inv_r)[0]
+    res = _sampson_pose_px(R, t, lT, rT, inv_l, inv_r)
     front, front_reversed, parallax = _front_and_parallax(lT, rT, R, t)
     within = np.abs(res) < threshold
     far = parallax < np.rad2deg(threshold * np.sqrt(inv_r))  # depth signs mean nothing there
@@ -755,7 +783,7 @@ def _msac_judge(R, t, l, r, lT, rT, inv_l, inv_r, threshold):
     return best
 
 
-def _planar_candidates(pose, l, r, lT, rT, inv_l, inv_r, threshold, inliers):
+def _planar_candidates(pose, l, r, lT, rT, inv_l, inv_r, threshold, inliers, H_start=None):
     """The near-planar scene's best pose among the RANSAC model and the homography's motions.
 
     In a near-planar scene the minima of the coplanarity error that compete with the true
@@ -780,12 +808,20 @@ def _planar_candidates(pose, l, r, lT, rT, inv_l, inv_r, threshold, inliers):
         Inlier cut on the Sampson distance, pixels.
     inliers : (N,) ndarray of bool
         The pairs the homography is fitted to.
+    H_start : (3, 3) ndarray, optional
+        A robust homography of a subset of them (the gate's, :func:`_maybe_planar`): two
+        Cauchy re-weightings on all of them from there instead of four from the plain fit.
 
     Returns
     -------
     (R, t) : tuple of (3, 3) and (3,) ndarray
     """
-    H, _ = solver._robust_homography_rows(lT[:, inliers], rT[:, inliers])
+    lT_in, rT_in = lT[:, inliers], rT[:, inliers]
+    if H_start is None:
+        H, _ = solver._robust_homography_rows(lT_in, rT_in)
+    else:
+        start = (H_start, solver._transfer_sines(H_start @ lT_in, rT_in))
+        H, _ = solver._robust_homography_rows(lT_in, rT_in, iterations=2, plain=start)
     motions = [(Rh, th / np.linalg.norm(th)) for Rh, th, _ in geometry.decompose_homography(H)
                if np.linalg.norm(th) > 1e-12]
     # The RANSAC model is judged as it is, already refined on its own inliers: refined again
@@ -829,7 +865,7 @@ def _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, threshold, inliers, s_
                   if np.linalg.norm(th) > 1e-12]
 
     def judge(R, t):
-        res = sampson_px(geometry.essential_matrix(R, t)[None], lT, rT, inv_l, inv_r)[0]
+        res = _sampson_pose_px(R, t, lT, rT, inv_l, inv_r)
         good = (np.abs(res) < threshold) & _in_front(lT, rT, R, t, threshold * np.sqrt(inv_r))
         return float(np.sum(res[good] ** 2) + (len(res) - good.sum()) * threshold**2), good
 

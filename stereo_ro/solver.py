@@ -323,8 +323,21 @@ class _RayData:
 
 
 def _cross_rows(a, b):
-    """Cross product of (3, N) arrays, or of a (3, 1) column with a (3, N) array."""
-    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    """Cross product of (3, N) arrays, or of a (3, 1) column with a (3, N) array.
+
+    Written into one preallocated array: the same products as ``np.stack`` of the three
+    rows, at less than half its cost on a few hundred rays (the refinement's inner loop).
+    """
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    out = np.empty((3, max(a.shape[1], b.shape[1])))
+    np.multiply(a1, b2, out=out[0])
+    out[0] -= a2 * b1
+    np.multiply(a2, b0, out=out[1])
+    out[1] -= a0 * b2
+    np.multiply(a0, b1, out=out[2])
+    out[2] -= a1 * b0
+    return out
 
 
 def _sampson_isotropic(data, R, b, *, jacobian=False, basis=None):
@@ -538,7 +551,7 @@ def _median(x):
 _EYE3 = np.eye(3)
 
 
-def _homography_rows(lT, rT, weights=None):
+def _homography_rows(lT, rT, weights=None, normalise=True):
     """:func:`geometry.homography_from_rays` of unit rays laid out (3, N), from 3x3 and 9x9 moments.
 
     With ``A_i = [r_i]x (l_i^T (x) I)`` and a unit ``r_i``, ``A_i^T A_i = (l_i l_i^T) (x)
@@ -552,6 +565,9 @@ def _homography_rows(lT, rT, weights=None):
     lT, rT : (3, N) ndarray
         Unit rays, by component.
     weights : (N,) ndarray, optional
+    normalise : bool
+        Scale and sign ``H`` as below; the residuals do not depend on them, so the inner
+        fits of :func:`_robust_homography_rows` skip it.
 
     Returns
     -------
@@ -566,13 +582,18 @@ def _homography_rows(lT, rT, weights=None):
     normal = normal.reshape(9, 9) - kw @ k.T
     _, vecs = np.linalg.eigh(normal)
     H = vecs[:, 0].reshape(3, 3, order="F")
-    H = H / np.linalg.svd(H, compute_uv=False)[1]
+    if normalise:
+        H = H / np.linalg.svd(H, compute_uv=False)[1]
     Hl = H @ lT
-    if np.count_nonzero(np.einsum("in,in->n", rT, Hl) > 0) < lT.shape[1] / 2:
+    if normalise and np.count_nonzero(np.einsum("in,in->n", rT, Hl) > 0) < lT.shape[1] / 2:
         H, Hl = -H, -Hl
+    return H, _transfer_sines(Hl, rT)
+
+
+def _transfer_sines(Hl, rT):
+    """``|r x H l| / |H l|`` of each pair, (N,), from ``H l`` and unit ``r`` laid out (3, N)."""
     c = _cross_rows(rT, Hl)
-    sin_residual = np.sqrt(np.einsum("in,in->n", c, c) / np.einsum("in,in->n", Hl, Hl))
-    return H, sin_residual
+    return np.sqrt(np.einsum("in,in->n", c, c) / np.einsum("in,in->n", Hl, Hl))
 
 
 def _robust_homography_rows(lT, rT, iterations=4, plain=None):
@@ -581,17 +602,19 @@ def _robust_homography_rows(lT, rT, iterations=4, plain=None):
     Parameters
     ----------
     plain : tuple of (3, 3) and (N,) ndarray, optional
-        The unweighted fit ``_homography_rows(lT, rT)``, its first step, when already at hand.
+        The fit the re-weighting starts from and its sines on these rays: the unweighted
+        fit ``_homography_rows(lT, rT)`` (its first step) when already at hand, or another
+        fit of the same plane.
 
     Returns
     -------
     H : (3, 3) ndarray
     sin_residual : (N,) ndarray
     """
-    H, res = _homography_rows(lT, rT) if plain is None else plain
-    for _ in range(iterations):
+    H, res = _homography_rows(lT, rT, normalise=iterations == 0) if plain is None else plain
+    for k in range(iterations):
         c = 2.5 * max(_median(res), 1e-12)
-        H, res = _homography_rows(lT, rT, weights=1.0 / (1.0 + (res / c) ** 2))
+        H, res = _homography_rows(lT, rT, weights=1.0 / (1.0 + (res / c) ** 2), normalise=k == iterations - 1)
     return H, res
 
 

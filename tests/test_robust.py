@@ -262,7 +262,7 @@ def test_fast_path_finds_the_global_search_minimum(monkeypatch):
     s = make_scene("sideways", n=400, sigma_px=1.0, rng=151)
     rays_r, jac_r, truth = contaminate(s, 0.5, seed=152)
     fast = solve(s, rays_r, jac_r)
-    monkeypatch.setattr(robust, "_maybe_planar", lambda *a: True)
+    monkeypatch.setattr(robust, "_maybe_planar", lambda *a: (True, None))
     monkeypatch.setattr(robust, "NEAR_PLANAR_SEARCH", "global")
     full = solve(s, rays_r, jac_r)
     assert fast.status == full.status == "ok"
@@ -348,9 +348,9 @@ def test_near_planar_local_search_finds_the_global_search_minimum(monkeypatch, f
     # The near-planar final stage refines the RANSAC model and the homography's motions
     # instead of running Horn's global search; forcing the search must give the same pose,
     # to a small fraction of its sigma (the two end in the same EM on the same minimum).
-    import stereo_ro.robust as robust
+    from stereo_ro import robust
     s = make_scene("near_planar", n=300, sigma_px=1.0, rng=seed)
-    rays_r, jac_r, truth = contaminate(s, fraction, seed=seed + 100)
+    rays_r, jac_r, _ = contaminate(s, fraction, seed=seed + 100)
     local = solve(s, rays_r, jac_r)
     monkeypatch.setattr(robust, "NEAR_PLANAR_SEARCH", "global")
     full = solve(s, rays_r, jac_r)
