@@ -64,6 +64,8 @@ SEARCH_MERGE_TOLERANCE = 1e-6
 SEARCH_MIN_PROGRESS = 0.05
 SEARCH_PATIENCE = 2
 WEIGHTINGS = ("exact", "paper", "none")
+# The floor of a variance; np.finfo's lookup costs more than the rest of a row operation.
+_TINY = np.finfo(float).tiny
 
 
 @dataclass
@@ -362,7 +364,7 @@ def _sampson_isotropic(data, R, b, *, jacobian=False, basis=None):
     e2 = e * e
     inv_l, inv_r = data.inv_l, data.inv_r
     V = (np.einsum("in,in->n", u, u) - e2) * inv_l + (np.einsum("in,in->n", v, v) - e2) * inv_r
-    V = np.maximum(V, np.finfo(float).tiny)
+    V = np.maximum(V, _TINY)
     sq = np.sqrt(V)
     res = e / sq
     if not jacobian:
@@ -402,7 +404,7 @@ def _sampson(data, R, b, *, jacobian=False, basis=None):
     g_l = np.einsum("ijn,jn->in", data.cov_l, u_left)
     g_r = np.einsum("ijn,jn->in", data.cov_r, v)
     V = np.einsum("in,in->n", u_left, g_l) + np.einsum("in,in->n", v, g_r)
-    V = np.maximum(V, np.finfo(float).tiny)
+    V = np.maximum(V, _TINY)
     sq = np.sqrt(V)
     res = e / sq
     if not jacobian:
