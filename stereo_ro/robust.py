@@ -91,10 +91,11 @@ SOFT_WEIGHT_TOL = 0.02
 # The final stage of a near-planar scene: "local" refines the RANSAC model and the
 # homography's motions (:func:`_planar_candidates`); "global" runs Horn's multi-start search
 # on the 3-sigma set and judges its minima and the homography's motions (:func:`_best_candidate`).
-# Measured on 100 seeded near_planar trials per setting of scripts/bench_robust.py (0, 30,
-# 50, 70 % outliers, n = 200 and 1000): the same minimum in 798 of 800, the same gross
-# failures in every setting; the two others are neighbouring minima 0.05-0.07 deg apart
-# (one nearer the truth each way). "local" costs about half of "global".
+# Measured with scripts/bench_planar_search.py on the seeded near_planar trials of
+# scripts/bench_robust.py (0, 30, 50, 70 % outliers, n = 200 and 1000): trials 0-99 of each
+# setting, the same minimum in 798 of 800 and the same gross failures in every setting (the
+# two others: neighbouring minima 0.05-0.07 deg apart, one nearer the truth each way);
+# trials 100-159, 480 of 480. "local" takes 30-45 % of the time of "global".
 NEAR_PLANAR_SEARCH = "local"
 # Two poses closer than this (radians, rotation and baseline) are one minimum.
 SAME_POSE_RAD = 1e-4
