@@ -21,9 +21,11 @@ Stages
 5. Noise scale: a two-component mixture (Gaussian inliers, uniform outliers) fitted by
    EM to the residuals of the best model. A fixed 1 px threshold at sigma = 1 px would
    drop a third of the inliers.
-6. The answer: near planarity (a robust homography of the inliers comes close), Horn's
-   global weighted solve on the pairs within ``3 sigma``, its minima (and a homography's
-   poses) judged on all pairs; otherwise the RANSAC model, in the basin of the global
+6. The answer: near planarity (a robust homography of the inliers comes close), the
+   RANSAC model and the two motions of a robust homography of the pairs within
+   ``3 sigma``, the motions refined on their own inliers, judged on all pairs (the
+   minima of Horn's global weighted solve on those pairs lie there:
+   ``NEAR_PLANAR_SEARCH``); otherwise the RANSAC model, in the basin of the global
    minimum. From there EM on the mixture: each pair weighted by its posterior inlier
    probability (of its studentised residual) in a weighted refinement until the weights
    settle, then the weighted Horn solve. The final inliers are the pairs more likely
@@ -90,6 +92,15 @@ STUDENTISE = True
 # and the largest change of a posterior weight that counts as converged.
 SOFT_PASSES = 4
 SOFT_WEIGHT_TOL = 0.02
+# The final stage of a near-planar scene: "local" refines the RANSAC model and the
+# homography's motions (:func:`_planar_candidates`); "global" runs Horn's multi-start search
+# on the 3-sigma set and judges its minima and the homography's motions (:func:`_best_candidate`).
+# Measured with scripts/bench_planar_search.py on the seeded near_planar trials of
+# scripts/bench_robust.py (0, 30, 50, 70 % outliers, n = 200 and 1000): trials 0-99 of each
+# setting, the same minimum in 798 of 800 and the same gross failures in every setting (the
+# two others: neighbouring minima 0.05-0.07 deg apart, one nearer the truth each way);
+# trials 100-159, 480 of 480. "local" takes 30-45 % of the time of "global".
+NEAR_PLANAR_SEARCH = "local"
 # Two poses closer than this (radians, rotation and baseline) are one minimum.
 SAME_POSE_RAD = 1e-4
 # Fewest inliers for a result that is not flagged.
@@ -143,7 +154,9 @@ class RobustResult:
     diagnostics : dict
         ``samples``, ``hypotheses``, ``local_optimisations``, ``inlier_ratio``,
         ``homography_median_px``, ``rotation_only_rms_px``, ``median_parallax_deg``,
-        ``timings`` (seconds per stage).
+        ``final_path`` (``"fast"``: the RANSAC model refined, far from planar;
+        ``"planar_local"`` or ``"planar_global"``: the near-planar candidates, see
+        ``NEAR_PLANAR_SEARCH``), ``timings`` (seconds per stage).
     """
 
     status: str
@@ -216,6 +229,22 @@ def sampson_px(E, lT, rT, inv_s2_l, inv_s2_r):
     return e / np.sqrt(np.maximum(V, 1e-300))
 
 
+def _sampson_pose_px(R, t, lT, rT, inv_s2_l, inv_s2_r):
+    """:func:`sampson_px` of the one essential matrix ``[t]x R``, (N,): 2-D products and row sums.
+
+    The final stage evaluates single poses; the batched form's (1, 3, N) products and axis
+    sums cost twice as much there. Equal to it up to rounding.
+    """
+    x, y, z = t.tolist()
+    E = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]) @ R
+    El = E @ lT
+    Er = E.T @ rT
+    e = np.einsum("in,in->n", El, rT)
+    e2 = e * e
+    V = (np.einsum("in,in->n", El, El) - e2) * inv_s2_r + (np.einsum("in,in->n", Er, Er) - e2) * inv_s2_l
+    return e / np.sqrt(np.maximum(V, 1e-300))
+
+
 def _pose_from_essential(E, l, r):
     """The member of E's four poses with most pairs in front of both cameras."""
     U, _, Vt = np.linalg.svd(E)
@@ -256,14 +285,16 @@ def estimate_sigma(residuals, sigma0, iterations=30):
     if r.size < 5:
         return float(sigma0), 0.0
     sigma, pi = float(sigma0), 0.5
+    r2 = r * r  # the iterations need only the squares: five array operations each
     for _ in range(iterations):
-        g = pi * np.exp(-0.5 * (r / sigma) ** 2) / (np.sqrt(2 * np.pi) * sigma)
+        g = np.exp(r2 * (-0.5 / (sigma * sigma)))
+        g *= pi / (np.sqrt(2 * np.pi) * sigma)
         u = (1.0 - pi) / (2.0 * L)
         p = g / (g + u)
         sp = p.sum()
         if sp < 5:
             break
-        new_sigma = float(np.sqrt(np.sum(p * r * r) / sp))
+        new_sigma = float(np.sqrt((p @ r2) / sp))
         pi = float(sp / r.size)
         converged = abs(new_sigma - sigma) < 1e-6 * sigma
         sigma = max(new_sigma, 1e-6 * sigma0)
@@ -309,13 +340,16 @@ def _posterior_cut(sigma, fraction, half_width):
 # Degeneracy tests
 
 
-def _rotation_only_rms_px(l, r, s_r):
-    """RMS transfer error (pixels of the right image) of the best rotation-only model r = R l."""
-    U, _, Vt = np.linalg.svd(r.T @ l)
+def _rotation_only_rms_px(lT, rT, s_r):
+    """RMS transfer error (pixels of the right image) of the best rotation-only model r = R l.
+
+    ``lT, rT``: unit rays laid out (3, N); ``s_r``: (N,) pixels per radian. Returns the RMS and ``R``.
+    """
+    U, _, Vt = np.linalg.svd(rT @ lT.T)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
     R = U @ D @ Vt
-    sin_err = np.linalg.norm(geometry.cross(r, l @ R.T), axis=1)
-    return float(np.sqrt(np.mean((sin_err * s_r) ** 2))), R
+    c = solver._cross_rows(rT, R @ lT)
+    return float(np.sqrt(np.mean(np.einsum("in,in->n", c, c) * s_r**2))), R
 
 
 def _parallax_deg(l, r, R):
@@ -491,7 +525,7 @@ def estimate_relative_orientation(
         cut = INLIER_SIGMAS * sigma
         leverage = np.zeros(n)
         for _ in range(SOFT_PASSES):
-            res = sampson_px(geometry.essential_matrix(*pose)[None], lT, rT, inv_l, inv_r)[0]
+            res = _sampson_pose_px(*pose, lT, rT, inv_l, inv_r)
             if STUDENTISE:
                 # Studentised residuals: a pair that drags the fit towards itself (high
                 # leverage) shows a small residual; e / sqrt(1 - h) has the noise's variance.
@@ -500,8 +534,10 @@ def estimate_relative_orientation(
             half_width = 25.0 * sigma  # estimate_sigma's outlier range for this start
             new_cut = _posterior_cut(new_sigma, fraction, half_width)
             new_weights = inlier_posterior(res, new_sigma, fraction, half_width)
-            new = (np.abs(res) < new_cut) & _in_front(l, r, *pose, new_cut * np.sqrt(inv_r))
-            new &= ~_parallax_outliers(l, r, pose[0], new, new_cut * np.sqrt(inv_r))
+            noise_angle = new_cut * np.sqrt(inv_r)
+            front, _, parallax = _front_and_parallax(lT, rT, *pose)
+            new = (np.abs(res) < new_cut) & (front | (parallax < np.rad2deg(noise_angle)))
+            new &= ~_parallax_outliers(parallax, new, noise_angle)
             if new.sum() < 6:
                 break
             converged = (weights is not None and np.array_equal(new, inliers)
@@ -520,8 +556,8 @@ def estimate_relative_orientation(
         if weights is not None:
             return solve_on(inliers, pose, sigma / np.sqrt(np.maximum(weights[inliers], 1e-12))), inliers, sigma, cut
         if solution is None or pose[0] is not solution.R:  # no soft pass: the pose on its 3-sigma set
-            res = sampson_px(geometry.essential_matrix(*pose)[None], lT, rT, inv_l, inv_r)[0]
-            inliers = (np.abs(res) < cut) & _in_front(l, r, *pose, cut * np.sqrt(inv_r))
+            res = _sampson_pose_px(*pose, lT, rT, inv_l, inv_r)
+            inliers = (np.abs(res) < cut) & _in_front(lT, rT, *pose, cut * np.sqrt(inv_r))
             solution = solve_on(inliers, pose, sigma)
         return solution, inliers, sigma, cut
 
@@ -531,7 +567,9 @@ def estimate_relative_orientation(
         # and refining it is the weighted Horn solution (Horn's global search and the
         # candidates' judgement cost 40 % of the time without outliers). Near planarity has
         # several minima close together: the full path below.
-        if not _maybe_planar(l, r, inliers, res, s_r):
+        final_path = "fast"
+        maybe_planar, H_gate = _maybe_planar(l, r, inliers, res, s_r)
+        if not maybe_planar:
             R0, t0_ = _pose_from_essential(best_E, l, r)
             solution, inl_fast, sigma_fast, cut = soft((R0, t0_), inliers, sigma, None)
             if not solution.info.get("near_planar"):
@@ -539,6 +577,16 @@ def estimate_relative_orientation(
             else:
                 solution = None
         if solution is None:
+            final_path = f"planar_{NEAR_PLANAR_SEARCH}"
+        if solution is None and NEAR_PLANAR_SEARCH == "local":
+            # The competing minima of a near-planar scene lie near the RANSAC model and the
+            # decompositions of the inliers' homography: a few local refinements, judged on
+            # all the pairs, stand in for Horn's global search (see NEAR_PLANAR_SEARCH).
+            R0, t0_ = _pose_from_essential(best_E, l, r)
+            pose = _planar_candidates((R0, t0_), l, r, lT, rT, inv_l, inv_r, INLIER_SIGMAS * sigma, inliers,
+                                      H_gate)
+            solution, inliers, sigma, cut = soft(pose, inliers, sigma, None)
+        elif solution is None:
             # Horn's global search once, on the hard 3-sigma set: every minimum (the planar
             # alternatives among them) is then judged on all the pairs, where a model that
             # gathers outliers loses the pairs it puts behind a camera.
@@ -551,15 +599,15 @@ def estimate_relative_orientation(
     timings["final"] = time.perf_counter() - t_fin
 
     # --- degeneracy ---
-    li, ri = l[inliers], r[inliers]
+    lT_in, rT_in = lT[:, inliers], rT[:, inliers]
     n_in = int(inliers.sum())
-    rot_rms, R_rot = _rotation_only_rms_px(li, ri, s_r[inliers])
-    parallax = float(np.median(_parallax_deg(li, ri, solution.R)))
+    rot_rms, R_rot = _rotation_only_rms_px(lT_in, rT_in, s_r[inliers])
+    parallax = solver._median(_front_and_parallax(lT_in, rT_in, solution.R, solution.t)[2])
     # Cheirality of the four members over every pair the epipolar geometry explains (the
     # inlier mask has already dropped the pairs behind a camera for the chosen member).
-    res_final = sampson_px(geometry.essential_matrix(solution.R, solution.t)[None], lT, rT, inv_l, inv_r)[0]
+    res_final = _sampson_pose_px(solution.R, solution.t, lT, rT, inv_l, inv_r)
     epipolar = np.abs(res_final) < cut
-    counts = solver._cheirality_counts(l[epipolar], r[epipolar], *solver.family_members(solution.q, solution.d))
+    counts = solver._family_cheirality(lT[:, epipolar], rT[:, epipolar], solution.R, solution.t)[0]
     best_count, second = int(counts[0]), int(np.max(counts[1:]))
     status, message = "ok", f"{n_in} of {len(l)} pairs are inliers (within {cut:.3g} px, sigma = {sigma:.3g} px)"
     R, t = solution.R, solution.t
@@ -592,21 +640,67 @@ def estimate_relative_orientation(
         diagnostics={
             "samples": samples, "hypotheses": hypotheses, "local_optimisations": lo_runs,
             "inlier_ratio": n_in / len(l), "epipolar_inliers": int(epipolar.sum()), "homography_median_px": solution.info.get("homography_median"),
-            "rotation_only_rms_px": rot_rms, "median_parallax_deg": parallax, "timings": timings,
+            "rotation_only_rms_px": rot_rms, "median_parallax_deg": parallax, "final_path": final_path,
+            "timings": timings,
         },
     )
 
 
-def _in_front(l, r, R, t, noise_angle):
+def _front_and_parallax(lT, rT, R, t):
+    """Which pairs triangulate in front of both cameras, for ``(R, t)`` and for ``(R, -t)``, and their parallax.
+
+    The signs of the midpoint depths of :func:`geometry.triangulate_midpoint` (times its
+    determinant ``1 - (l'.r)^2 >= 0`` for unit rays): ``(t.r)(l'.r) - t.l'`` along the
+    left ray and ``t.r - (l'.r)(t.l')`` along the right one; reversing ``t`` flips both,
+    so one evaluation serves both signs. Rays without parallax are in front for either
+    sign when they point the same way (a far point).
+
+    Parameters
+    ----------
+    lT, rT : (3, N) ndarray
+        Unit rays, by component.
+    R, t : (3, 3), (3,) ndarray
+
+    Returns
+    -------
+    front, front_reversed : (N,) ndarray of bool
+    parallax_deg : (N,) ndarray
+        :func:`_parallax_deg`: the angle between ``R l`` and ``r``, degrees.
+    """
+    lp = R @ lT
+    lr = np.einsum("in,in->n", lp, rT)
+    lt = t @ lp
+    rt = t @ rT
+    depth_l = rt * lr - lt
+    depth_r = rt - lr * lt
+    front = (depth_l > 0) & (depth_r > 0)
+    front_reversed = (depth_l < 0) & (depth_r < 0)
+    c = solver._cross_rows(lp, rT)
+    sin = np.sqrt(np.einsum("in,in->n", c, c))
+    far = 1.0 - lr * lr <= 1e-14
+    if far.any():
+        front |= far & (lr > 0)
+        front_reversed |= far & (lr > 0)
+    return front, front_reversed, np.rad2deg(np.arctan2(sin, lr))
+
+
+def _in_front(lT, rT, R, t, noise_angle):
     """Pairs that triangulate in front of both cameras, or whose parallax is within the noise.
 
     Parameters
     ----------
+    lT, rT : (3, N) ndarray
+        Unit rays, by component.
+    R, t : (3, 3), (3,) ndarray
     noise_angle : (N,) ndarray
         Radians: below this parallax the sign of a depth means nothing (a far point).
+
+    Returns
+    -------
+    (N,) ndarray of bool
     """
-    _, zl, zr = geometry.triangulate_midpoint(l, r, R, t)
-    return ((zl > 0) & (zr > 0)) | (_parallax_deg(l, r, R) < np.rad2deg(noise_angle))
+    front, _, parallax = _front_and_parallax(lT, rT, R, t)
+    return front | (parallax < np.rad2deg(noise_angle))
 
 
 def _maybe_planar(l, r, inliers, res, s_r):
@@ -616,22 +710,28 @@ def _maybe_planar(l, r, inliers, res, s_r):
     ``PLANAR_GATE_RAYS`` inliers, against ``PLANAR_GATE_RATIO`` times the solver's planarity
     threshold (``PLANAR_MEDIAN_RATIO`` times the median |Sampson distance|): generous, since
     a wrong "far from planar" costs a minimum and a wrong "maybe" only time.
+
+    Returns
+    -------
+    maybe : bool
+    H : (3, 3) ndarray
+        The homography (a start for :func:`_planar_candidates`).
     """
     idx = np.flatnonzero(inliers)
     sub = idx[np.linspace(0, len(idx) - 1, min(len(idx), PLANAR_GATE_RAYS)).astype(int)]
-    _, sin_res = geometry.robust_homography_from_rays(l[sub], r[sub], iterations=2)
+    H, sin_res = solver._robust_homography_rows(np.ascontiguousarray(l[sub].T), np.ascontiguousarray(r[sub].T),
+                                                iterations=2)
     limit = solver.PLANAR_MEDIAN_RATIO * float(np.median(np.abs(res[sub])))
-    return float(np.median(sin_res * s_r[sub])) < PLANAR_GATE_RATIO * limit
+    return float(np.median(sin_res * s_r[sub])) < PLANAR_GATE_RATIO * limit, H
 
 
-def _parallax_outliers(l, r, R, inliers, noise_angle):
+def _parallax_outliers(parallax_deg, inliers, noise_angle):
     """Inliers whose parallax is far beyond the inliers' own (see ``PARALLAX_TAIL_RATIO``).
 
     Parameters
     ----------
-    l, r : (N, 3) ndarray
-        Unit rays.
-    R : (3, 3) ndarray
+    parallax_deg : (N,) ndarray
+        :func:`_parallax_deg` of every pair at the pose, degrees.
     inliers : (N,) ndarray of bool
     noise_angle : (N,) ndarray
         Radians: the epipolar cut as an angle in the right image.
@@ -641,15 +741,110 @@ def _parallax_outliers(l, r, R, inliers, noise_angle):
     (N,) ndarray of bool
         All False when none, or too many to be outliers.
     """
-    out = np.zeros(len(l), bool)
+    out = np.zeros(len(parallax_deg), bool)
     if inliers.sum() < 20:  # a percentile of a handful says nothing
         return out
-    par = _parallax_deg(l, r, R)
-    limit = PARALLAX_TAIL_RATIO * np.percentile(par[inliers], 95) + np.rad2deg(noise_angle)
+    par = parallax_deg
+    limit = PARALLAX_TAIL_RATIO * _percentile(par[inliers], 95.0) + np.rad2deg(noise_angle)
     tail = inliers & (par > limit)
     if tail.sum() <= max(2, PARALLAX_TAIL_MAX_FRACTION * inliers.sum()):
         out = tail
     return out
+
+
+def _percentile(x, q):
+    """``np.percentile(x, q)`` (linear interpolation) of a 1-D array by one partition: a fifth of the time."""
+    pos = (x.size - 1) * q / 100.0
+    lo = int(np.floor(pos))
+    hi = min(lo + 1, x.size - 1)
+    p = np.partition(x, [lo, hi])
+    return float(p[lo] + (p[hi] - p[lo]) * (pos - lo))
+
+
+def _msac_judge(R, t, l, r, lT, rT, inv_l, inv_r, threshold):
+    """MSAC score on all pairs of the better of ``(R, t)`` and ``(R, -t)``, pairs behind a camera counted as outliers.
+
+    The two signs have the same Sampson distances and opposite depths
+    (:func:`_front_and_parallax`): one evaluation judges both.
+
+    Returns
+    -------
+    score : float
+        ``sum e^2`` over the pairs within ``threshold`` (pixels) and in front, plus
+        ``threshold^2`` for each of the others.
+    good : (N,) ndarray of bool
+        Those pairs.
+    t : (3,) ndarray
+        ``t`` or ``-t``, whichever scores lower (``t`` on a tie).
+    """
+    res = _sampson_pose_px(R, t, lT, rT, inv_l, inv_r)
+    front, front_reversed, parallax = _front_and_parallax(lT, rT, R, t)
+    within = np.abs(res) < threshold
+    far = parallax < np.rad2deg(threshold * np.sqrt(inv_r))  # depth signs mean nothing there
+    best = None
+    for sign, ahead in ((1.0, front), (-1.0, front_reversed)):
+        good = within & (ahead | far)
+        score = float(np.sum(res[good] ** 2) + (len(res) - good.sum()) * threshold**2)
+        if best is None or score < best[0]:
+            best = (score, good, sign * t)
+    return best
+
+
+def _planar_candidates(pose, l, r, lT, rT, inv_l, inv_r, threshold, inliers, H_start=None):
+    """The near-planar scene's best pose among the RANSAC model and the homography's motions.
+
+    In a near-planar scene the minima of the coplanarity error that compete with the true
+    one sit near the motions of the homography that explains the inliers (the planar
+    ambiguity: two motions, each with ``t`` and ``-t``). Candidates: ``pose`` (the RANSAC
+    model) and, for each motion of :func:`geometry.decompose_homography` of a robust
+    homography of the inliers, the sign of ``t`` that puts more pairs in front. Each is
+    refined on its own inliers among all the pairs (the planar alternative of a model that
+    has gathered outliers is not a minimum on that model's inliers) and judged by
+    :func:`_msac_judge` on all of them: a model that gathers outliers loses the pairs it
+    puts behind a camera.
+
+    Parameters
+    ----------
+    pose : tuple of (3, 3) and (3,) ndarray
+        ``(R, t)``.
+    l, r : (N, 3) ndarray
+        Unit rays; ``lT, rT`` the same laid out (3, N).
+    inv_l, inv_r : (N,) ndarray
+        ``1 / pixel_scale^2``.
+    threshold : float
+        Inlier cut on the Sampson distance, pixels.
+    inliers : (N,) ndarray of bool
+        The pairs the homography is fitted to.
+    H_start : (3, 3) ndarray, optional
+        A robust homography of a subset of them (the gate's, :func:`_maybe_planar`): two
+        Cauchy re-weightings on all of them from there instead of four from the plain fit.
+
+    Returns
+    -------
+    (R, t) : tuple of (3, 3) and (3,) ndarray
+    """
+    lT_in, rT_in = lT[:, inliers], rT[:, inliers]
+    if H_start is None:
+        H, _ = solver._robust_homography_rows(lT_in, rT_in)
+    else:
+        start = (H_start, solver._transfer_sines(H_start @ lT_in, rT_in))
+        H, _ = solver._robust_homography_rows(lT_in, rT_in, iterations=2, plain=start)
+    motions = [(Rh, th / np.linalg.norm(th)) for Rh, th, _ in geometry.decompose_homography(H)
+               if np.linalg.norm(th) > 1e-12]
+    # The RANSAC model is judged as it is, already refined on its own inliers: refined again
+    # on its judged inliers it would fit the outliers it gathered, and win near-ties it
+    # should lose (measured: 4 gross failures in 800 near_planar trials, all of them so).
+    best_score, _, t = _msac_judge(*pose, l, r, lT, rT, inv_l, inv_r, threshold)
+    best = (pose[0], t)
+    # decompose_homography lists each motion as (R, t), (R, -t): one judgement picks the sign.
+    for R, t in motions[::2]:
+        score, good, t = _msac_judge(R, t, l, r, lT, rT, inv_l, inv_r, threshold)
+        if good.sum() >= 6:
+            R, b = _refine_on(l[good], r[good], inv_l[good], inv_r[good], R, -t)
+            score, _, t = _msac_judge(R, -b, l, r, lT, rT, inv_l, inv_r, threshold)
+        if score < best_score:
+            best, best_score = (R, t), score
+    return best
 
 
 def _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, threshold, inliers, s_r):
@@ -677,8 +872,8 @@ def _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, threshold, inliers, s_
                   if np.linalg.norm(th) > 1e-12]
 
     def judge(R, t):
-        res = sampson_px(geometry.essential_matrix(R, t)[None], lT, rT, inv_l, inv_r)[0]
-        good = (np.abs(res) < threshold) & _in_front(l, r, R, t, threshold * np.sqrt(inv_r))
+        res = _sampson_pose_px(R, t, lT, rT, inv_l, inv_r)
+        good = (np.abs(res) < threshold) & _in_front(lT, rT, R, t, threshold * np.sqrt(inv_r))
         return float(np.sum(res[good] ** 2) + (len(res) - good.sum()) * threshold**2), good
 
     best, best_score = (solution.R, solution.t), judge(solution.R, solution.t)[0]
@@ -724,10 +919,8 @@ def _refine_on(l, r, inv_l, inv_r, R, b, leverage=False):
     With ``leverage``, also the leverage of each pair at the result, (M,): the diagonal
     of the hat matrix ``J^T (J J^T)^-1 J`` of the 5 pose parameters (sums to 5).
     """
-    eye = np.eye(3)[:, :, None]
-    cov_l = (eye - l.T[:, None, :] * l.T[None, :, :]) * inv_l
-    cov_r = (eye - r.T[:, None, :] * r.T[None, :, :]) * inv_r
-    data = solver._RayData(np.ascontiguousarray(l.T), np.ascontiguousarray(r.T), cov_l, cov_r)
+    # Isotropic covariances (I - l l^T) inv_l: the solver's closed form needs only the scales.
+    data = solver._RayData(np.ascontiguousarray(l.T), np.ascontiguousarray(r.T), None, None, inv_l, inv_r)
     R1, b1, _, _, (_, J) = solver._refine_exact(data, R, b, max_iterations=10)
     if not leverage:
         return R1, b1
