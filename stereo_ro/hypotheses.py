@@ -26,8 +26,8 @@ The solver per sample (Nister 2004, the route of PoseLib's ``relpose_5pt``):
    are not essential to ``POLISH_TOL`` (clustered roots, large ``|x|, |y|``) are polished
    by Gauss-Newton on the ten constraints, and dropped if that fails.
 
-Cost per sample, scoring on 50 pairs included: about 5.3 us (2-core Xeon, single thread;
-the NumPy solver alone takes 40-50 us): null space 0.5, cubic constraints 0.9, elimination
+Cost per sample, scoring on 50 pairs included: about 5.1 us (2-core Xeon, single thread;
+the NumPy solver alone takes 40-50 us): null space 0.5, cubic constraints 0.7, elimination
 0.7, polynomial 0.2, roots 1.9, matrices 0.5, scoring 0.5.
 
 The first call in a process compiles the kernels (about 15 s on a loaded 2-core machine)
@@ -164,6 +164,16 @@ def _mul_quad_lin(p, q, c, out):
         pm = c * p[m]
         for k in range(4):
             out[_QUAD_LIN[m, k]] += pm * q[k]
+
+
+@_jit
+def _mul_quad_lin3(p0, p1, p2, q0, q1, q2, out):
+    """``out += p0 q0 + p1 q1 + p2 q2`` (quadratic times linear, cubic ``out``): the sum is
+    formed before the scatter into ``out``, a third of the scattered additions."""
+    for m in range(10):
+        a0, a1, a2 = p0[m], p1[m], p2[m]
+        for k in range(4):
+            out[_QUAD_LIN[m, k]] += a0 * q0[k] + a1 * q1[k] + a2 * q2[k]
 
 
 @_jit
@@ -511,8 +521,11 @@ def _cubic_constraints(basis, Ep, EEt, minor, M):
     # (Q E)_ij: three products per entry instead of four
     for i in range(3):
         for j in range(i, 3):
-            for k in range(3):
-                _mul_lin_lin(Ep[i, k], Ep[j, k], 1.0, EEt[i, j])
+            out = EEt[i, j]
+            for a in range(4):
+                for b in range(4):
+                    out[_LIN_LIN[a, b]] += (Ep[i, 0, a] * Ep[j, 0, b] + Ep[i, 1, a] * Ep[j, 1, b]
+                                            + Ep[i, 2, a] * Ep[j, 2, b])
     for m in range(10):
         tr = EEt[0, 0, m] + EEt[1, 1, m] + EEt[2, 2, m]
         for i in range(3):
@@ -521,9 +534,8 @@ def _cubic_constraints(basis, Ep, EEt, minor, M):
             EEt[i, i, m] -= tr
     for i in range(3):
         for j in range(3):
-            row = M[1 + 3 * i + j]
-            for k in range(3):
-                _mul_quad_lin(EEt[min(i, k), max(i, k)], Ep[k, j], 1.0, row)
+            _mul_quad_lin3(EEt[min(i, 0), max(i, 0)], EEt[min(i, 1), max(i, 1)], EEt[min(i, 2), max(i, 2)],
+                           Ep[0, j], Ep[1, j], Ep[2, j], M[1 + 3 * i + j])
     # det E by the first row's cofactors
     _mul_lin_lin(Ep[1, 1], Ep[2, 2], 1.0, minor[0])
     _mul_lin_lin(Ep[1, 2], Ep[2, 1], -1.0, minor[0])
