@@ -52,7 +52,7 @@ import numpy as np
 
 from .minimal import RANK_TOL
 
-__all__ = ["five_point", "hypothesise", "truncated_costs", "MAX_ROOTS"]
+__all__ = ["five_point", "hypothesise", "best_of_batch", "truncated_costs", "MAX_ROOTS"]
 
 #: The degree of the polynomial in z: at most this many essential matrices per sample.
 MAX_ROOTS = 10
@@ -863,6 +863,44 @@ def _hypothesise(l, r, idx, lT_sub, rT_sub, inv_l_sub, inv_r_sub, T2):
 
 
 @_jit
+def _best_of_batch(l, r, idx, lT_sub, rT_sub, inv_l_sub, inv_r_sub, lT, rT, inv_l, inv_r, T2, chunk, keep, E_best):
+    """The kernel of :func:`best_of_batch`: per chunk of samples, preemptive selection and full scoring."""
+    B = idx.shape[0]
+    E = np.empty((MAX_ROOTS * chunk, 3, 3))
+    sub_cost = np.empty(MAX_ROOTS * chunk)
+    taken = np.zeros(MAX_ROOTS * chunk, np.bool_)
+    ws = _workspace()
+    l5, r5 = np.empty((5, 3)), np.empty((5, 3))
+    best = np.inf
+    hypotheses = 0
+    for start in range(0, B, chunk):
+        m = 0
+        for b in range(start, min(B, start + chunk)):
+            for i in range(5):
+                for c in range(3):
+                    l5[i, c] = l[idx[b, i], c]
+                    r5[i, c] = r[idx[b, i], c]
+            k = _five_point(l5, r5, ws, E, m)
+            for j in range(m, m + k):
+                sub_cost[j] = _truncated_cost(E[j], lT_sub, rT_sub, inv_l_sub, inv_r_sub, T2)
+                taken[j] = False
+            m += k
+        hypotheses += m
+        # the `keep` lowest subset costs (the first of equal ones), each scored on all pairs
+        for _ in range(min(keep, m)):
+            j_min, c_min = -1, np.inf
+            for j in range(m):
+                if not taken[j] and (j_min < 0 or sub_cost[j] < c_min):
+                    j_min, c_min = j, sub_cost[j]
+            taken[j_min] = True
+            cost = _truncated_cost(E[j_min], lT, rT, inv_l, inv_r, T2)
+            if cost < best:
+                best = cost
+                _copy(E[j_min], E_best)
+    return best, hypotheses
+
+
+@_jit
 def _truncated_costs(E, lT, rT, inv_l, inv_r, T2):
     out = np.empty(E.shape[0])
     for h in range(E.shape[0]):
@@ -936,6 +974,48 @@ def hypothesise(l, r, idx, lT_sub, rT_sub, inv_l_sub, inv_r_sub, threshold_px):
                         np.ascontiguousarray(lT_sub, f), np.ascontiguousarray(rT_sub, f),
                         np.ascontiguousarray(inv_l_sub, f), np.ascontiguousarray(inv_r_sub, f),
                         float(threshold_px) ** 2)
+
+
+def best_of_batch(l, r, idx, lT_sub, rT_sub, inv_l_sub, inv_r_sub, lT, rT, inv_l, inv_r, threshold_px, *,
+                  chunk=64, keep=4):
+    """The best essential matrix of a batch of samples under preemptive scoring, in one compiled call.
+
+    The samples are taken ``chunk`` at a time: every real essential matrix of a chunk is
+    scored on the pair subset (as :func:`hypothesise`), its ``keep`` lowest there on all
+    pairs (as :func:`truncated_costs`); the lowest full cost of the batch wins. The same
+    selection as :func:`hypothesise`, ``argsort`` and :func:`truncated_costs` per chunk,
+    without a return to Python between chunks.
+
+    Parameters
+    ----------
+    l, r, idx, lT_sub, rT_sub, inv_l_sub, inv_r_sub
+        As :func:`hypothesise`.
+    lT, rT : (3, N) ndarray
+        All unit rays, one row per component.
+    inv_l, inv_r : (N,) ndarray
+        ``1 / pixel_scale^2`` of each ray (rad^2 / px^2).
+    threshold_px : float
+    chunk, keep : int
+        Samples per preemptive selection, and the matrices of each scored on all pairs.
+
+    Returns
+    -------
+    E : (3, 3) ndarray or None
+        The winner (unit Frobenius norm); None when no sample gave a matrix.
+    cost : float
+        Its truncated cost on all pairs, px^2 (inf with no matrix).
+    hypotheses : int
+        Real essential matrices of the whole batch.
+    """
+    f = np.float64
+    E = np.empty((3, 3))
+    cost, count = _best_of_batch(
+        np.ascontiguousarray(l, f), np.ascontiguousarray(r, f), np.ascontiguousarray(idx, np.int64),
+        np.ascontiguousarray(lT_sub, f), np.ascontiguousarray(rT_sub, f), np.ascontiguousarray(inv_l_sub, f),
+        np.ascontiguousarray(inv_r_sub, f), np.ascontiguousarray(lT, f), np.ascontiguousarray(rT, f),
+        np.ascontiguousarray(inv_l, f), np.ascontiguousarray(inv_r, f), float(threshold_px) ** 2, int(chunk),
+        int(keep), E)
+    return (E if np.isfinite(cost) else None), float(cost), int(count)
 
 
 def truncated_costs(E, lT, rT, inv_l, inv_r, threshold_px):

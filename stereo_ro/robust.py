@@ -47,24 +47,25 @@ import numpy as np
 from . import geometry, solver
 from . import quaternion as quat
 from .errors import InputError
-from .hypotheses import hypothesise, truncated_costs
+from .hypotheses import best_of_batch
 
 __all__ = ["estimate_relative_orientation", "RobustResult", "STATUSES"]
 
 STATUSES = ("ok", "near_planar", "pure_rotation", "low_parallax", "ambiguous_twisted_pair", "too_few_inliers")
 
-# Samples drawn per batch: one call of the compiled solver (:func:`hypotheses.hypothesise`).
-# At ~5-6 us per sample the per-batch Python work (drawing, the full scoring of the
-# preemptive winners) is what a larger batch saves: at 70 % outliers, n = 1000, 64 measured
-# 8.4 us per sample against 32's 8.8 (one run on a loaded machine; 128 no better within its
-# noise). No batch goes past the stopping bound. The first batch is smaller: without
-# outliers the bound is met after a handful of samples (4 at 99 % inliers).
-BATCH = 64
+# Samples drawn per batch: one call of the compiled solver with its preemptive scoring
+# (:func:`hypotheses.best_of_batch`), which returns only the batch's best model. The
+# per-batch Python work (drawing, the call, the comparison) is what a larger batch saves;
+# no batch goes past the stopping bound as it stood when the batch began (the bound is
+# checked between batches). The first batch is smaller: without outliers the bound is
+# met after a handful of samples (4 at 99 % inliers).
+BATCH = 256
 FIRST_BATCH = 8
 # Preemptive scoring: pairs in the subset every hypothesis is scored on, and how many of
-# a batch's hypotheses are then scored on all pairs.
+# the hypotheses of each PREEMPTIVE_CHUNK samples are then scored on all pairs.
 PREEMPTIVE_PAIRS = 50
 PREEMPTIVE_KEEP = 4
+PREEMPTIVE_CHUNK = 64
 # The set of Horn's global search: |Sampson residual| below this many estimated sigmas
 # (99.7 % of a Gaussian).
 INLIER_SIGMAS = 3.0
@@ -457,24 +458,20 @@ def estimate_relative_orientation(
         size = FIRST_BATCH if samples == 0 else int(min(BATCH, target - samples))
         idx = _draw_samples(rng, n, size)
         samples += size
-        # Preemptive scoring: every hypothesis on a fixed random subset of the pairs (in the
-        # compiled solver's call), the few best of the batch on all of them (a good model
-        # stands out on 50 pairs).
-        E, _, sub_costs = hypothesise(l, r, idx, lT_sub, rT_sub, inv_l_sub, inv_r_sub, T)
-        if len(E) == 0:
+        # Preemptive scoring, in the compiled call: every hypothesis of each PREEMPTIVE_CHUNK
+        # samples on a fixed random subset of the pairs, the few best of the chunk on all of
+        # them (a good model stands out on 50 pairs); the batch's best comes back.
+        E_k, cost_k, count = best_of_batch(l, r, idx, lT_sub, rT_sub, inv_l_sub, inv_r_sub, lT, rT, inv_l, inv_r,
+                                           T, chunk=PREEMPTIVE_CHUNK, keep=PREEMPTIVE_KEEP)
+        hypotheses += count
+        if E_k is None or cost_k >= best_cost:
             continue
-        hypotheses += len(E)
-        top = np.argsort(sub_costs)[:PREEMPTIVE_KEEP]
-        costs = truncated_costs(E[top], lT, rT, inv_l, inv_r, T)
-        k = int(top[np.argmin(costs)])
-        if costs.min() >= best_cost:
-            continue
-        best_cost, best_E = float(costs.min()), E[k]
+        best_cost, best_E = cost_k, E_k
         # Local optimisation: the weighted least-squares pose on this model's inliers.
         t_start_lo = time.perf_counter()
         lo_runs += 1
-        R0, t0_ = _pose_from_essential(E[k], l, r)
-        res = sampson_px(E[k][None], lT, rT, inv_l, inv_r)[0]
+        R0, t0_ = _pose_from_essential(E_k, l, r)
+        res = sampson_px(E_k[None], lT, rT, inv_l, inv_r)[0]
         inl = np.abs(res) < T
         if inl.sum() >= 6:
             R1, b1 = _refine_on(l[inl], r[inl], inv_l[inl], inv_r[inl], R0, -t0_)

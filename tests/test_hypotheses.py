@@ -169,6 +169,37 @@ def test_batch_kernel_costs_are_sampson_px():
     assert cost[sample == 0].min() <= n_out * T * T < np.median(cost)
 
 
+def test_best_of_batch_is_the_preemptive_selection_chunk_by_chunk():
+    """One compiled call = per chunk: hypothesise, the `keep` lowest subset costs, truncated_costs."""
+    s = make_scene("general", n=300, sigma_px=1.0, rng=7)
+    l, r = s.rays_left, s.rays_right.copy()
+    rng = np.random.default_rng(8)
+    bad = rng.choice(300, 210, replace=False)  # 70 % outliers
+    r[bad] = quat.normalize(rng.standard_normal((210, 3)))
+    inv_l = inv_r = np.full(300, 1e-6)
+    lT, rT = np.ascontiguousarray(l.T), np.ascontiguousarray(r.T)
+    sub = rng.choice(300, 50, replace=False)
+    args = (lT[:, sub], rT[:, sub], inv_l[sub], inv_r[sub])
+    T, chunk, keep = 3.0, 64, 4
+    for size in (1, 8, 64, 200, 256):
+        idx = _draw_samples(rng, 300, size)
+        E, cost, count = hypotheses.best_of_batch(l, r, idx, *args, lT, rT, inv_l, inv_r, T, chunk=chunk, keep=keep)
+        costs, mats, total = [], [], 0
+        for start in range(0, size, chunk):
+            Ec, _, sub_cost = hypotheses.hypothesise(l, r, idx[start:start + chunk], *args, T)
+            total += len(Ec)
+            top = np.argsort(sub_cost, kind="stable")[:keep]
+            costs += list(hypotheses.truncated_costs(Ec[top], lT, rT, inv_l, inv_r, T))
+            mats += list(Ec[top])
+        assert count == total
+        if total == 0:
+            assert E is None and cost == np.inf
+            continue
+        k = int(np.argmin(costs))
+        # the same kernels on the same matrices: equal to the last bit
+        assert cost == costs[k] and np.array_equal(E, mats[k])
+
+
 def _degenerate_samples():
     rng = np.random.default_rng(21)
     l, r = quat.normalize(rng.standard_normal((2, 5, 3)))
