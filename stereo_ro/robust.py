@@ -890,13 +890,20 @@ def _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, threshold, inliers, s_
 
 
 def _draw_samples(rng, n, count, m=5):
-    """``count`` samples of ``m`` distinct indices in ``[0, n)``, uniformly, as (count, m)."""
-    out = np.empty((0, m), int)
-    while len(out) < count:
-        cand = rng.integers(0, n, size=(2 * count, m))
+    """``count`` samples of ``m`` distinct indices in ``[0, n)``, uniformly, as (count, m).
+
+    Rejection: rows of ``m`` uniform indices, those with a repeat dropped. An eighth more
+    rows than still needed (a repeat among 5 of 200 pairs: 5 %), not twice as many: half
+    the drawing and sorting.
+    """
+    parts, got = [], 0
+    while got < count:
+        need = count - got
+        cand = rng.integers(0, n, size=(need + need // 8 + 8, m))
         s = np.sort(cand, axis=1)
-        distinct = np.all(s[:, 1:] != s[:, :-1], axis=1)
-        out = np.concatenate([out, cand[distinct]])
+        parts.append(cand[np.all(s[:, 1:] != s[:, :-1], axis=1)])
+        got += len(parts[-1])
+    out = parts[0] if len(parts) == 1 else np.concatenate(parts)
     return out[:count]
 
 
