@@ -421,7 +421,8 @@ def method_rows(results, methods):
         base = [x[1] for x in r]
         fails = sum(1 for x in r if x[0] >= FAIL_DEG)
         (rm, r90), (bm, b90) = stats(rot), stats(base)
-        rows.append([m, len(r), fails, fmt(rm), fmt(r90), fmt(bm), fmt(b90),
+        # Four decimals: kitti's rotation errors are a few hundredths of a degree.
+        rows.append([m, len(r), fails, fmt(rm, 4), fmt(r90, 4), fmt(bm, 4), fmt(b90, 4),
                      fmt(1e3 * np.median([x[2] for x in r]), 1)])
     return rows
 
