@@ -72,7 +72,7 @@ def test_both_pipelines_run_and_split_their_time(bench, pair, tmp_path):
 
 def test_tables(bench):
     rows = bench.method_rows({"a": [(0.1, 0.2, 0.01), (bench.FAIL_DEG, bench.FAIL_DEG, 0.02)]}, ["a", "b"])
-    assert rows == [["a", 2, 1, "90.050", "162.010", "90.100", "162.020", "15.0"]]
+    assert rows == [["a", 2, 1, "90.0500", "162.0100", "90.1000", "162.0200", "15.0"]]
     text = bench.table(["x", "y"], [[1, 2]])
     assert text.splitlines() == ["| x | y |", "|---|---|", "| 1 | 2 |"]
 
