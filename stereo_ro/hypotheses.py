@@ -1,8 +1,10 @@
 """Compiled hypothesis generation for the robust estimator: five-point essential matrices and their preemptive scores.
 
 :func:`hypothesise` solves a whole batch of five-pair samples and scores every real
-essential matrix on a fixed subset of the pairs in one call; :func:`five_point` is the
-solver alone. Both are numba kernels (``njit``, no ``parallel``: the benchmarks are
+essential matrix on a fixed subset of the pairs in one call; :func:`best_of_batch` also
+makes the preemptive selection (the few best on the subset scored on all pairs) and
+returns only the batch's winner, so that the robust estimator returns to Python once per
+batch; :func:`five_point` is the solver alone. Both are numba kernels (``njit``, no ``parallel``: the benchmarks are
 single-threaded), because NumPy's batched five-point solver
 (:func:`stereo_ro.minimal.essential_candidates`) is bounded by LAPACK's per-matrix cost
 of its 10x10 eigenproblem (20-25 us of its 40-50 us per sample).
