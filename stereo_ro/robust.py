@@ -66,6 +66,11 @@ FIRST_BATCH = 8
 PREEMPTIVE_PAIRS = 50
 PREEMPTIVE_KEEP = 4
 PREEMPTIVE_CHUNK = 64
+# Local optimisation only for a new best model whose inliers (at the threshold) would
+# stop the search within this many times max_samples (at 5000: an inlier fraction of
+# 0.113): the first batches' models at 50-70 % outliers (2-11 % inliers, measured) are
+# not the answer, and their optimisation cost ~1 ms each.
+LO_MIN_PROMISE = 100
 # The set of Horn's global search: |Sampson residual| below this many estimated sigmas
 # (99.7 % of a Gaussian).
 INLIER_SIGMAS = 3.0
@@ -467,12 +472,15 @@ def estimate_relative_orientation(
         if E_k is None or cost_k >= best_cost:
             continue
         best_cost, best_E = cost_k, E_k
+        res = sampson_px(E_k[None], lT, rT, inv_l, inv_r)[0]
+        inl = np.abs(res) < T
+        needed = _samples_needed(np.mean(inl), confidence)
+        if needed > LO_MIN_PROMISE * max_samples:
+            continue  # a model this poor is not worth its local optimisation
         # Local optimisation: the weighted least-squares pose on this model's inliers.
         t_start_lo = time.perf_counter()
         lo_runs += 1
         R0, t0_ = _pose_from_essential(E_k, l, r)
-        res = sampson_px(E_k[None], lT, rT, inv_l, inv_r)[0]
-        inl = np.abs(res) < T
         if inl.sum() >= 6:
             R1, b1 = _refine_on(l[inl], r[inl], inv_l[inl], inv_r[inl], R0, -t0_)
             E1 = geometry.essential_matrix(R1, -b1)
