@@ -75,6 +75,13 @@ CLUSTER_TOL = 1e-13
 # 1 % of the roots short of them on random rays).
 ROOT_ITERATIONS = 60
 ROOT_TOL = 1e-12
+# ... or handed over to NEWTON_STEPS Newton steps once a Ridders step is below
+# HANDOVER_STEP and the bracket below HANDOVER_BRACKET (relative): from 1e-4, quadratic
+# convergence reaches rounding in three steps; the roots where it does not (a step
+# leaving the bracket: 0.13 % of them on 70 %-outlier samples) are polished by Gauss-Newton below.
+HANDOVER_STEP = 1e-4
+HANDOVER_BRACKET = 1e-2
+NEWTON_STEPS = 3
 # An E (unit Frobenius norm) whose essential constraints exceed POLISH_TOL is polished by
 # Gauss-Newton in (x, y, z), at most GN_ITERATIONS steps, and dropped if they still exceed
 # ESSENTIAL_TOL (not an essential matrix: a bad root).
@@ -354,10 +361,15 @@ def _polish(c, deg, lo, hi, f_lo, f_hi):
             break
         if hi - lo <= ROOT_TOL * max(1.0, abs(x_new)):
             break
+        # Near enough for Newton: a small step inside a narrow bracket (both: a fit stuck
+        # at one end of a wide bracket also takes small steps). NEWTON_STEPS then finish.
+        scale = max(1.0, abs(x_new))
+        if abs(x_new - x) <= HANDOVER_STEP * scale and hi - lo <= HANDOVER_BRACKET * scale:
+            break
         x = x_new
     # Newton steps inside the final bracket: the last digits
     x = x_new if lo <= x_new <= hi else 0.5 * (lo + hi)
-    for _ in range(2):
+    for _ in range(NEWTON_STEPS):
         f = c[deg]
         df = 0.0
         for i in range(deg - 1, -1, -1):
