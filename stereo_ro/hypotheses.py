@@ -23,7 +23,8 @@ The solver per sample (Nister 2004, the route of PoseLib's ``relpose_5pt``):
    matrix of polynomials in ``z`` acting on ``(x, y, 1)``, whose determinant is of degree
    10 in ``z``.
 4. Its real roots, isolated by Sturm-sequence bisection (the chain as a three-term
-   recurrence) and found by Ridders' method in each bracket, then two Newton steps;
+   recurrence) and found by Ridders' method in each bracket to about 1e-4, then three
+   Newton steps;
    ``(x, y)`` from the null vector of the 3x3 matrix at each root. The few matrices that
    are not essential to ``POLISH_TOL`` (clustered roots, large ``|x|, |y|``) are polished
    by Gauss-Newton on the ten constraints, and dropped if that fails.
