@@ -47,7 +47,6 @@ import numpy as np
 from . import geometry, solver
 from . import quaternion as quat
 from .errors import InputError
-from .hypotheses import best_of_batch
 
 __all__ = ["estimate_relative_orientation", "RobustResult", "STATUSES"]
 
@@ -424,6 +423,11 @@ def estimate_relative_orientation(
     >>> out.status, 0.7 < out.sigma_px < 1.3
     ('ok', True)
     """
+    # Imported here, not with the module: numba and its LLVM (~0.3 s, ~60 MiB) are for the
+    # processes that estimate, not for every one that imports this module (the report's
+    # Sampson distances, a --jobs parent).
+    from .hypotheses import best_of_batch
+
     t0 = time.perf_counter()
     timings = {}
     l = solver._check_rays("rays_left", rays_left)
