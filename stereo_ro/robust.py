@@ -501,7 +501,7 @@ def estimate_relative_orientation(
         return _failure(l, "too_few_inliers", "no sample gave an essential matrix: the rays are degenerate",
                         samples, hypotheses, timings, t0)
 
-    # --- noise scale, then Horn's weighted solve from the RANSAC model (near-planar: among the homography's motions too), soft after ---
+    # --- noise scale, then Horn's weighted solve from the RANSAC model (near-planar: the candidates) ---
     t_fin = time.perf_counter()
     res = sampson_px(best_E[None], lT, rT, inv_l, inv_r)[0]
     sigma0 = max(float(np.median(np.abs(res[np.abs(res) < T]))) / 0.6745, 1e-3) if np.any(np.abs(res) < T) else T / 3
