@@ -439,7 +439,6 @@ def targets(stats):
         best_trans = min(stats[m]["trans"] for m in refs)
         r = (_ratio(ro["rot"], best_rot), _ratio(ro["trans"], best_trans))
         out["refs"] = (r, bool(ro["rot"] <= best_rot and ro["trans"] <= best_trans))
-        out["refs_ci"] = median_ratio_interval(ro, [stats[m] for m in refs])
     out["gross"] = ((ro["gross"], ro["trials"]), bool(ro["gross"] <= GROSS_TARGET * ro["trials"]))
     if "USAC_MAGSAC" in stats:
         r = _ratio(ro["time"], stats["USAC_MAGSAC"]["time"])
@@ -603,11 +602,11 @@ def report(settings, methods, args, elapsed, problems, convention, environment):
                 else:
                     row += ["n/a", "n/a"]
                 if key == "refs":
-                    ci = tg.get("refs_ci")
-                    if ci is None:
+                    if "refs" not in tg:
                         row.append("n/a")
                     else:
-                        (rl, rh), (tl, th) = ci
+                        refs = [s["stats"][m] for m in REFERENCES if m in s["stats"]]
+                        (rl, rh), (tl, th) = median_ratio_interval(s["stats"]["stereo_ro"], refs)
                         row.append(f"{_f(rl, 3)}-{_f(rh, 3)} / {_f(tl, 3)}-{_f(th, 3)}")
                         # A miss whose interval reaches TIE_RATIO in both errors: the trials
                         # cannot tell stereo_ro from the best reference to 1 %.
@@ -622,7 +621,7 @@ def report(settings, methods, args, elapsed, problems, convention, environment):
                 held["time1"] += bool(r <= 1.0)
             else:
                 row += ["n/a", "n/a"]
-            allok = all(v[1] for k, v in tg.items() if k != "refs_ci")
+            allok = all(v[1] for v in tg.values())
             held["all"] += allok
             row.append(_yes(allok))
             rows.append(row)
