@@ -97,6 +97,18 @@ STUDENTISE = True
 # and the largest change of a posterior weight that counts as converged.
 SOFT_PASSES = 4
 SOFT_WEIGHT_TOL = 0.02
+# The depth of a pair in the mixture (:func:`_depth_outliers`): an inlier's inverse depth
+# follows the scene's, an outlier's (a random match that happens to lie near its epipolar
+# line) that of a random point along the line; the likelihood ratio of the two multiplies
+# each pair's posterior odds. Kernel estimates over DEPTH_NODES weighted quantiles, settled
+# in at most DEPTH_ROUNDS EM rounds; not used with less than DEPTH_MIN_PAIRS of weight on
+# either side (neither density could be estimated). Measured at n = 1000, 30-70 % outliers
+# (20 trials per setting): accepted outliers 25-60 % fewer, median baseline error 4-18 %
+# lower in sideways and forward at 70 %, within the trial noise elsewhere; +0.5-1 ms.
+DEPTH_PRIOR = True
+DEPTH_MIN_PAIRS = 30
+DEPTH_NODES = 32
+DEPTH_ROUNDS = 4
 # The final stage of a near-planar scene: "local" refines the RANSAC model and the
 # homography's motions (:func:`_planar_candidates`); "global" runs Horn's multi-start search
 # on the 3-sigma set and judges its minima and the homography's motions (:func:`_best_candidate`).
@@ -333,6 +345,146 @@ def inlier_posterior(residuals, sigma, fraction, half_width):
     return g / np.maximum(g + u, 1e-300)
 
 
+def inverse_depths(lT, rT, R, t, noise_left, noise_right):
+    """Each pair's inverse depth along the left ray, in baselines, and its noise.
+
+    In the triangle of the two centres and the point, with ``alpha`` and ``beta`` the
+    angles of the left and right rays to the baseline and ``gamma = beta - alpha`` the
+    parallax, the law of sines gives ``rho = 1 / depth = sin(gamma) / sin(beta)``, signed
+    (negative behind the cameras). Only the right ray's component in the epipolar plane of
+    the left one counts: a pair off its epipolar line gets the inverse depth of its position
+    along the line. To first order, moving the right ray along the line by ``d`` changes
+    ``rho`` by ``sin(alpha) / sin(beta)^2 d``, the left one by ``cos(gamma) / sin(beta) d``.
+
+    Parameters
+    ----------
+    lT, rT : (3, N) ndarray
+        Unit rays, by component.
+    R, t : (3, 3), (3,) ndarray
+        ``X_right = R @ X_left + t``; only the direction of ``t`` matters.
+    noise_left, noise_right : (N,) ndarray
+        One sigma of each ray's noise as an angle, radians.
+
+    Returns
+    -------
+    rho, sigma_rho : (N,) ndarray
+        Inverse depth (1 / baselines) and its standard deviation from the noise.
+    """
+    t = t / np.linalg.norm(t)
+    lp = R @ lT
+    tcol = np.broadcast_to(t[:, None], lp.shape)
+    c = solver._cross_rows(tcol, lp)  # t x l': the normal of the epipolar plane, |.| = sin(alpha)
+    sin_alpha = np.maximum(np.sqrt(np.einsum("in,in->n", c, c)), 1e-300)
+    normal = c / sin_alpha
+    r_in = rT - np.einsum("in,in->n", rT, normal) * normal  # the right ray's in-plane component
+    r_in /= np.maximum(np.sqrt(np.einsum("in,in->n", r_in, r_in)), 1e-300)
+    lr = np.einsum("in,in->n", lp, r_in)
+    sin_gamma = (t @ r_in - (t @ lp) * lr) / sin_alpha  # -(l' x r).normal: positive in front
+    rc = solver._cross_rows(r_in, tcol)
+    sin_beta = np.maximum(np.sqrt(np.einsum("in,in->n", rc, rc)), 1e-12)
+    sigma = np.hypot(sin_alpha / sin_beta**2 * noise_right, lr / sin_beta * noise_left)  # lr = cos(gamma)
+    return sin_gamma / sin_beta, sigma
+
+
+def _weighted_nodes(x, w, k):
+    """``k`` equally weighted quantiles of the sample ``x`` with weights ``w`` (a KDE's support)."""
+    order = np.argsort(x)
+    cw = np.cumsum(w[order])
+    targets = (np.arange(k) + 0.5) / k * cw[-1]
+    return x[order][np.minimum(np.searchsorted(cw, targets), len(x) - 1)]
+
+
+def _kde(x, noise, nodes, h):
+    """Gaussian KDE over ``nodes`` at ``x``, each kernel widened by that point's ``noise``."""
+    s2 = h * h + noise * noise
+    d = x[:, None] - nodes[None, :]
+    return np.mean(np.exp(-0.5 * d * d / s2[:, None]), axis=1) / np.sqrt(2.0 * np.pi * s2)
+
+
+def _bandwidth(nodes, count):
+    """Silverman's rule for ``count`` samples summarised by sorted equally weighted ``nodes``.
+
+    The spread is the smaller of the standard deviation and IQR / 1.34 (robust to a long tail).
+    """
+    k = len(nodes)
+    spread = min(np.std(nodes), (nodes[(3 * k) // 4] - nodes[k // 4]) / 1.34)
+    return max(0.9 * spread * count ** -0.2, 1e-12)
+
+
+def depth_likelihood_ratio(lT, rT, R, t, weights, noise_left, noise_right, at):
+    """Likelihood ratio, inlier against outlier, of each pair's inverse depth.
+
+    The inliers' inverse depths follow the scene's depths; an outlier that lies near its
+    epipolar line lies anywhere along it. Both densities are kernel estimates over the
+    pairs weighted by their posterior (``weights`` for the inliers, ``1 - weights`` for the
+    outliers), each kernel widened by the pair's own noise (a pair near the epipole has an
+    ill-determined depth and gets a ratio near 1).
+
+    Parameters
+    ----------
+    lT, rT : (3, N) ndarray
+    R, t : (3, 3), (3,) ndarray
+    weights : (N,) ndarray
+        Posterior inlier probabilities from the residuals alone.
+    noise_left, noise_right : (N,) ndarray
+        One sigma of each ray's noise as an angle, radians.
+    at : (N,) ndarray of bool
+        The pairs to evaluate the ratio at.
+
+    Returns
+    -------
+    (M,) ndarray or None
+        The ratio at the ``M`` pairs of ``at``; None when either side has less than
+        ``DEPTH_MIN_PAIRS`` of weight.
+    """
+    w_out = 1.0 - weights
+    if weights.sum() < DEPTH_MIN_PAIRS or w_out.sum() < DEPTH_MIN_PAIRS:
+        return None
+    rho, sigma_rho = inverse_depths(lT, rT, R, t, noise_left, noise_right)
+    nodes_in = _weighted_nodes(rho, weights, DEPTH_NODES)
+    nodes_out = _weighted_nodes(rho, w_out, DEPTH_NODES)
+    x, sx = rho[at], sigma_rho[at]
+    f_in = _kde(x, sx, nodes_in, _bandwidth(nodes_in, weights.sum()))
+    f_out = _kde(x, sx, nodes_out, _bandwidth(nodes_out, w_out.sum()))
+    # The outliers' density has heavier tails than 32 nodes show: floored at a thousandth of
+    # its peak, so that an inverse depth far from every pair's counts against the inlier.
+    return f_in / np.maximum(f_out, 1e-3 * f_out.max() + 1e-300)
+
+
+def _depth_outliers(lT, rT, pose, res, sigma, weights, inv_l, inv_r):
+    """Pairs the epipolar residual alone would keep whose depth makes them more likely outliers.
+
+    EM on the depths at a fixed pose: the residual's posterior odds times
+    :func:`depth_likelihood_ratio` give each pair within ``MAX_CUT_SIGMAS`` (the widest cut)
+    a combined posterior, which weighs the two densities in the next round; a few matches
+    at one depth the scene lacks support their own density in the first round and lose it
+    as they lose their weight. Flagged: ratio below 1 and combined posterior below 1/2.
+
+    Returns
+    -------
+    (N,) ndarray of bool or None
+        None when the depths' densities cannot be estimated.
+    """
+    near = np.abs(res) < MAX_CUT_SIGMAS * sigma
+    noise_l, noise_r = sigma * np.sqrt(inv_l), sigma * np.sqrt(inv_r)
+    w_res = weights[near]
+    odds_res = w_res / np.maximum(1.0 - w_res, 1e-300)
+    w = weights.copy()
+    flagged = None
+    for _ in range(DEPTH_ROUNDS):
+        ratio = depth_likelihood_ratio(lT, rT, *pose, w, noise_l, noise_r, near)
+        if ratio is None:
+            return flagged
+        odds = odds_res * ratio
+        new = np.zeros(len(res), bool)
+        new[np.flatnonzero(near)[(ratio < 1.0) & (odds < 1.0)]] = True
+        if flagged is not None and np.array_equal(new, flagged):
+            break
+        flagged = new
+        w[near] = odds / (1.0 + odds)
+    return flagged
+
+
 def _posterior_cut(sigma, fraction, half_width):
     """The |residual| (pixels) where :func:`inlier_posterior` is 1/2, within the cut bounds."""
     u = (1.0 - fraction) / (2.0 * half_width)
@@ -530,7 +682,8 @@ def estimate_relative_orientation(
         them, the outliers that happen to lie near the epipolar geometry count for less.
         Returns ``solution, inliers, sigma, cut``.
         """
-        weights = None
+        weights = depth_outliers = None
+        depth_checked = not DEPTH_PRIOR
         cut = INLIER_SIGMAS * sigma
         leverage = np.zeros(n)
         for _ in range(SOFT_PASSES):
@@ -546,6 +699,12 @@ def estimate_relative_orientation(
             noise_angle = new_cut * np.sqrt(inv_r)
             front, _, parallax = _front_and_parallax(lT, rT, *pose)
             new = (np.abs(res) < new_cut) & (front | (parallax < np.rad2deg(noise_angle)))
+            if not depth_checked:
+                # Once, at the first pass's pose: the depths hardly move with the refinement.
+                depth_outliers = _depth_outliers(lT, rT, pose, res, new_sigma, new_weights, inv_l, inv_r)
+                depth_checked = True
+            if depth_outliers is not None:
+                new &= ~depth_outliers
             new &= ~_parallax_outliers(parallax, new, noise_angle)
             if new.sum() < 6:
                 break

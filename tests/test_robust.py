@@ -359,3 +359,124 @@ def test_near_planar_local_search_finds_the_global_search_minimum(monkeypatch, f
     assert np.rad2deg(geometry.rotation_angle(local.R, full.R)) < 0.1 * full.rotation_sigma_deg
     assert np.rad2deg(geometry.direction_angle(local.t, full.t)) < 0.1 * full.baseline_sigma_deg
     assert np.sum(local.inliers != full.inliers) <= 2
+
+
+def test_inverse_depths_are_baselines_over_depth_and_ignore_the_off_line_component():
+    from stereo_ro.robust import inverse_depths
+    s = make_scene("general", n=50, sigma_px=0.0, rng=181)
+    R, t = s.R_right_from_left, s.t_right_from_left
+    lT, rT = s.rays_left.T.copy(), s.rays_right.T.copy()
+    ones = np.ones(50)
+    rho, _ = inverse_depths(lT, rT, R, 3.0 * t, ones, ones)  # the length of t does not matter
+    np.testing.assert_allclose(rho, np.linalg.norm(t) / np.linalg.norm(s.points_left, axis=1), rtol=1e-9)
+    # Off the epipolar line (along the plane's normal): the same position along the line.
+    normal = np.cross(t, (R @ lT).T)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    off = s.rays_right + 0.01 * normal
+    off /= np.linalg.norm(off, axis=1, keepdims=True)
+    np.testing.assert_allclose(inverse_depths(lT, off.T.copy(), R, t, ones, ones)[0], rho, rtol=1e-9)
+    # Behind both cameras: the same rays reversed on the right and the left.
+    behind, _ = inverse_depths(-lT, -rT, R, t, ones, ones)
+    assert np.all(behind < 0)
+
+
+def test_inverse_depth_noise_is_its_first_order_change_along_the_epipolar_lines():
+    from stereo_ro.robust import inverse_depths
+    s = make_scene("forward", n=40, sigma_px=0.0, rng=182)
+    R, t = s.R_right_from_left, s.t_right_from_left / np.linalg.norm(s.t_right_from_left)
+    lT, rT = s.rays_left.T.copy(), s.rays_right.T.copy()
+    zero, one = np.zeros(40), np.ones(40)
+    rho, sig_r = inverse_depths(lT, rT, R, t, zero, one)
+    _, sig_l = inverse_depths(lT, rT, R, t, one, zero)
+    d = 1e-7  # radians
+    normal = np.cross(t, (R @ lT).T)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+
+    def turn(v, axis):  # rotate each row of v by d about its axis (within the epipolar plane)
+        return v * np.cos(d) + np.cross(axis, v) * np.sin(d)
+
+    rho_r = inverse_depths(lT, turn(s.rays_right, normal).T.copy(), R, t, zero, zero)[0]
+    left_axis = normal @ R  # the same plane, in left coordinates
+    rho_l = inverse_depths(turn(s.rays_left, left_axis).T.copy(), rT, R, t, zero, zero)[0]
+    # Central differences would be exact to O(d^2); one-sided, to O(d) relative: 1e-5.
+    np.testing.assert_allclose(np.abs(rho_r - rho) / d, sig_r, rtol=1e-5)
+    np.testing.assert_allclose(np.abs(rho_l - rho) / d, sig_l, rtol=1e-5)
+
+
+def test_depth_likelihood_ratio_favours_the_scene_depths():
+    from stereo_ro.robust import DEPTH_MIN_PAIRS, depth_likelihood_ratio, inverse_depths
+    rng = np.random.default_rng(183)
+    s = make_scene("general", n=400, sigma_px=0.0, rng=184)
+    R, t = s.R_right_from_left, s.t_right_from_left
+    lT = s.rays_left.T.copy()
+    # The first 200 pairs are the scene; the others random right rays (outliers).
+    r = s.rays_right.copy()
+    r[200:] = rng.normal(size=(200, 3)) + [0, 0, 3]
+    r /= np.linalg.norm(r, axis=1, keepdims=True)
+    rT = r.T.copy()
+    w = np.r_[np.full(200, 0.99), np.full(200, 0.01)]
+    noise = np.full(400, 1e-3)
+    every = np.ones(400, bool)
+    ratio = depth_likelihood_ratio(lT, rT, R, t, w, noise, noise, every)
+    rho = inverse_depths(lT, rT, R, t, noise, noise)[0]
+    lo, hi = rho[:200].min(), rho[:200].max()
+    assert np.median(ratio[:200]) > 1
+    far_off = (rho < lo - 0.5 * (hi - lo)) | (rho > hi + 0.5 * (hi - lo))
+    assert far_off.sum() > 20 and np.all(ratio[far_off] < 1)
+    # Too few outliers (by weight) to estimate their density: no ratio.
+    w_few = np.r_[np.full(400 - DEPTH_MIN_PAIRS + 1, 1.0), np.zeros(DEPTH_MIN_PAIRS - 1)]
+    assert depth_likelihood_ratio(lT, rT, R, t, w_few, noise, noise, every) is None
+
+
+def _plant_on_epipolar_lines(s, rays_r, jac_r, which, count, inverse_depth_ratio, rng, noise_px=0.0):
+    """Move the right rays of the first ``count`` pairs of ``which`` that stay in the image to the
+    image of the point on the left ray at ``inverse_depth_ratio`` (a range) times the scene's
+    largest inverse depth, plus pixel noise; the pairs moved."""
+    R, t = s.R_right_from_left, s.t_right_from_left
+    nearest = np.linalg.norm(s.points_left, axis=1).min()
+    moved = []
+    for k in which:
+        X = s.rays_left[k] * nearest / rng.uniform(*inverse_depth_ratio)
+        x = s.K_right @ (R @ X + t)
+        px = x[:2] / x[2] + rng.normal(0.0, noise_px, 2)
+        if x[2] > 0 and np.all((px > 0) & (px < s.size_right)):
+            r0, j0 = pinhole_rays(s.K_right, px[None])
+            rays_r[k], jac_r[k] = r0[0], j0[0]
+            moved.append(k)
+        if len(moved) == count:
+            break
+    return moved
+
+
+@pytest.mark.parametrize("depth_prior", [True, False])
+def test_matches_on_their_epipolar_lines_nearer_than_the_scene(monkeypatch, depth_prior):
+    # Three outliers moved onto their epipolar lines (Sampson distance 0) at inverse depths
+    # 1.1-1.2x the scene's largest: beyond the parallax-tail rule's reach (1.5x the 95th
+    # percentile of the parallax), within the depth prior's. The nearest pairs pull the
+    # baseline hardest. Without the prior the epipolar test keeps them all.
+    import stereo_ro.robust as robust
+    monkeypatch.setattr(robust, "DEPTH_PRIOR", depth_prior)
+    s = make_scene("general", n=600, sigma_px=1.0, rng=185)
+    rays_r, jac_r, truth = contaminate(s, 0.5, seed=186)
+    planted = _plant_on_epipolar_lines(s, rays_r, jac_r, np.flatnonzero(~truth), 3, (1.1, 1.2),
+                                       np.random.default_rng(187))
+    assert len(planted) == 3
+    out = solve(s, rays_r, jac_r)
+    assert out.status == "ok", out.message
+    kept = int(out.inliers[planted].sum())
+    assert kept == (0 if depth_prior else 3)
+    assert out.inliers[truth].mean() > 0.99
+
+
+def test_the_depth_prior_keeps_a_small_real_foreground():
+    # 20 true matches (6 % of the inliers) of points nearer than the rest of the scene, with
+    # the same pixel noise: a foreground object, not outliers; the prior must keep them.
+    s = make_scene("general", n=600, sigma_px=1.0, rng=188)
+    rays_r, jac_r, truth = contaminate(s, 0.5, seed=189)
+    fg = _plant_on_epipolar_lines(s, rays_r, jac_r, np.flatnonzero(truth), 20, (1.15, 1.45),
+                                  np.random.default_rng(190), noise_px=1.0)
+    assert len(fg) == 20
+    out = solve(s, rays_r, jac_r)
+    assert out.status == "ok", out.message
+    # Each true inlier falls outside the cut (about 2.5-3 sigma here) with probability ~1 %.
+    assert out.inliers[fg].sum() >= 19
