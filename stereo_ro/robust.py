@@ -662,17 +662,17 @@ def estimate_relative_orientation(
     jac_l = None if ray_jacobian_left is None else np.asarray(ray_jacobian_left, dtype=np.float64)
     jac_r = None if ray_jacobian_right is None else np.asarray(ray_jacobian_right, dtype=np.float64)
 
-    def solve_on(mask, start, sigma_pairs):
+    def solve_on(mask, start, sigma_pairs, homography=None):
         camera_model = (dict(ray_jacobian_left=jac_l[mask], ray_jacobian_right=jac_r[mask])
                         if jac_l is not None and jac_r is not None else
                         dict(pixel_scale_left=s_l[mask], pixel_scale_right=s_r[mask]))
         return solver.relative_orientation(l[mask], r[mask], sigma_left=sigma_pairs, sigma_right=sigma_pairs,
-                                           rng=rng, initial_pose=start, **camera_model)
+                                           rng=rng, initial_pose=start, homography=homography, **camera_model)
 
     if inliers.sum() < 5:
         timings["final"] = time.perf_counter() - t_fin
         return _failure(l, "too_few_inliers", f"only {int(inliers.sum())} inliers", samples, hypotheses, timings, t0)
-    def soft(pose, inliers, sigma, solution):
+    def soft(pose, inliers, sigma, solution, homography=None):
         """The maximum-likelihood pose of the Gaussian-plus-uniform mixture (EM), from ``pose``.
 
         Each pair weighted by its posterior probability of being an inlier in a weighted
@@ -722,11 +722,12 @@ def estimate_relative_orientation(
             leverage = np.zeros(n)
             leverage[inliers] = h
         if weights is not None:
-            return solve_on(inliers, pose, sigma / np.sqrt(np.maximum(weights[inliers], 1e-12))), inliers, sigma, cut
+            sigma_pairs = sigma / np.sqrt(np.maximum(weights[inliers], 1e-12))
+            return solve_on(inliers, pose, sigma_pairs, homography), inliers, sigma, cut
         if solution is None or pose[0] is not solution.R:  # no soft pass: the pose on its 3-sigma set
             res = _sampson_pose_px(*pose, lT, rT, inv_l, inv_r)
             inliers = (np.abs(res) < cut) & _in_front(lT, rT, *pose, cut * np.sqrt(inv_r))
-            solution = solve_on(inliers, pose, sigma)
+            solution = solve_on(inliers, pose, sigma, homography)
         return solution, inliers, sigma, cut
 
     try:
@@ -739,7 +740,9 @@ def estimate_relative_orientation(
         maybe_planar, H_gate = _maybe_planar(l, r, inliers, res, s_r)
         if not maybe_planar:
             R0, t0_ = _pose_from_essential(best_E, l, r)
-            solution, inl_fast, sigma_fast, cut = soft((R0, t0_), inliers, sigma, None)
+            # The final solve's near-planar test (the safety net of the gate) evaluates the
+            # gate's robust homography instead of fitting its own.
+            solution, inl_fast, sigma_fast, cut = soft((R0, t0_), inliers, sigma, None, homography=H_gate)
             if not solution.info.get("near_planar"):
                 inliers, sigma = inl_fast, sigma_fast
             else:
@@ -751,9 +754,11 @@ def estimate_relative_orientation(
             # decompositions of the inliers' homography: a few local refinements, judged on
             # all the pairs, stand in for Horn's global search (see NEAR_PLANAR_SEARCH).
             R0, t0_ = _pose_from_essential(best_E, l, r)
-            pose = _planar_candidates((R0, t0_), l, r, lT, rT, inv_l, inv_r, INLIER_SIGMAS * sigma, inliers,
-                                      H_gate)
-            solution, inliers, sigma, cut = soft(pose, inliers, sigma, None)
+            pose, H = _planar_candidates((R0, t0_), l, r, lT, rT, inv_l, inv_r, INLIER_SIGMAS * sigma, inliers,
+                                         H_gate)
+            # The final solve's near-planar test evaluates this robust homography of the
+            # 3-sigma set instead of fitting its own to nearly the same pairs.
+            solution, inliers, sigma, cut = soft(pose, inliers, sigma, None, homography=H)
         elif solution is None:
             # Horn's global search once, on the hard 3-sigma set: every minimum (the planar
             # alternatives among them) is then judged on all the pairs, where a model that
@@ -990,6 +995,8 @@ def _planar_candidates(pose, l, r, lT, rT, inv_l, inv_r, threshold, inliers, H_s
     Returns
     -------
     (R, t) : tuple of (3, 3) and (3,) ndarray
+    H : (3, 3) ndarray
+        The robust homography of the inliers.
     """
     lT_in, rT_in = lT[:, inliers], rT[:, inliers]
     if H_start is None:
@@ -1012,7 +1019,7 @@ def _planar_candidates(pose, l, r, lT, rT, inv_l, inv_r, threshold, inliers, H_s
             score, _, t = _msac_judge(R, -b, l, r, lT, rT, inv_l, inv_r, threshold)
         if score < best_score:
             best, best_score = (R, t), score
-    return best
+    return best, H
 
 
 def _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, threshold, inliers, s_r):

@@ -936,6 +936,7 @@ def relative_orientation(
     weighting="exact",
     max_candidates=8,
     initial_pose=None,
+    homography=None,
     rng=None,
 ):
     """Relative orientation of two cameras from five or more ray pairs, without a guess.
@@ -980,6 +981,9 @@ def relative_orientation(
         ``(R, t)`` to refine instead of searching: no starts, no planar candidates, the
         weighted refinement and the covariance only (for a pose known to lie in the right
         basin, such as a re-solve on a slightly different set of rays).
+    homography : (3, 3) array_like, optional
+        With ``initial_pose``: a homography of these rays fitted elsewhere (robustly, on a
+        superset), which the near-planar test evaluates instead of fitting its own.
     rng : int or numpy.random.Generator, optional
         Seed for the starts.
 
@@ -1133,9 +1137,13 @@ def relative_orientation(
     # least-squares fit that is not far off is re-weighted against outliers.
     subset = _planar_subset(n)
     lT_sub, rT_sub = lT[:, subset], rT[:, subset]
-    H_fit, sin_res = _homography_rows(lT_sub, rT_sub)
-    homography_median = _median(sin_res * scale_r[subset])
-    if homography_median < PLANAR_ROBUST_GATE * PLANAR_MEDIAN_RATIO * best_median:
+    if homography is not None and initial_pose is not None:
+        H_fit = np.asarray(homography, dtype=np.float64)
+        homography_median = _median(_transfer_sines(H_fit @ lT_sub, rT_sub) * scale_r[subset])
+    else:
+        H_fit, sin_res = _homography_rows(lT_sub, rT_sub)
+        homography_median = _median(sin_res * scale_r[subset])
+    if homography is None and homography_median < PLANAR_ROBUST_GATE * PLANAR_MEDIAN_RATIO * best_median:
         H_fit, sin_res = _robust_homography_rows(lT_sub, rT_sub, plain=(H_fit, sin_res))
         homography_median = _median(sin_res * scale_r[subset])
     near_planar = homography_median < PLANAR_MEDIAN_RATIO * best_median

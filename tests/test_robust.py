@@ -337,7 +337,7 @@ def test_planar_candidates_recover_the_true_pose_of_a_noise_free_near_planar_sce
     motions = [(Rh, th / np.linalg.norm(th)) for Rh, th, _ in geometry.decompose_homography(H)]
     wrong = max(motions, key=lambda m: geometry.rotation_angle(m[0], R_true))
     assert np.rad2deg(geometry.rotation_angle(wrong[0], R_true)) > 1.0  # a genuinely different start
-    R, t = _planar_candidates(wrong, *_rows(s), 1.0, np.ones(200, bool))
+    (R, t), _ = _planar_candidates(wrong, *_rows(s), 1.0, np.ones(200, bool))
     # Noise-free: the refinement converges to the exact pose (the solver's noise-free tolerance).
     assert geometry.rotation_angle(R, R_true) < 1e-8
     assert geometry.direction_angle(t, t_true) < 1e-8

@@ -815,3 +815,24 @@ def test_baseline_from_known_distance_recovers_the_metric_scale():
     with pytest.raises(ValueError, match="in front"):
         geometry.baseline_from_known_distance(s.rays_left, s.rays_right, s.R_right_from_left,
                                               -s.t_right_from_left, 3, 17, d)
+
+
+@pytest.mark.parametrize("kind", ["near_planar", "general"])
+def test_a_given_homography_replaces_the_planar_tests_own_fit(kind):
+    # With initial_pose, a homography fitted elsewhere (here: robustly on all the rays) is
+    # evaluated instead of fitted: the same pose, the same verdict, a median within the
+    # difference of the two fits.
+    s = make_scene(kind, n=300, sigma_px=1.0, rng=191)
+    kw = dict(ray_jacobian_left=s.ray_jacobian_left, ray_jacobian_right=s.ray_jacobian_right,
+              initial_pose=(s.R_right_from_left, s.t_right_from_left), rng=0)
+    H, _ = geometry.robust_homography_from_rays(s.rays_left, s.rays_right)
+    own = relative_orientation(s.rays_left, s.rays_right, **kw)
+    given = relative_orientation(s.rays_left, s.rays_right, homography=H, **kw)
+    assert_allclose(given.R, own.R, atol=1e-12)
+    assert_allclose(given.t, own.t, atol=1e-12)
+    assert given.info["near_planar"] == own.info["near_planar"] == (kind == "near_planar")
+    assert_allclose(given.info["homography_median"], own.info["homography_median"], rtol=0.2)
+    # A homography that explains nothing (the identity, for a scene with a baseline) is far
+    # from planar whatever the scene.
+    ident = relative_orientation(s.rays_left, s.rays_right, homography=np.eye(3), **kw)
+    assert not ident.info["near_planar"]
