@@ -102,13 +102,17 @@ SOFT_WEIGHT_TOL = 0.02
 # line) that of a random point along the line; the likelihood ratio of the two multiplies
 # each pair's posterior odds. Kernel estimates over DEPTH_NODES weighted quantiles, settled
 # in at most DEPTH_ROUNDS EM rounds; not used with less than DEPTH_MIN_PAIRS of weight on
-# either side (neither density could be estimated). Measured at n = 1000, 30-70 % outliers
-# (20 trials per setting): accepted outliers 25-60 % fewer, median baseline error 4-18 %
-# lower in sideways and forward at 70 %, within the trial noise elsewhere; +0.5-1 ms.
+# either side (neither density could be estimated). With DEPTH_DETREND the inverse depths
+# are taken relative to the best plane's (:func:`_plane_trend`): a near-planar scene's
+# depths are spread over the image but sharp at each point of it. Measured at 30-70 %
+# outliers (20 trials per setting): accepted outliers 25-60 % fewer at n = 1000 (near_planar:
+# 75-100 % fewer), median baseline error 4-18 % lower in sideways and forward at 70 % and
+# 10-18 % in near_planar at n = 1000, unchanged or within the trial noise elsewhere; +0.5-1 ms.
 DEPTH_PRIOR = True
 DEPTH_MIN_PAIRS = 30
 DEPTH_NODES = 32
 DEPTH_ROUNDS = 4
+DEPTH_DETREND = True
 # The final stage of a near-planar scene: "local" refines the RANSAC model and the
 # homography's motions (:func:`_planar_candidates`); "global" runs Horn's multi-start search
 # on the 3-sigma set and judges its minima and the homography's motions (:func:`_best_candidate`).
@@ -386,6 +390,20 @@ def inverse_depths(lT, rT, R, t, noise_left, noise_right):
     return sin_gamma / sin_beta, sigma
 
 
+def _plane_trend(lT, rho, sigma_rho, weights):
+    """The inverse depth of the best plane along each left ray, (N,): ``a . l``.
+
+    A plane ``n . X = d`` at depth ``lambda`` along the unit ray ``l`` has ``1 / lambda =
+    n . l / d``: linear in ``l``. Weighted least squares of ``rho ~ a . l`` over the pairs,
+    each weighted by its posterior over its inverse depth's variance.
+    """
+    w = weights / np.maximum(sigma_rho, 1e-12) ** 2
+    ok = np.isfinite(rho) & (w > 0)
+    A = lT[:, ok] * np.sqrt(w[ok])
+    a, *_ = np.linalg.lstsq(A.T, rho[ok] * np.sqrt(w[ok]), rcond=None)
+    return a @ lT
+
+
 def _weighted_nodes(x, w, k):
     """``k`` equally weighted quantiles of the sample ``x`` with weights ``w`` (a KDE's support)."""
     order = np.argsort(x)
@@ -441,6 +459,8 @@ def depth_likelihood_ratio(lT, rT, R, t, weights, noise_left, noise_right, at):
     if weights.sum() < DEPTH_MIN_PAIRS or w_out.sum() < DEPTH_MIN_PAIRS:
         return None
     rho, sigma_rho = inverse_depths(lT, rT, R, t, noise_left, noise_right)
+    if DEPTH_DETREND:
+        rho = rho - _plane_trend(lT, rho, sigma_rho, weights)
     nodes_in = _weighted_nodes(rho, weights, DEPTH_NODES)
     nodes_out = _weighted_nodes(rho, w_out, DEPTH_NODES)
     x, sx = rho[at], sigma_rho[at]

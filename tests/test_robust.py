@@ -480,3 +480,55 @@ def test_the_depth_prior_keeps_a_small_real_foreground():
     assert out.status == "ok", out.message
     # Each true inlier falls outside the cut (about 2.5-3 sigma here) with probability ~1 %.
     assert out.inliers[fg].sum() >= 19
+
+
+def test_plane_trend_is_the_inverse_depth_of_a_plane():
+    # Points exactly on a plane n.X = d: 1/depth along the unit left ray is n.l/d, linear in l.
+    from stereo_ro.robust import _plane_trend, inverse_depths
+    s = make_scene("general", n=80, sigma_px=0.0, rng=192)
+    R, t = s.R_right_from_left, s.t_right_from_left
+    normal, d = np.array([0.1, -0.2, 1.0]) / np.linalg.norm([0.1, -0.2, 1.0]), 6.0
+    lam = d / (s.rays_left @ normal)
+    X = s.rays_left * lam[:, None]
+    r = X @ R.T + t
+    r /= np.linalg.norm(r, axis=1, keepdims=True)
+    lT, rT = s.rays_left.T.copy(), r.T.copy()
+    rho, sig = inverse_depths(lT, rT, R, t, np.full(80, 1e-3), np.full(80, 1e-3))
+    np.testing.assert_allclose(rho, 1.0 / lam, rtol=1e-9)
+    np.testing.assert_allclose(_plane_trend(lT, rho, sig, np.ones(80)), rho, rtol=1e-9)
+
+
+@pytest.mark.parametrize("detrend", [True, False])
+def test_matches_off_the_plane_of_a_near_planar_scene(monkeypatch, detrend):
+    # Near-planar scene (relief 1 %): three outliers moved onto their epipolar lines at the
+    # depth of the plane's far or near edge where the plane itself is the other way, i.e.
+    # within the scene's range of depths (the plain depth prior cannot see them) but far
+    # off the plane at that point in the image. The inverse depth relative to the best
+    # plane can.
+    import stereo_ro.robust as robust
+    monkeypatch.setattr(robust, "DEPTH_DETREND", detrend)
+    s = make_scene("near_planar", n=800, sigma_px=1.0, rng=193)
+    rays_r, jac_r, truth = contaminate(s, 0.5, seed=194)
+    R, t = s.R_right_from_left, s.t_right_from_left
+    depth = np.linalg.norm(s.points_left, axis=1)
+    lo, hi = np.percentile(depth, [10, 90])
+    planted = []
+    for k in np.flatnonzero(~truth):
+        # The plane's depth along this ray (from the nearest true point's direction), and
+        # the opposite end of the scene's range.
+        j = np.argmax(s.rays_left[truth] @ s.rays_left[k])
+        own = depth[truth][j]
+        X = s.rays_left[k] * (hi if own < np.median(depth) else lo)
+        x = s.K_right @ (R @ X + t)
+        px = x[:2] / x[2]
+        if x[2] > 0 and np.all((px > 0) & (px < s.size_right)) and abs(own - np.median(depth)) > 0.3 * (hi - lo):
+            r0, j0 = pinhole_rays(s.K_right, px[None])
+            rays_r[k], jac_r[k] = r0[0], j0[0]
+            planted.append(k)
+        if len(planted) == 3:
+            break
+    assert len(planted) == 3
+    out = solve(s, rays_r, jac_r)
+    kept = int(out.inliers[planted].sum())
+    assert kept == (0 if detrend else 3)
+    assert out.inliers[truth].mean() > 0.99
