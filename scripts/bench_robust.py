@@ -447,7 +447,7 @@ def targets(stats):
 
 
 def median_ratio_interval(ro, refs, draws=BOOTSTRAP_DRAWS, level=0.95):
-    """95 % paired-bootstrap interval of stereo_ro's median error over the best reference's.
+    """95 % paired-bootstrap interval of stereo_ro's median error over the best of ``refs`` (or the BA's).
 
     The trials are resampled with replacement (the same trials for every method: the
     comparison is paired), and in each resample the ratio is taken against whichever
@@ -469,6 +469,13 @@ def median_ratio_interval(ro, refs, draws=BOOTSTRAP_DRAWS, level=0.95):
         a = (1.0 - level) / 2.0
         out.append(tuple(float(v) for v in np.quantile(ratio, [a, 1.0 - a])))
     return tuple(out)
+
+
+def _paired_median_ratio(ours, ba):
+    """Median over the trials of stereo_ro's error over the BA's on the same data (finite pairs only)."""
+    ours, ba = np.asarray(ours, float), np.asarray(ba, float)
+    ok = np.isfinite(ours) & np.isfinite(ba) & (ba > 0)
+    return float(np.median(ours[ok] / ba[ok])) if ok.any() else np.nan
 
 
 def _ratio(a, b):
@@ -589,7 +596,9 @@ def report(settings, methods, args, elapsed, problems, convention, environment):
                   "refs: stereo_ro median error / the best median error of "
                   f"{', '.join(m for m in REFERENCES if m in methods)} (each error separately; target <= 1). "
                   f"gross: stereo_ro gross failures (target <= {GROSS_TARGET * 20:g} in 20). time: stereo_ro median "
-                  f"time / USAC_MAGSAC median time (target <= {TIME_TARGET:g}; goal 1).", ""]
+                  f"time / USAC_MAGSAC median time (target <= {TIME_TARGET:g}; goal 1). The intervals: seeded "
+                  "paired bootstrap over the trials (95 %); per-trial median: the median over the trials of "
+                  "stereo_ro's error over the BA's on the same data.", ""]
         rows, held = [], collections.Counter()
         for s in settings:
             tg = s["targets"]
@@ -601,6 +610,16 @@ def report(settings, methods, args, elapsed, problems, convention, environment):
                     held[key] += ok
                 else:
                     row += ["n/a", "n/a"]
+                if key == "ba":
+                    if "ba" not in tg:
+                        row.append("n/a")
+                    else:
+                        ro_st, ba_st = s["stats"]["stereo_ro"], s["stats"]["BA"]
+                        (rl, rh), (tl, th) = median_ratio_interval(ro_st, [ba_st])
+                        paired = [_paired_median_ratio(ro_st[k], ba_st[k]) for k in ("rot_all", "trans_all")]
+                        row.append(f"{_f(rl, 2)}-{_f(rh, 2)} / {_f(tl, 2)}-{_f(th, 2)}; "
+                                   f"{_f(paired[0], 2)} / {_f(paired[1], 2)}")
+                        held["ba_reach"] += bool(not tg["ba"][1] and rl <= BA_RATIO_TARGET and tl <= BA_RATIO_TARGET)
                 if key == "refs":
                     if "refs" not in tg:
                         row.append("n/a")
@@ -625,11 +644,13 @@ def report(settings, methods, args, elapsed, problems, convention, environment):
             held["all"] += allok
             row.append(_yes(allok))
             rows.append(row)
-        lines += markdown_table(["scene", "n", "out %", "BA ratio", "<= 1.2", "refs ratio", "<= best",
+        lines += markdown_table(["scene", "n", "out %", "BA ratio", "<= 1.2",
+                                 "BA ratio 95 % interval; per-trial median", "refs ratio", "<= best",
                                  "refs ratio 95 % interval", "gross",
                                  "<= 1/20", "time / MAGSAC", "<= 2", "all"], rows)
         k = len(settings)
-        lines += ["", f"**Targets held in {k} settings: BA ratio {held['ba']}/{k}, no worse than the best reference "
+        lines += ["", f"**Targets held in {k} settings: BA ratio {held['ba']}/{k} (of the misses {held['ba_reach']} "
+                      f"with a 95 % interval reaching {BA_RATIO_TARGET}), no worse than the best reference "
                       f"{held['refs']}/{k} (of the misses {held['refs_tie']} with a 95 % interval reaching {TIE_RATIO}: a tie), "
                       f"gross failures {held['gross']}/{k}, time <= 2x USAC_MAGSAC "
                       f"{held['time']}/{k} (<= 1x: {held['time1']}/{k}); all four {held['all']}/{k}.**", ""]
