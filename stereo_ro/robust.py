@@ -113,6 +113,7 @@ DEPTH_MIN_PAIRS = 30
 DEPTH_NODES = 32
 DEPTH_ROUNDS = 4
 DEPTH_DETREND = True
+PLANE_TREND_PASSES = 3
 # The final stage of a near-planar scene: "local" refines the RANSAC model and the
 # homography's motions (:func:`_planar_candidates`); "global" runs Horn's multi-start search
 # on the 3-sigma set and judges its minima and the homography's motions (:func:`_best_candidate`).
@@ -395,28 +396,51 @@ def _plane_trend(lT, rho, sigma_rho, weights):
 
     A plane ``n . X = d`` at depth ``lambda`` along the unit ray ``l`` has ``1 / lambda =
     n . l / d``: linear in ``l``. Weighted least squares of ``rho ~ a . l`` over the pairs,
-    each weighted by its posterior over its inverse depth's variance.
+    each weighted by its posterior over its inverse depth's variance, re-weighted against
+    the pairs far off the plane (``PLANE_TREND_PASSES`` fits in all).
     """
     w = weights / np.maximum(sigma_rho, 1e-12) ** 2
     ok = np.isfinite(rho) & (w > 0)
-    A = lT[:, ok] * np.sqrt(w[ok])
-    a, *_ = np.linalg.lstsq(A.T, rho[ok] * np.sqrt(w[ok]), rcond=None)
+    L, x, w = lT[:, ok], rho[ok], w[ok]
+    likely = weights[ok] >= 0.5
+    robust_w = np.ones(len(x))
+    for _ in range(PLANE_TREND_PASSES):
+        A = L * (w * robust_w)
+        a, *_ = np.linalg.lstsq(A @ L.T, A @ x, rcond=None)  # the 3x3 normal equations
+        # Cauchy re-weighting: an outlier near its epipolar line has any inverse depth, and
+        # a handful far off the plane would tilt a least-squares one.
+        e = x - a @ L
+        c = 2.5 * max(_percentile(np.abs(e[likely]), 50.0) if likely.any() else 0.0, 1e-12)
+        robust_w = 1.0 / (1.0 + (e / c) ** 2)
     return a @ lT
 
 
-def _weighted_nodes(x, w, k):
-    """``k`` equally weighted quantiles of the sample ``x`` with weights ``w`` (a KDE's support)."""
-    order = np.argsort(x)
+def _weighted_nodes(x, order, w, k):
+    """``k`` equally weighted quantiles of the sample ``x`` (sorted by ``order``) with weights ``w``."""
     cw = np.cumsum(w[order])
     targets = (np.arange(k) + 0.5) / k * cw[-1]
     return x[order][np.minimum(np.searchsorted(cw, targets), len(x) - 1)]
 
 
 def _kde(x, noise, nodes, h):
-    """Gaussian KDE over ``nodes`` at ``x``, each kernel widened by that point's ``noise``."""
+    """Gaussian KDE over ``nodes`` at ``x``, each kernel widened by that point's ``noise``.
+
+    In single precision (the ratios are compared with 1 and 1/2; the cost is the exponentials).
+    """
     s2 = h * h + noise * noise
-    d = x[:, None] - nodes[None, :]
-    return np.mean(np.exp(-0.5 * d * d / s2[:, None]), axis=1) / np.sqrt(2.0 * np.pi * s2)
+    d = x.astype(np.float32)[:, None] - nodes.astype(np.float32)[None, :]
+    d *= d
+    d *= (-0.5 / s2).astype(np.float32)[:, None]
+    return np.mean(np.exp(d, out=d), axis=1, dtype=np.float64) / np.sqrt(2.0 * np.pi * s2)
+
+
+def _kde_peak(nodes, h):
+    """The largest value of the KDE over ``nodes`` with bandwidth ``h`` (on a grid four times as fine).
+
+    A kernel widened by a pair's noise only smooths the density further: it never exceeds this.
+    """
+    grid = np.linspace(nodes[0], nodes[-1], 4 * len(nodes))
+    return float(_kde(grid, np.zeros(len(grid)), nodes, h).max()) * 1.01
 
 
 def _bandwidth(nodes, count):
@@ -452,23 +476,43 @@ def depth_likelihood_ratio(lT, rT, R, t, weights, noise_left, noise_right, at):
     Returns
     -------
     (M,) ndarray or None
-        The ratio at the ``M`` pairs of ``at``; None when either side has less than
-        ``DEPTH_MIN_PAIRS`` of weight.
+        The ratio at the ``M`` pairs of ``at`` (where it exceeds 1, a lower bound of it);
+        None when either side has less than ``DEPTH_MIN_PAIRS`` of weight.
     """
-    w_out = 1.0 - weights
-    if weights.sum() < DEPTH_MIN_PAIRS or w_out.sum() < DEPTH_MIN_PAIRS:
-        return None
+    rho, sigma_rho = _scene_inverse_depths(lT, rT, R, t, weights, noise_left, noise_right)
+    return _depth_ratio(rho, sigma_rho, np.argsort(rho), weights, at)
+
+
+def _scene_inverse_depths(lT, rT, R, t, weights, noise_left, noise_right):
+    """:func:`inverse_depths`, relative to the best plane's with ``DEPTH_DETREND``."""
     rho, sigma_rho = inverse_depths(lT, rT, R, t, noise_left, noise_right)
     if DEPTH_DETREND:
         rho = rho - _plane_trend(lT, rho, sigma_rho, weights)
-    nodes_in = _weighted_nodes(rho, weights, DEPTH_NODES)
-    nodes_out = _weighted_nodes(rho, w_out, DEPTH_NODES)
+    return rho, sigma_rho
+
+
+def _depth_ratio(rho, sigma_rho, order, weights, at):
+    """:func:`depth_likelihood_ratio` from the inverse depths and their sorting ``order``."""
+    w_out = 1.0 - weights
+    if weights.sum() < DEPTH_MIN_PAIRS or w_out.sum() < DEPTH_MIN_PAIRS:
+        return None
+    nodes_in = _weighted_nodes(rho, order, weights, DEPTH_NODES)
+    nodes_out = _weighted_nodes(rho, order, w_out, DEPTH_NODES)
     x, sx = rho[at], sigma_rho[at]
     f_in = _kde(x, sx, nodes_in, _bandwidth(nodes_in, weights.sum()))
-    f_out = _kde(x, sx, nodes_out, _bandwidth(nodes_out, w_out.sum()))
-    # The outliers' density has heavier tails than 32 nodes show: floored at a thousandth of
-    # its peak, so that an inverse depth far from every pair's counts against the inlier.
-    return f_in / np.maximum(f_out, 1e-3 * f_out.max() + 1e-300)
+    h_out = _bandwidth(nodes_out, w_out.sum())
+    peak_out = _kde_peak(nodes_out, h_out)
+    # Where the inliers' density exceeds the outliers' peak the ratio is above 1 and the pair
+    # is not in doubt: f_in / peak_out bounds it from below, and the outliers' density is
+    # evaluated only at the others (with hundreds of inliers, a few percent of the pairs).
+    ratio = f_in / max(peak_out, 1e-300)
+    doubt = f_in < peak_out
+    if doubt.any():
+        # The outliers' density has heavier tails than its nodes show: floored at a thousandth
+        # of its peak, so that an inverse depth far from every pair's counts against the inlier.
+        f_out = _kde(x[doubt], sx[doubt], nodes_out, h_out)
+        ratio[doubt] = f_in[doubt] / np.maximum(f_out, 1e-3 * peak_out + 1e-300)
+    return ratio
 
 
 def _depth_outliers(lT, rT, pose, res, sigma, weights, inv_l, inv_r):
@@ -485,14 +529,19 @@ def _depth_outliers(lT, rT, pose, res, sigma, weights, inv_l, inv_r):
     (N,) ndarray of bool or None
         None when the depths' densities cannot be estimated.
     """
+    if weights.sum() < DEPTH_MIN_PAIRS or len(weights) - weights.sum() < DEPTH_MIN_PAIRS:
+        return None  # (without outliers: not even the inverse depths)
     near = np.abs(res) < MAX_CUT_SIGMAS * sigma
     noise_l, noise_r = sigma * np.sqrt(inv_l), sigma * np.sqrt(inv_r)
     w_res = weights[near]
     odds_res = w_res / np.maximum(1.0 - w_res, 1e-300)
     w = weights.copy()
     flagged = None
+    # The pose is fixed: the inverse depths (and the plane, from the residuals' posteriors) once.
+    rho, sigma_rho = _scene_inverse_depths(lT, rT, *pose, weights, noise_l, noise_r)
+    order = np.argsort(rho)
     for _ in range(DEPTH_ROUNDS):
-        ratio = depth_likelihood_ratio(lT, rT, *pose, w, noise_l, noise_r, near)
+        ratio = _depth_ratio(rho, sigma_rho, order, w, near)
         if ratio is None:
             return flagged
         odds = odds_res * ratio
