@@ -102,7 +102,12 @@ SOFT_WEIGHT_TOL = 0.02
 # line) that of a random point along the line; the likelihood ratio of the two multiplies
 # each pair's posterior odds. Kernel estimates over DEPTH_NODES weighted quantiles, settled
 # in at most DEPTH_ROUNDS EM rounds; not used with less than DEPTH_MIN_PAIRS of weight on
-# either side (neither density could be estimated). With DEPTH_DETREND the inverse depths
+# either side (neither density could be estimated). Each node's kernel is Silverman's
+# bandwidth or, where wider, DEPTH_SPACING_WIDTH times the spacing of its neighbours (the
+# standard deviation of its quantile cell: a sparse tail of real structure keeps its density).
+# 32 nodes: a cluster needs 1/32 of the weight to hold a node of its own at the extremes, so
+# that a few outliers at one depth do not vouch for themselves. Flags far beyond what the
+# residuals' mixture expects among the pairs it keeps are not used. With DEPTH_DETREND the inverse depths
 # are taken relative to the best plane's (:func:`_plane_trend`): a near-planar scene's
 # depths are spread over the image but sharp at each point of it. Measured at 30-70 %
 # outliers (20 trials per setting): accepted outliers 25-60 % fewer at n = 1000 (near_planar:
@@ -112,6 +117,7 @@ DEPTH_PRIOR = True
 DEPTH_MIN_PAIRS = 30
 DEPTH_NODES = 32
 DEPTH_ROUNDS = 4
+DEPTH_SPACING_WIDTH = 12 ** -0.5
 DEPTH_DETREND = True
 PLANE_TREND_PASSES = 3
 # The final stage of a near-planar scene: "local" refines the RANSAC model and the
@@ -423,24 +429,37 @@ def _weighted_nodes(x, order, w, k):
 
 
 def _kde(x, noise, nodes, h):
-    """Gaussian KDE over ``nodes`` at ``x``, each kernel widened by that point's ``noise``.
+    """Gaussian KDE over ``nodes`` at ``x``, node ``k``'s kernel ``h[k]`` wide and widened by each ``noise``.
 
     In single precision (the ratios are compared with 1 and 1/2; the cost is the exponentials).
     """
-    s2 = h * h + noise * noise
+    s2 = (h.astype(np.float32) ** 2)[None, :] + (noise.astype(np.float32) ** 2)[:, None]
     d = x.astype(np.float32)[:, None] - nodes.astype(np.float32)[None, :]
     d *= d
-    d *= (-0.5 / s2).astype(np.float32)[:, None]
-    return np.mean(np.exp(d, out=d), axis=1, dtype=np.float64) / np.sqrt(2.0 * np.pi * s2)
+    d *= -0.5 / s2
+    np.exp(d, out=d)
+    d /= np.sqrt(s2)
+    return np.mean(d, axis=1, dtype=np.float64) / np.sqrt(2.0 * np.pi)
 
 
 def _kde_peak(nodes, h):
-    """The largest value of the KDE over ``nodes`` with bandwidth ``h`` (on a grid four times as fine).
+    """The largest value of the KDE over ``nodes`` with the widths ``h`` (on a grid four times as fine).
 
     A kernel widened by a pair's noise only smooths the density further: it never exceeds this.
     """
     grid = np.linspace(nodes[0], nodes[-1], 4 * len(nodes))
     return float(_kde(grid, np.zeros(len(grid)), nodes, h).max()) * 1.01
+
+
+def _node_widths(nodes, count):
+    """Kernel widths of equally weighted sorted nodes: Silverman's bandwidth, or the spacing of
+    the neighbouring nodes where that is wider (a sparse tail, such as a foreground spread over a
+    range of depths, keeps the density its nodes stand for instead of a spike at each)."""
+    k = len(nodes)
+    spacing = np.empty(k)
+    spacing[1:-1] = 0.5 * (nodes[2:] - nodes[:-2])
+    spacing[0], spacing[-1] = nodes[1] - nodes[0], nodes[-1] - nodes[-2]
+    return np.maximum(_bandwidth(nodes, count), DEPTH_SPACING_WIDTH * spacing)
 
 
 def _bandwidth(nodes, count):
@@ -499,8 +518,8 @@ def _depth_ratio(rho, sigma_rho, order, weights, at):
     nodes_in = _weighted_nodes(rho, order, weights, DEPTH_NODES)
     nodes_out = _weighted_nodes(rho, order, w_out, DEPTH_NODES)
     x, sx = rho[at], sigma_rho[at]
-    f_in = _kde(x, sx, nodes_in, _bandwidth(nodes_in, weights.sum()))
-    h_out = _bandwidth(nodes_out, w_out.sum())
+    f_in = _kde(x, sx, nodes_in, _node_widths(nodes_in, weights.sum()))
+    h_out = _node_widths(nodes_out, w_out.sum())
     peak_out = _kde_peak(nodes_out, h_out)
     # Where the inliers' density exceeds the outliers' peak the ratio is above 1 and the pair
     # is not in doubt: f_in / peak_out bounds it from below, and the outliers' density is
@@ -551,6 +570,13 @@ def _depth_outliers(lT, rT, pose, res, sigma, weights, inv_l, inv_r):
             break
         flagged = new
         w[near] = odds / (1.0 + odds)
+    # The residuals' own model expects sum(1 - w) outliers among the pairs it keeps; flagging
+    # far more than that (beyond a Poisson fluctuation) means the depth densities misdescribe
+    # this scene (a structure their kernels miss) and would cost true inliers: not used.
+    kept = near & (weights >= 0.5)
+    expected = float(np.sum(1.0 - weights[kept]))
+    if flagged is not None and flagged.sum() > expected + 3.0 * np.sqrt(expected) + 3.0:
+        return None
     return flagged
 
 

@@ -532,3 +532,46 @@ def test_matches_off_the_plane_of_a_near_planar_scene(monkeypatch, detrend):
     kept = int(out.inliers[planted].sum())
     assert kept == (0 if detrend else 3)
     assert out.inliers[truth].mean() > 0.99
+
+
+def test_the_depth_prior_keeps_a_sparse_real_foreground():
+    # 40 true matches (13 % of the inliers) of points spread over inverse depths 1.1-3x the
+    # rest of the scene's largest: a sparse tail of real structure (the rendered sample's
+    # foreground is like this), which fixed-width kernels on a few nodes would call empty
+    # (they dropped 55 of the sample's first pair's 1010 inliers).
+    s = make_scene("general", n=600, sigma_px=1.0, rng=195)
+    rays_r, jac_r, truth = contaminate(s, 0.5, seed=196)
+    fg = _plant_on_epipolar_lines(s, rays_r, jac_r, np.flatnonzero(truth), 40, (1.1, 3.0),
+                                  np.random.default_rng(197), noise_px=1.0)
+    assert len(fg) == 40
+    out = solve(s, rays_r, jac_r)
+    assert out.status == "ok", out.message
+    # As sparse as the outliers there, the tail's density cannot vouch for a pair whose own
+    # residual is in doubt: beyond 2 sigma (4.6 % of a Gaussian) plus the cut's 1 %, about
+    # 2.2 of 40 expected; allow 4.
+    assert out.inliers[fg].sum() >= 36
+    assert np.rad2deg(geometry.direction_angle(out.t, s.t_right_from_left)) < 5 * out.baseline_sigma_deg
+
+
+def test_depth_flags_far_beyond_the_residuals_expectation_are_not_used(monkeypatch):
+    # A depth model that flags many more pairs than the residuals' mixture expects among the
+    # pairs it keeps misdescribes the scene: _depth_outliers gives no flags at all.
+    import stereo_ro.robust as robust
+    s = make_scene("general", n=600, sigma_px=1.0, rng=198)
+    rays_r, jac_r, truth = contaminate(s, 0.5, seed=199)
+    lT, rT = s.rays_left.T.copy(), rays_r.T.copy()
+    R, t = s.R_right_from_left, s.t_right_from_left
+    sl = robust._pixel_scale("left", s.rays_left, None, s.ray_jacobian_left)
+    sr = robust._pixel_scale("right", rays_r, None, jac_r)
+    inv_l, inv_r = 1 / sl**2, 1 / sr**2
+    res = robust._sampson_pose_px(R, t, lT, rT, inv_l, inv_r)
+    sigma, fraction = robust.estimate_sigma(res, 1.0)
+    w = robust.inlier_posterior(res, sigma, fraction, 25.0)
+    honest = robust._depth_outliers(lT, rT, (R, t), res, sigma, w, inv_l, inv_r)
+    assert honest is not None and honest.sum() <= 5
+    # The same call with a ratio that rejects every other pair near its line.
+    near = np.abs(res) < robust.MAX_CUT_SIGMAS * sigma
+    monkeypatch.setattr(robust, "_depth_ratio",
+                        lambda rho, sig, order, weights, at: np.where(np.arange(at.sum()) % 2 == 0, 1e-6, 2.0))
+    assert near.sum() > 100
+    assert robust._depth_outliers(lT, rT, (R, t), res, sigma, w, inv_l, inv_r) is None
