@@ -468,20 +468,6 @@ def test_matches_on_their_epipolar_lines_nearer_than_the_scene(monkeypatch, dept
     assert out.inliers[truth].mean() > 0.99
 
 
-def test_the_depth_prior_keeps_a_small_real_foreground():
-    # 20 true matches (6 % of the inliers) of points nearer than the rest of the scene, with
-    # the same pixel noise: a foreground object, not outliers; the prior must keep them.
-    s = make_scene("general", n=600, sigma_px=1.0, rng=188)
-    rays_r, jac_r, truth = contaminate(s, 0.5, seed=189)
-    fg = _plant_on_epipolar_lines(s, rays_r, jac_r, np.flatnonzero(truth), 20, (1.15, 1.45),
-                                  np.random.default_rng(190), noise_px=1.0)
-    assert len(fg) == 20
-    out = solve(s, rays_r, jac_r)
-    assert out.status == "ok", out.message
-    # Each true inlier falls outside the cut (about 2.5-3 sigma here) with probability ~1 %.
-    assert out.inliers[fg].sum() >= 19
-
-
 def test_plane_trend_is_the_inverse_depth_of_a_plane():
     # Points exactly on a plane n.X = d: 1/depth along the unit left ray is n.l/d, linear in l.
     from stereo_ro.robust import _plane_trend, inverse_depths
@@ -534,22 +520,26 @@ def test_matches_off_the_plane_of_a_near_planar_scene(monkeypatch, detrend):
     assert out.inliers[truth].mean() > 0.99
 
 
-def test_the_depth_prior_keeps_a_sparse_real_foreground():
-    # 40 true matches (13 % of the inliers) of points spread over inverse depths 1.1-3x the
-    # rest of the scene's largest: a sparse tail of real structure (the rendered sample's
-    # foreground is like this), which fixed-width kernels on a few nodes would call empty
-    # (they dropped 55 of the sample's first pair's 1010 inliers).
-    s = make_scene("general", n=600, sigma_px=1.0, rng=195)
-    rays_r, jac_r, truth = contaminate(s, 0.5, seed=196)
-    fg = _plant_on_epipolar_lines(s, rays_r, jac_r, np.flatnonzero(truth), 40, (1.1, 3.0),
-                                  np.random.default_rng(197), noise_px=1.0)
-    assert len(fg) == 40
+@pytest.mark.parametrize("count, inverse_depth_ratio, allowed_lost, seed", [
+    # 20 true matches (6 % of the inliers) nearer than the rest of the scene: a foreground
+    # object. Each true inlier falls outside the cut (2.5-3 sigma here) with probability ~1 %.
+    (20, (1.15, 1.45), 1, 188),
+    # 40 (13 %) spread over inverse depths 1.1-3x the scene's largest: a sparse tail of real
+    # structure (the rendered sample's foreground is like this), which fixed-width kernels on
+    # a few nodes would call empty (they dropped 55 of the sample's first pair's 1010 inliers).
+    # As sparse as the outliers there, the tail's density cannot vouch for a pair whose own
+    # residual is in doubt: beyond 2 sigma (4.6 %) plus the cut's 1 %, 2.2 of 40 expected.
+    (40, (1.1, 3.0), 4, 195),
+])
+def test_the_depth_prior_keeps_a_real_foreground(count, inverse_depth_ratio, allowed_lost, seed):
+    s = make_scene("general", n=600, sigma_px=1.0, rng=seed)
+    rays_r, jac_r, truth = contaminate(s, 0.5, seed=seed + 1)
+    fg = _plant_on_epipolar_lines(s, rays_r, jac_r, np.flatnonzero(truth), count, inverse_depth_ratio,
+                                  np.random.default_rng(seed + 2), noise_px=1.0)
+    assert len(fg) == count
     out = solve(s, rays_r, jac_r)
     assert out.status == "ok", out.message
-    # As sparse as the outliers there, the tail's density cannot vouch for a pair whose own
-    # residual is in doubt: beyond 2 sigma (4.6 % of a Gaussian) plus the cut's 1 %, about
-    # 2.2 of 40 expected; allow 4.
-    assert out.inliers[fg].sum() >= 36
+    assert out.inliers[fg].sum() >= count - allowed_lost
     assert np.rad2deg(geometry.direction_angle(out.t, s.t_right_from_left)) < 5 * out.baseline_sigma_deg
 
 
