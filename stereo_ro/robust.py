@@ -546,7 +546,8 @@ def _depth_outliers(lT, rT, pose, res, sigma, weights, inv_l, inv_r):
     Returns
     -------
     (N,) ndarray of bool or None
-        None when the depths' densities cannot be estimated.
+        None when the depths' densities cannot be estimated, or when they flag far more
+        pairs than the residuals' mixture expects outliers among the pairs it keeps.
     """
     if weights.sum() < DEPTH_MIN_PAIRS or len(weights) - weights.sum() < DEPTH_MIN_PAIRS:
         return None  # (without outliers: not even the inverse depths)

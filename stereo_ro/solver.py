@@ -1021,6 +1021,10 @@ def relative_orientation(
     distinct = _count_distinct_pairs(l, r, enough=5)
     if distinct < 5:
         raise InputError(f"need at least 5 distinct ray pairs, got {distinct}")
+    if homography is not None:
+        homography = np.asarray(homography, dtype=np.float64)
+        if initial_pose is None or homography.shape != (3, 3) or not np.all(np.isfinite(homography)):
+            raise InputError("homography: expected a finite (3, 3) array, and only with initial_pose")
     if start_strategy not in START_STRATEGIES:
         raise InputError(f"start_strategy must be one of {START_STRATEGIES}, got {start_strategy!r}")
     if start_d not in ("best_fit", "random"):
@@ -1137,8 +1141,8 @@ def relative_orientation(
     # least-squares fit that is not far off is re-weighted against outliers.
     subset = _planar_subset(n)
     lT_sub, rT_sub = lT[:, subset], rT[:, subset]
-    if homography is not None and initial_pose is not None:
-        H_fit = np.asarray(homography, dtype=np.float64)
+    if homography is not None:
+        H_fit = homography
         homography_median = _median(_transfer_sines(H_fit @ lT_sub, rT_sub) * scale_r[subset])
     else:
         H_fit, sin_res = _homography_rows(lT_sub, rT_sub)

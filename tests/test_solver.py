@@ -836,3 +836,8 @@ def test_a_given_homography_replaces_the_planar_tests_own_fit(kind):
     # from planar whatever the scene.
     ident = relative_orientation(s.rays_left, s.rays_right, homography=np.eye(3), **kw)
     assert not ident.info["near_planar"]
+    # Without initial_pose the solver runs its own planar search, which needs its own fit.
+    with pytest.raises(InputError, match="only with initial_pose"):
+        relative_orientation(s.rays_left, s.rays_right, homography=H)
+    with pytest.raises(InputError, match="finite"):
+        relative_orientation(s.rays_left, s.rays_right, homography=np.full((3, 3), np.nan), **kw)
