@@ -184,7 +184,9 @@ class RobustResult:
         ``homography_median_px``, ``rotation_only_rms_px``, ``median_parallax_deg``,
         ``final_path`` (``"fast"``: the RANSAC model refined, far from planar;
         ``"planar_local"`` or ``"planar_global"``: the near-planar candidates, see
-        ``NEAR_PLANAR_SEARCH``), ``timings`` (seconds per stage).
+        ``NEAR_PLANAR_SEARCH``), ``depth_outliers`` (pairs dropped for their depth although
+        their epipolar residual passed; None where the depth test was not made, see
+        ``DEPTH_PRIOR``), ``timings`` (seconds per stage).
     """
 
     status: str
@@ -768,6 +770,8 @@ def estimate_relative_orientation(
     if inliers.sum() < 5:
         timings["final"] = time.perf_counter() - t_fin
         return _failure(l, "too_few_inliers", f"only {int(inliers.sum())} inliers", samples, hypotheses, timings, t0)
+    depth_dropped = [None]  # of the last soft(): its count goes into the diagnostics
+
     def soft(pose, inliers, sigma, solution, homography=None):
         """The maximum-likelihood pose of the Gaussian-plus-uniform mixture (EM), from ``pose``.
 
@@ -799,6 +803,7 @@ def estimate_relative_orientation(
                 # Once, at the first pass's pose: the depths hardly move with the refinement.
                 depth_outliers = _depth_outliers(lT, rT, pose, res, new_sigma, new_weights, inv_l, inv_r)
                 depth_checked = True
+                depth_dropped[0] = None if depth_outliers is None else int(depth_outliers.sum())
             if depth_outliers is not None:
                 new &= ~depth_outliers
             new &= ~_parallax_outliers(parallax, new, noise_angle)
@@ -910,6 +915,7 @@ def estimate_relative_orientation(
             "samples": samples, "hypotheses": hypotheses, "local_optimisations": lo_runs,
             "inlier_ratio": n_in / len(l), "epipolar_inliers": int(epipolar.sum()), "homography_median_px": solution.info.get("homography_median"),
             "rotation_only_rms_px": rot_rms, "median_parallax_deg": parallax, "final_path": final_path,
+            "depth_outliers": depth_dropped[0],
             "timings": timings,
         },
     )

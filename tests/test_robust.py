@@ -213,6 +213,7 @@ def test_without_outliers_the_answer_is_least_squares_on_all_pairs():
     assert out.status == "ok", out.message
     assert out.inliers.sum() >= 399
     assert out.threshold_px >= 4.0 * out.sigma_px
+    assert out.diagnostics["depth_outliers"] is None  # no outliers to learn a density from
     ref = relative_orientation(s.rays_left, s.rays_right, ray_jacobian_left=s.ray_jacobian_left,
                                ray_jacobian_right=s.ray_jacobian_right, sigma_left=1.0, sigma_right=1.0, rng=0)
     assert np.rad2deg(geometry.rotation_angle(out.R, ref.R)) < 0.1 * out.rotation_sigma_deg
@@ -466,6 +467,11 @@ def test_matches_on_their_epipolar_lines_nearer_than_the_scene(monkeypatch, dept
     kept = int(out.inliers[planted].sum())
     assert kept == (0 if depth_prior else 3)
     assert out.inliers[truth].mean() > 0.99
+    # Reported: the planted three and the random outliers that happened to lie near their lines.
+    if depth_prior:
+        assert out.diagnostics["depth_outliers"] >= 3
+    else:
+        assert out.diagnostics["depth_outliers"] is None
 
 
 def test_plane_trend_is_the_inverse_depth_of_a_plane():
