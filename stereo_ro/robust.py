@@ -120,6 +120,7 @@ DEPTH_ROUNDS = 4
 DEPTH_SPACING_WIDTH = 12 ** -0.5
 DEPTH_DETREND = True
 PLANE_TREND_PASSES = 3
+DEPTH_BOUND = 1e6  # 1 / baselines
 # The final stage of a near-planar scene: "local" refines the RANSAC model and the
 # homography's motions (:func:`_planar_candidates`); "global" runs Horn's multi-start search
 # on the 3-sigma set and judges its minima and the homography's motions (:func:`_best_candidate`).
@@ -505,8 +506,14 @@ def depth_likelihood_ratio(lT, rT, R, t, weights, noise_left, noise_right, at):
 
 
 def _scene_inverse_depths(lT, rT, R, t, weights, noise_left, noise_right):
-    """:func:`inverse_depths`, relative to the best plane's with ``DEPTH_DETREND``."""
+    """:func:`inverse_depths`, relative to the best plane's with ``DEPTH_DETREND``.
+
+    Bounded by ``DEPTH_BOUND`` (a pair at the epipole has no depth to speak of: its inverse
+    depth and noise are both huge, and so stay in the single-precision kernels' range).
+    """
     rho, sigma_rho = inverse_depths(lT, rT, R, t, noise_left, noise_right)
+    rho = np.clip(np.nan_to_num(rho, nan=0.0), -DEPTH_BOUND, DEPTH_BOUND)
+    sigma_rho = np.minimum(np.nan_to_num(sigma_rho, nan=DEPTH_BOUND), DEPTH_BOUND)
     if DEPTH_DETREND:
         rho = rho - _plane_trend(lT, rho, sigma_rho, weights)
     return rho, sigma_rho

@@ -571,3 +571,25 @@ def test_depth_flags_far_beyond_the_residuals_expectation_are_not_used(monkeypat
                         lambda rho, sig, order, weights, at: np.where(np.arange(at.sum()) % 2 == 0, 1e-6, 2.0))
     assert near.sum() > 100
     assert robust._depth_outliers(lT, rT, (R, t), res, sigma, w, inv_l, inv_r) is None
+
+
+def test_depth_ratio_stays_finite_where_a_pair_has_no_depth(monkeypatch):
+    # A pair exactly at the epipole has no epipolar plane: rounding can give it an inverse
+    # depth of 1e283 or NaN. Its ratio, and every other pair's, must stay finite.
+    import stereo_ro.robust as robust
+    s = make_scene("general", n=300, sigma_px=1.0, rng=200)
+    rays_r, _, truth = contaminate(s, 0.4, seed=201)
+    R, t = s.R_right_from_left, s.t_right_from_left
+    exact = robust.inverse_depths
+
+    def degenerate(*args):
+        rho, sig = exact(*args)
+        rho[:3], sig[:3] = (1e283, np.inf, np.nan), (1e283, np.inf, np.nan)
+        return rho, sig
+
+    monkeypatch.setattr(robust, "inverse_depths", degenerate)
+    w = np.where(truth, 0.99, 0.01)
+    noise = np.full(300, 1e-3)
+    ratio = robust.depth_likelihood_ratio(s.rays_left.T.copy(), rays_r.T.copy(), R, t, w, noise, noise,
+                                          np.ones(300, bool))
+    assert np.all(np.isfinite(ratio)) and np.all(ratio >= 0)
