@@ -97,22 +97,24 @@ STUDENTISE = True
 # and the largest change of a posterior weight that counts as converged.
 SOFT_PASSES = 4
 SOFT_WEIGHT_TOL = 0.02
-# The depth of a pair in the mixture (:func:`_depth_outliers`): an inlier's inverse depth
+# The depth of a pair in the mixture (:func:`_depth_ratios`): an inlier's inverse depth
 # follows the scene's, an outlier's (a random match that happens to lie near its epipolar
 # line) that of a random point along the line; the likelihood ratio of the two multiplies
-# each pair's posterior odds. Kernel estimates over DEPTH_NODES weighted quantiles, settled
-# in at most DEPTH_ROUNDS EM rounds; not used with less than DEPTH_MIN_PAIRS of weight on
-# either side (neither density could be estimated). Each node's kernel is Silverman's
-# bandwidth or, where wider, DEPTH_SPACING_WIDTH times the spacing of its neighbours (the
-# standard deviation of its quantile cell: a sparse tail of real structure keeps its density).
-# 32 nodes: a cluster needs 1/32 of the weight to hold a node of its own at the extremes, so
-# that a few outliers at one depth do not vouch for themselves. Flags far beyond what the
-# residuals' mixture expects among the pairs it keeps are not used. With DEPTH_DETREND the inverse depths
-# are taken relative to the best plane's (:func:`_plane_trend`): a near-planar scene's
-# depths are spread over the image but sharp at each point of it. Measured at 30-70 %
-# outliers (20 trials per setting): accepted outliers 25-60 % fewer at n = 1000 (near_planar:
-# 75-100 % fewer), median baseline error 4-18 % lower in sideways and forward at 70 % and
-# 10-18 % in near_planar at n = 1000, unchanged or within the trial noise elsewhere; +0.5-1 ms.
+# each pair's posterior odds (every pass, with that pass's residual odds). Kernel estimates
+# over DEPTH_NODES weighted quantiles, settled in at most DEPTH_ROUNDS EM rounds at the first
+# pass's pose; not used with less than DEPTH_MIN_PAIRS of weight on either side (neither
+# density could be estimated). Each node's kernel is Silverman's bandwidth or, where wider,
+# DEPTH_SPACING_WIDTH times the spacing of its neighbours (the standard deviation of its
+# quantile cell: a sparse tail of real structure keeps its density). 32 nodes: a cluster
+# needs 1/32 of the weight to hold a node of its own at the extremes, so that a few outliers
+# at one depth do not vouch for themselves. Ratios that would drop far more pairs than the
+# residuals' mixture expects outliers are not used. With DEPTH_DETREND the inverse depths are
+# taken relative to the best plane's (:func:`_plane_trend`): a near-planar scene's depths are
+# spread over the image but sharp at each point of it. Measured at 30-70 % outliers (20
+# trials per setting): accepted outliers per pair 0-4 -> 0-2 (near_planar n = 1000: 75-100 %
+# fewer), median baseline error 4-18 % lower in sideways and forward at 70 % and 10-18 % in
+# near_planar at n = 1000, within the trial noise elsewhere (60 trials: geometric means of
+# the per-trial ratios 0.95-1.02); +0.5-1 ms at n = 1000, +2 ms at n = 4000.
 DEPTH_PRIOR = True
 DEPTH_MIN_PAIRS = 30
 DEPTH_NODES = 32
@@ -543,20 +545,24 @@ def _depth_ratio(rho, sigma_rho, order, weights, at):
     return ratio
 
 
-def _depth_outliers(lT, rT, pose, res, sigma, weights, inv_l, inv_r):
-    """Pairs the epipolar residual alone would keep whose depth makes them more likely outliers.
+def _depth_ratios(lT, rT, pose, res, sigma, weights, inv_l, inv_r):
+    """The likelihood ratio of each pair's inverse depth, inlier against outlier, at ``pose``.
 
     EM on the depths at a fixed pose: the residual's posterior odds times
     :func:`depth_likelihood_ratio` give each pair within ``MAX_CUT_SIGMAS`` (the widest cut)
     a combined posterior, which weighs the two densities in the next round; a few matches
     at one depth the scene lacks support their own density in the first round and lose it
-    as they lose their weight. Flagged: ratio below 1 and combined posterior below 1/2.
+    as they lose their weight. The settled densities then give the ratio of every pair: one
+    far from its line at this pose may come near it as the pose is refined, and the caller
+    combines the ratio with each pass's residual odds (:func:`_dropped_for_depth`).
 
     Returns
     -------
-    (N,) ndarray of bool or None
-        None when the depths' densities cannot be estimated, or when they flag far more
-        pairs than the residuals' mixture expects outliers among the pairs it keeps.
+    (N,) ndarray or None
+        None when the depths' densities cannot be estimated, or when they would drop far
+        more of the pairs the residuals keep than the residuals' mixture expects outliers
+        among them (beyond a Poisson fluctuation): the densities then misdescribe the scene
+        (a structure their kernels miss) and would cost true inliers.
     """
     if weights.sum() < DEPTH_MIN_PAIRS or len(weights) - weights.sum() < DEPTH_MIN_PAIRS:
         return None  # (without outliers: not even the inverse depths)
@@ -572,22 +578,28 @@ def _depth_outliers(lT, rT, pose, res, sigma, weights, inv_l, inv_r):
     for _ in range(DEPTH_ROUNDS):
         ratio = _depth_ratio(rho, sigma_rho, order, w, near)
         if ratio is None:
-            return flagged
+            return None
         odds = odds_res * ratio
-        new = np.zeros(len(res), bool)
-        new[np.flatnonzero(near)[(ratio < 1.0) & (odds < 1.0)]] = True
+        new = (ratio < 1.0) & (odds < 1.0)
         if flagged is not None and np.array_equal(new, flagged):
             break
         flagged = new
         w[near] = odds / (1.0 + odds)
-    # The residuals' own model expects sum(1 - w) outliers among the pairs it keeps; flagging
-    # far more than that (beyond a Poisson fluctuation) means the depth densities misdescribe
-    # this scene (a structure their kernels miss) and would cost true inliers: not used.
-    kept = near & (weights >= 0.5)
-    expected = float(np.sum(1.0 - weights[kept]))
-    if flagged is not None and flagged.sum() > expected + 3.0 * np.sqrt(expected) + 3.0:
+    kept = w_res >= 0.5
+    expected = float(np.sum(1.0 - w_res[kept]))
+    if np.sum(flagged & kept) > expected + 3.0 * np.sqrt(expected) + 3.0:
         return None
-    return flagged
+    return _depth_ratio(rho, sigma_rho, order, w, np.ones(len(res), bool))
+
+
+def _dropped_for_depth(ratio, weights):
+    """Pairs more likely outliers than inliers once their depth counts (:func:`_depth_ratios`).
+
+    The residual's posterior odds times the depth's likelihood ratio below 1, and the ratio
+    itself below 1 (the depth never admits a pair the residual rejects).
+    """
+    odds = weights / np.maximum(1.0 - weights, 1e-300) * ratio
+    return (ratio < 1.0) & (odds < 1.0)
 
 
 def _posterior_cut(sigma, fraction, half_width):
@@ -789,7 +801,7 @@ def estimate_relative_orientation(
         them, the outliers that happen to lie near the epipolar geometry count for less.
         Returns ``solution, inliers, sigma, cut``.
         """
-        weights = depth_outliers = None
+        weights = depth_ratio = None
         depth_checked = not DEPTH_PRIOR
         cut = INLIER_SIGMAS * sigma
         leverage = np.zeros(n)
@@ -807,12 +819,14 @@ def estimate_relative_orientation(
             front, _, parallax = _front_and_parallax(lT, rT, *pose)
             new = (np.abs(res) < new_cut) & (front | (parallax < np.rad2deg(noise_angle)))
             if not depth_checked:
-                # Once, at the first pass's pose: the depths hardly move with the refinement.
-                depth_outliers = _depth_outliers(lT, rT, pose, res, new_sigma, new_weights, inv_l, inv_r)
+                # The densities once, at the first pass's pose: the depths hardly move with the refinement.
+                depth_ratio = _depth_ratios(lT, rT, pose, res, new_sigma, new_weights, inv_l, inv_r)
                 depth_checked = True
-                depth_dropped[0] = None if depth_outliers is None else int(depth_outliers.sum())
-            if depth_outliers is not None:
-                new &= ~depth_outliers
+            depth_dropped[0] = None
+            if depth_ratio is not None:
+                by_depth = new & _dropped_for_depth(depth_ratio, new_weights)
+                new &= ~by_depth
+                depth_dropped[0] = int(by_depth.sum())
             new &= ~_parallax_outliers(parallax, new, noise_angle)
             if new.sum() < 6:
                 break

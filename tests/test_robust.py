@@ -550,8 +550,8 @@ def test_the_depth_prior_keeps_a_real_foreground(count, inverse_depth_ratio, all
 
 
 def test_depth_flags_far_beyond_the_residuals_expectation_are_not_used(monkeypatch):
-    # A depth model that flags many more pairs than the residuals' mixture expects among the
-    # pairs it keeps misdescribes the scene: _depth_outliers gives no flags at all.
+    # A depth model that would drop many more of the pairs the residuals keep than the
+    # residuals' mixture expects outliers among them misdescribes the scene: no ratios at all.
     import stereo_ro.robust as robust
     s = make_scene("general", n=600, sigma_px=1.0, rng=198)
     rays_r, jac_r, truth = contaminate(s, 0.5, seed=199)
@@ -563,14 +563,19 @@ def test_depth_flags_far_beyond_the_residuals_expectation_are_not_used(monkeypat
     res = robust._sampson_pose_px(R, t, lT, rT, inv_l, inv_r)
     sigma, fraction = robust.estimate_sigma(res, 1.0)
     w = robust.inlier_posterior(res, sigma, fraction, 25.0)
-    honest = robust._depth_outliers(lT, rT, (R, t), res, sigma, w, inv_l, inv_r)
-    assert honest is not None and honest.sum() <= 5
-    # The same call with a ratio that rejects every other pair near its line.
-    near = np.abs(res) < robust.MAX_CUT_SIGMAS * sigma
+    honest = robust._depth_ratios(lT, rT, (R, t), res, sigma, w, inv_l, inv_r)
+    assert honest is not None and honest.shape == (600,)
+    assert np.sum(robust._dropped_for_depth(honest, w) & (w >= 0.5)) <= 5
+    # Every pair has its ratio, also those far from their lines at this pose (a refined pose
+    # may bring one near): far beyond the scene's inverse depths, below 1.
+    rho, _ = robust.inverse_depths(lT, rT, R, t, sigma / sl, sigma / sr)
+    far_off = (np.abs(res) > robust.MAX_CUT_SIGMAS * sigma) & (np.abs(rho) > 3 * rho[truth].max())
+    assert far_off.sum() > 20 and np.all(honest[far_off] < 1)
+    # The same call with a ratio that rejects every other pair.
     monkeypatch.setattr(robust, "_depth_ratio",
                         lambda rho, sig, order, weights, at: np.where(np.arange(at.sum()) % 2 == 0, 1e-6, 2.0))
-    assert near.sum() > 100
-    assert robust._depth_outliers(lT, rT, (R, t), res, sigma, w, inv_l, inv_r) is None
+    assert np.sum(np.abs(res) < robust.MAX_CUT_SIGMAS * sigma) > 100
+    assert robust._depth_ratios(lT, rT, (R, t), res, sigma, w, inv_l, inv_r) is None
 
 
 def test_depth_ratio_stays_finite_where_a_pair_has_no_depth(monkeypatch):
