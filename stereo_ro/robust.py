@@ -801,7 +801,7 @@ def estimate_relative_orientation(
         them, the outliers that happen to lie near the epipolar geometry count for less.
         Returns ``solution, inliers, sigma, cut``.
         """
-        weights = depth_ratio = None
+        weights = depth_ratio = depth_dropped[0] = None
         depth_checked = not DEPTH_PRIOR
         cut = INLIER_SIGMAS * sigma
         leverage = np.zeros(n)
@@ -822,17 +822,18 @@ def estimate_relative_orientation(
                 # The densities once, at the first pass's pose: the depths hardly move with the refinement.
                 depth_ratio = _depth_ratios(lT, rT, pose, res, new_sigma, new_weights, inv_l, inv_r)
                 depth_checked = True
-            depth_dropped[0] = None
+            dropped = None
             if depth_ratio is not None:
                 by_depth = new & _dropped_for_depth(depth_ratio, new_weights)
                 new &= ~by_depth
-                depth_dropped[0] = int(by_depth.sum())
+                dropped = int(by_depth.sum())
             new &= ~_parallax_outliers(parallax, new, noise_angle)
             if new.sum() < 6:
                 break
             converged = (weights is not None and np.array_equal(new, inliers)
                          and np.max(np.abs(new_weights - weights)) < SOFT_WEIGHT_TOL)
             inliers, weights, sigma, cut = new, new_weights, new_sigma, new_cut
+            depth_dropped[0] = dropped  # of the inliers this soft() returns
             if converged:
                 break
             # The passes use the cheap isotropic-scale refinement; the final solve below
