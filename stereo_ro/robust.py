@@ -415,9 +415,11 @@ def _plane_trend(lT, rho, sigma_rho, weights):
     L, x, w = lT[:, ok], rho[ok], w[ok]
     likely = weights[ok] >= 0.5
     robust_w = np.ones(len(x))
-    for _ in range(PLANE_TREND_PASSES):
+    for fit in range(PLANE_TREND_PASSES):
         A = L * (w * robust_w)
         a, *_ = np.linalg.lstsq(A @ L.T, A @ x, rcond=None)  # the 3x3 normal equations
+        if fit == PLANE_TREND_PASSES - 1:
+            break
         # Cauchy re-weighting: an outlier near its epipolar line has any inverse depth, and
         # a handful far off the plane would tilt a least-squares one.
         e = x - a @ L
@@ -802,10 +804,9 @@ def estimate_relative_orientation(
         Returns ``solution, inliers, sigma, cut``.
         """
         weights = depth_ratio = depth_dropped[0] = None
-        depth_checked = not DEPTH_PRIOR
         cut = INLIER_SIGMAS * sigma
         leverage = np.zeros(n)
-        for _ in range(SOFT_PASSES):
+        for soft_pass in range(SOFT_PASSES):
             res = _sampson_pose_px(*pose, lT, rT, inv_l, inv_r)
             if STUDENTISE:
                 # Studentised residuals: a pair that drags the fit towards itself (high
@@ -818,10 +819,9 @@ def estimate_relative_orientation(
             noise_angle = new_cut * np.sqrt(inv_r)
             front, _, parallax = _front_and_parallax(lT, rT, *pose)
             new = (np.abs(res) < new_cut) & (front | (parallax < np.rad2deg(noise_angle)))
-            if not depth_checked:
+            if soft_pass == 0 and DEPTH_PRIOR:
                 # The densities once, at the first pass's pose: the depths hardly move with the refinement.
                 depth_ratio = _depth_ratios(lT, rT, pose, res, new_sigma, new_weights, inv_l, inv_r)
-                depth_checked = True
             dropped = None
             if depth_ratio is not None:
                 by_depth = new & _dropped_for_depth(depth_ratio, new_weights)
