@@ -1,12 +1,27 @@
-"""Cameras: intrinsics and lens distortion, pixels to unit rays and back, through OpenCV.
+"""Cameras: intrinsics and lens distortion, pixels to unit rays and back.
 
 A :class:`Camera` holds ``K``, the distortion coefficients and the image size of one
-camera, in either of OpenCV's two distortion models:
+camera, in one of five central models (equations, domains and sources: docs/CAMERAS.md):
 
 - ``model="pinhole"``: ``cv2.projectPoints`` / ``cv2.undistortPoints`` with 0, 4, 5, 8,
   12 or 14 coefficients ``(k1, k2, p1, p2[, k3[, k4, k5, k6[, s1, s2, s3, s4[, tx, ty]]]])``.
 - ``model="fisheye"``: ``cv2.fisheye.projectPoints`` / ``cv2.fisheye.undistortPoints``
-  with 4 coefficients ``(k1, k2, k3, k4)``.
+  with 4 coefficients ``(k1, k2, k3, k4)`` (Kannala-Brandt).
+- ``model="ds"``: double sphere (Usenko, Demmel, Cremers 2018), ``dist = (xi, alpha)``.
+- ``model="eucm"``: enhanced unified model (Khomenko et al. 2016), ``dist = (alpha, beta)``.
+- ``model="omni"``: Mei's unified model with radial-tangential distortion (Kalibr's
+  ``omni``, ``cv2.omnidir``), ``dist = (xi, k1, k2, p1, p2)``.
+
+The last three (:data:`WIDE_MODELS`) see rays at and beyond 90 degrees from the axis: their
+projection domain is a closed-form cone (:attr:`Camera.domain_angle`) instead of ``z > 0``.
+ds and eucm project and unproject in closed form (NumPy), with the analytic projection
+Jacobian; omni projects with ``cv2.omnidir.projectPoints`` (its Jacobian's translation
+columns are ``d pixel / d X``) and unprojects with ``cv2.undistortPoints`` on ``K`` and
+``(k1, k2, p1, p2)`` (Mei's distortion acts on his plane exactly as OpenCV's pinhole model
+acts on ``x / z``; to 1e-10 px with :data:`UNDISTORT_CRITERIA`) followed by the closed-form
+lift onto the unit sphere. ``cv2.omnidir.undistortPoints`` is as accurate (5e-13 px round
+trips, measured on Kalibr's example camera) but returns ``x / z``, which loses the
+hemisphere of rays past 90 degrees.
 
 Pixel coordinates are OpenCV's: ``(u, v)`` = (column, row), pixel centres at integers.
 Rays are unit vectors ``(N, 3)`` in the camera frame (x right, y down, z forward).
@@ -30,10 +45,12 @@ folds back. There ``undistortPoints`` returns points that do not project back, o
 project back from the wrong side of the fold. A point is *valid* when
 
 1. its ray is in front of the camera (``z > 0``; OpenCV's models, the fisheye one included,
-   work on ``x / z, y / z`` and cannot represent rays at or beyond 90 degrees from the axis);
+   work on ``x / z, y / z`` and cannot represent rays at or beyond 90 degrees from the axis),
+   or, for the wide models, inside their closed-form domain;
 2. its angle from the optical axis is below the first fold of the projection along its
    azimuth (the first angle where the Jacobian determinant of the projection changes sign,
-   found once per camera on a polar grid, :attr:`Camera.fold_angles`);
+   found once per camera on a polar grid, :attr:`Camera.fold_angles`; ds and eucm are
+   one-to-one on their whole domain, omni's radial-tangential distortion can fold);
 3. for pixels, the ray projects back onto the pixel within ``ROUND_TRIP_TOLERANCE_PX``.
 
 Ray Jacobians and the pixel scale
@@ -62,11 +79,16 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Camera", "PINHOLE_COEFFICIENT_COUNTS", "MODELS", "ROUND_TRIP_TOLERANCE_PX",
-           "pixel_scale_from_jacobian"]
+__all__ = ["Camera", "PINHOLE_COEFFICIENT_COUNTS", "MODELS", "WIDE_MODELS", "COEFFICIENT_NAMES",
+           "ROUND_TRIP_TOLERANCE_PX", "pixel_scale_from_jacobian"]
 
-MODELS = ("pinhole", "fisheye")
+MODELS = ("pinhole", "fisheye", "ds", "eucm", "omni")
 PINHOLE_COEFFICIENT_COUNTS = (0, 4, 5, 8, 12, 14)
+# The central models beyond OpenCV's two, and the names of their coefficients in ``dist``
+# (Kalibr's and Basalt's order; docs/CAMERAS.md).
+WIDE_MODELS = ("ds", "eucm", "omni")
+COEFFICIENT_NAMES = {"fisheye": ("k1", "k2", "k3", "k4"), "ds": ("xi", "alpha"), "eucm": ("alpha", "beta"),
+                     "omni": ("xi", "k1", "k2", "p1", "p2")}
 # A pixel whose undistorted ray does not project back within this distance has no
 # pre-image in the valid region (the undistortion converges to 1e-10 px where one exists).
 ROUND_TRIP_TOLERANCE_PX = 1e-6
@@ -79,6 +101,9 @@ UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 1000, 1e-
 FOLD_AZIMUTHS = 180
 FOLD_ANGLES = 256
 FOLD_MAX_DEG = 89.9
+# Wide models: the fold search (omni) stops this far inside the closed-form domain, where the
+# unified projection's denominator vanishes.
+DOMAIN_MARGIN_RAD = 1e-6
 # cv2.projectPoints' Jacobian is (2N, 10 + coefficients): computed in chunks of points.
 _CHUNK = 20000
 # The largest focal length or principal point (px) a camera may have (1e12: far beyond any lens).
@@ -186,6 +211,8 @@ class Camera:
             raise InputError(f"dist: the pinhole model takes 0, 4, 5, 8, 12 or 14 coefficients, got {d.size}")
         if self.model == "fisheye" and d.size != 4:
             raise InputError(f"dist: the fisheye model takes 4 coefficients (k1..k4), got {d.size}")
+        if self.model in WIDE_MODELS:
+            _check_wide(self.model, d)
         try:
             size = tuple(int(s) for s in self.size)
             same = np.allclose(np.asarray(self.size, dtype=float), size)
@@ -232,17 +259,72 @@ class Camera:
         return self.size[1]
 
     def __repr__(self):
+        if self.model in WIDE_MODELS:
+            named = ", ".join(f"{n}={v:.6g}" for n, v in zip(COEFFICIENT_NAMES[self.model], self.dist))
+            dist = f"[{named}]"
+        else:
+            dist = np.round(self.dist, 6).tolist()
         return (f"Camera(model={self.model!r}, fx={self.fx:.6g}, fy={self.fy:.6g}, cx={self.cx:.6g}, "
-                f"cy={self.cy:.6g}, dist={np.round(self.dist, 6).tolist()}, size={self.size})")
+                f"cy={self.cy:.6g}, dist={dist}, size={self.size})")
+
+    @property
+    def wide(self):
+        """True for the models whose rays may lie at or beyond 90 degrees (ds, eucm, omni)."""
+        return self.model in WIDE_MODELS
+
+    @functools.cached_property
+    def domain_angle(self):
+        """Largest off-axis angle (radians) of the model's projection domain, in closed form.
+
+        ``pi / 2`` for OpenCV's models (they work on ``x / z``); for the wide models the
+        boundary of the domain where the projection is defined and one-to-one
+        (docs/CAMERAS.md): ``arccos(-w2)`` (ds), ``pi - atan2(sqrt(1 - w^2), w sqrt(beta))``
+        (eucm), ``arccos(-min(xi, 1 / xi))`` (omni, before its distortion's own fold).
+        """
+        if self.model == "ds":
+            return float(np.arccos(-_ds_w2(*self.dist)))
+        if self.model == "eucm":
+            alpha, beta = self.dist
+            w = _eucm_w(alpha)
+            return float(np.pi - np.arctan2(np.sqrt(1.0 - w * w), w * np.sqrt(beta)))
+        if self.model == "omni":
+            xi = self.dist[0]
+            return float(np.arccos(-min(xi, 1.0 / xi))) if xi > 0 else 0.5 * np.pi
+        return 0.5 * np.pi
+
+    def _in_domain(self, X):
+        """Points (N, 3) inside the projection domain (closed form; z > 0 for OpenCV's models)."""
+        X = np.asarray(X, dtype=np.float64)
+        norm = np.linalg.norm(X, axis=1)
+        x, y, z = X.T
+        with np.errstate(all="ignore"):
+            if self.model == "ds":
+                inside = z > -_ds_w2(*self.dist) * norm
+            elif self.model == "eucm":
+                alpha, beta = self.dist
+                inside = z > -_eucm_w(alpha) * np.sqrt(beta * (x * x + y * y) + z * z)
+            elif self.model == "omni":
+                xi = self.dist[0]
+                inside = z > -(min(xi, 1.0 / xi) if xi > 0 else 0.0) * norm
+            else:
+                inside = z > 1e-12 * norm
+        return inside & (norm > 0) & np.isfinite(norm)
 
     # ------------------------------------------------------------------
     # OpenCV calls
 
     def _project_normalized(self, X, jacobian=False):
         """Pixels (N, 2) of camera-frame points (N, 3); with ``A = d pixel / d X`` (N, 2, 3)."""
+        if self.model in ("ds", "eucm"):
+            return _project_closed_form(self.model, np.asarray(X, dtype=np.float64).reshape(-1, 3), self.K,
+                                        self.dist, jacobian)
         X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 1, 3)
         zero = np.zeros(3)
-        if self.model == "fisheye":
+        if self.model == "omni":
+            p, J = cv2.omnidir.projectPoints(X, zero, zero, self.K, float(self.dist[0]),
+                                             np.ascontiguousarray(self.dist[1:]).reshape(1, 4))
+            cols = slice(3, 6)  # om(3), T(3), fx, fy, s, cx, cy, xi, k1, k2, p1, p2
+        elif self.model == "fisheye":
             p, J = cv2.fisheye.projectPoints(X, zero, zero, self.K, self.dist)
             cols = slice(11, 14)  # fisheye order: f(2), c(2), k(4), om(3), T(3), alpha
         else:
@@ -275,10 +357,13 @@ class Camera:
         (column ``c`` to ``c + 1``). Returns ``ok`` (P, T - 1), finite everywhere involved,
         and ``det`` (P, T - 1).
         """
-        r = np.tan(theta)
         offsets = [0.0] if dphi is None else [-dphi, 0.0, dphi]
         phis = np.stack([phi[:, None] + o for o in offsets])  # (S, P, 1)
-        X = np.stack(np.broadcast_arrays(r * np.cos(phis), r * np.sin(phis), np.ones((1, 1, 1))), axis=-1)
+        if self.wide:  # unit rays: the angle may pass 90 degrees
+            r, z = np.sin(theta), np.cos(theta)[None]
+        else:  # the plane z = 1 (the same directions below 90 degrees)
+            r, z = np.tan(theta), np.ones((1, 1, 1))
+        X = np.stack(np.broadcast_arrays(r * np.cos(phis), r * np.sin(phis), z), axis=-1)
         with np.errstate(all="ignore"):
             p = self._project(X.reshape(-1, 3)).reshape(len(offsets), *theta.shape, 2)
             if dphi is None:
@@ -303,8 +388,15 @@ class Camera:
         (FOLD_ANGLES angles, 0.35 deg apart), the first sign change then bracketed again on a
         grid 32 times finer: the limit is at most about 0.03 deg below the fold.
         """
+        if self.model in ("ds", "eucm"):  # one-to-one on their whole closed-form domain
+            limit = np.full(FOLD_AZIMUTHS, self.domain_angle)
+            limit.setflags(write=False)
+            return limit
         phi = 2 * np.pi * np.arange(FOLD_AZIMUTHS) / FOLD_AZIMUTHS
-        theta = np.deg2rad(np.linspace(0.0, FOLD_MAX_DEG, FOLD_ANGLES))
+        if self.model == "omni":
+            theta = np.linspace(0.0, self.domain_angle - DOMAIN_MARGIN_RAD, FOLD_ANGLES)
+        else:
+            theta = np.deg2rad(np.linspace(0.0, FOLD_MAX_DEG, FOLD_ANGLES))
         ok, det = self._polar_determinants(phi, np.broadcast_to(theta, (len(phi), len(theta))), None)
         ref = np.sign(det[:, 1:2])  # the sign just off the axis
         good = ok & (np.sign(det) == ref)
@@ -332,16 +424,43 @@ class Camera:
         return float(np.rad2deg(self.fold_angles.min()))
 
     def _within_fold(self, rays):
-        """Rays (N, 3) in front of the camera and inside the first fold of their azimuth."""
+        """Rays (N, 3) inside the model's domain (in front of the camera for OpenCV's models) and
+        inside the first fold of their azimuth."""
         rays = np.asarray(rays, dtype=np.float64)
-        norm = np.linalg.norm(rays, axis=1)
+        front = self._in_domain(rays)
         with np.errstate(all="ignore"):
-            front = rays[:, 2] > 1e-12 * norm
             theta = np.arctan2(np.hypot(rays[:, 0], rays[:, 1]), rays[:, 2])
             phi = np.mod(np.arctan2(rays[:, 1], rays[:, 0]), 2 * np.pi)
         k = np.floor(np.nan_to_num(phi) / (2 * np.pi) * FOLD_AZIMUTHS).astype(int) % FOLD_AZIMUTHS
         limit = np.minimum(self.fold_angles[k], self.fold_angles[(k + 1) % FOLD_AZIMUTHS])
         return front & np.isfinite(theta) & (theta < limit)
+
+    def _wide_rays(self, pix):
+        """Unit rays (N, 3) of pixels of a wide model and their validity (NaN where not valid).
+
+        ds and eucm: the closed-form inverse; omni: ``cv2.undistortPoints`` removes the
+        radial-tangential distortion (to 1e-10 px, :data:`UNDISTORT_CRITERIA`) and the point
+        is lifted onto the unit sphere in closed form. Valid: finite, inside the domain and
+        the first fold, and projecting back within ``ROUND_TRIP_TOLERANCE_PX``.
+        """
+        if len(pix) == 0:
+            return np.empty((0, 3)), np.zeros(0, bool)
+        if self.model == "omni":
+            m = cv2.undistortPoints(pix.reshape(-1, 1, 2), self.K, np.ascontiguousarray(self.dist[1:]),
+                                    criteria=UNDISTORT_CRITERIA).reshape(-1, 2).astype(np.float64)
+        else:
+            m = (pix - self.K[:2, 2]) / np.array([self.fx, self.fy])
+        rays = _unproject_closed_form(self.model, m, self.dist)
+        valid = np.all(np.isfinite(rays), axis=1)
+        idx = np.flatnonzero(valid)
+        if len(idx):
+            ok = self._within_fold(rays[idx])
+            with np.errstate(all="ignore"):
+                back = self._project(rays[idx[ok]])
+                ok[ok] = np.linalg.norm(back - pix[idx[ok]], axis=1) < ROUND_TRIP_TOLERANCE_PX
+            valid[idx[~ok]] = False
+        rays[~valid] = np.nan
+        return rays, valid
 
     # ------------------------------------------------------------------
     # Public mapping
@@ -361,11 +480,20 @@ class Camera:
         normalized : (N, 2) ndarray
             Undistorted coordinates on the plane ``z = 1``; NaN where not valid.
         valid : (N,) ndarray of bool
-            The pixel has a pre-image inside the valid region (module notes).
+            The pixel has a pre-image inside the valid region (module notes). For the wide
+            models (ds, eucm, omni) only rays in front of the camera (``z > 0``) have
+            normalised coordinates; :meth:`pixels_to_rays` gives every ray of the domain.
         """
         pix = _check_points("pixels", pixels)
         if len(pix) == 0:
             return np.empty((0, 2)), np.zeros(0, bool)
+        if self.wide:
+            rays, valid = self._wide_rays(pix)
+            with np.errstate(all="ignore"):
+                valid &= rays[:, 2] > 1e-12
+                x = rays[:, :2] / rays[:, 2:3]
+            x[~valid] = np.nan
+            return x, valid
         src = pix.reshape(-1, 1, 2)
         if self.model == "fisheye":
             x = cv2.fisheye.undistortPoints(src, self.K, self.dist, criteria=criteria)
@@ -408,19 +536,25 @@ class Camera:
             region where the model is invertible.
         """
         pixels = _check_points("pixels", pixels)
-        x, valid = self.undistort(pixels)
+        if self.wide:
+            r_all, valid = self._wide_rays(pixels)
+        else:
+            x, valid = self.undistort(pixels)
         if not return_valid and not valid.all():
             i = int(np.flatnonzero(~valid)[0])
             p = pixels[i]
             raise InputError(
                 f"pixels: {int(np.sum(~valid))} of {len(valid)} points lie where the camera model is not "
                 f"invertible (first: index {i}, ({p[0]:.2f}, {p[1]:.2f})); pass return_valid=True for a mask")
-        n = len(x)
+        n = len(pixels)
         rays = np.full((n, 3), np.nan)
         jac = np.full((n, 3, 2), np.nan)
         if valid.any():
-            X = np.c_[x[valid], np.ones(int(valid.sum()))]
-            r = X / np.linalg.norm(X, axis=1, keepdims=True)
+            if self.wide:
+                r = r_all[valid]
+            else:
+                X = np.c_[x[valid], np.ones(int(valid.sum()))]
+                r = X / np.linalg.norm(X, axis=1, keepdims=True)
             _, A = self._project(r, jacobian=True)
             B = _tangent_bases(r)
             AB = A @ B  # (n, 2, 2): d pixel / d (tangent coordinates)
@@ -452,9 +586,10 @@ class Camera:
         valid = self._within_fold(X)
         if not return_valid and not valid.all():
             i = int(np.flatnonzero(~valid)[0])
-            raise InputError(
-                f"rays: {int(np.sum(~valid))} of {len(valid)} rays are behind the camera or beyond the "
-                f"distortion model's fold (first: index {i}); pass return_valid=True for a mask")
+            where = (f"outside the {self.model} model's domain ({self.valid_angle_deg:.1f} deg off axis)"
+                     if self.wide else "behind the camera or beyond the distortion model's fold")
+            raise InputError(f"rays: {int(np.sum(~valid))} of {len(valid)} rays are {where} (first: index {i}); "
+                             "pass return_valid=True for a mask")
         pix = np.full((len(X), 2), np.nan)
         if valid.any():
             Xv = X[valid] / np.linalg.norm(X[valid], axis=1, keepdims=True)
@@ -482,6 +617,105 @@ class Camera:
         """Whether pixels lie on the image, ``-0.5 <= u <= width - 0.5`` (and ``v``), (N,) bool."""
         p = _check_points("pixels", pixels)
         return np.all((p >= -0.5) & (p <= np.array(self.size) - 0.5), axis=1)
+
+
+def _ds_w2(xi, alpha):
+    """The double sphere's domain bound ``w2``: valid points have ``z > -w2 |X|`` (Usenko et al., eq. 43-45)."""
+    w1 = (1.0 - alpha) / alpha if alpha > 0.5 else alpha / (1.0 - alpha)
+    return (w1 + xi) / np.sqrt(2.0 * w1 * xi + xi * xi + 1.0)
+
+
+def _eucm_w(alpha):
+    """EUCM's domain bound ``w``: valid points have ``z > -w sqrt(beta (x^2 + y^2) + z^2)``."""
+    return (1.0 - alpha) / alpha if alpha > 0.5 else alpha / (1.0 - alpha)
+
+
+def _check_wide(model, d):
+    """InputError unless ``d`` holds a wide model's coefficients in their ranges."""
+    names = COEFFICIENT_NAMES[model]
+    if d.size != len(names):
+        raise InputError(f"dist: the {model} model takes {len(names)} coefficients ({', '.join(names)}), "
+                         f"got {d.size}")
+    if model == "ds":
+        xi, alpha = d
+        if not (-1.0 < xi <= 1.0 and 0.0 <= alpha <= 1.0):
+            raise InputError(f"dist: the ds model needs -1 < xi <= 1 and 0 <= alpha <= 1 (order [xi, alpha], as "
+                             f"Kalibr and Basalt), got xi={xi:g}, alpha={alpha:g}")
+    elif model == "eucm":
+        alpha, beta = d
+        if not (0.0 <= alpha <= 1.0 and beta > 0.0):
+            raise InputError(f"dist: the eucm model needs 0 <= alpha <= 1 and beta > 0 (order [alpha, beta], as "
+                             f"Kalibr and Basalt), got alpha={alpha:g}, beta={beta:g}")
+    elif d[0] < 0.0:
+        raise InputError(f"dist: the omni model needs xi >= 0 (order [xi, k1, k2, p1, p2], xi first), "
+                         f"got xi={d[0]:g}")
+
+
+def _project_closed_form(model, X, K, dist, jacobian):
+    """Pixels (N, 2) of points (N, 3) through the ds or eucm projection; with ``d pixel / d X`` (N, 2, 3).
+
+    ``m = (x, y) / n`` with ``n = alpha d2 + (1 - alpha) (xi d1 + z)`` (ds) or
+    ``n = alpha rho + (1 - alpha) z`` (eucm); the Jacobian is the chain rule of these.
+    """
+    x, y, z = X.T
+    with np.errstate(all="ignore"):
+        if model == "ds":
+            xi, alpha = dist
+            d1 = np.sqrt(x * x + y * y + z * z)
+            k = xi * d1 + z
+            d2 = np.sqrt(x * x + y * y + k * k)
+            n = alpha * d2 + (1.0 - alpha) * k
+        else:
+            alpha, beta = dist
+            rho = np.sqrt(beta * (x * x + y * y) + z * z)
+            n = alpha * rho + (1.0 - alpha) * z
+        m = np.c_[x / n, y / n]
+        f = np.array([K[0, 0], K[1, 1]])
+        p = m * f + K[:2, 2]
+        if not jacobian:
+            return p
+        ez = np.array([0.0, 0.0, 1.0])
+        if model == "ds":
+            dk = xi * X / d1[:, None] + ez
+            dd2 = (np.c_[x, y, np.zeros_like(z)] + k[:, None] * dk) / d2[:, None]
+            dn = alpha * dd2 + (1.0 - alpha) * dk
+        else:
+            dn = alpha * np.c_[beta * x, beta * y, z] / rho[:, None] + (1.0 - alpha) * ez
+        dm = (np.eye(2, 3)[None] - m[:, :, None] * dn[:, None, :]) / n[:, None, None]
+    return p, dm * f[None, :, None]
+
+
+def _unproject_closed_form(model, m, dist):
+    """Unit rays (N, 3) of points ``m`` (N, 2) of a wide model's normalised plane; NaN outside its domain.
+
+    ds, eucm: ``m = ((u - cx) / fx, (v - cy) / fy)``, Usenko et al.'s and Khomenko et al.'s
+    closed-form inverses; omni: ``m`` the undistorted point of Mei's plane, lifted onto the
+    sphere as ``lambda (mx, my, 1) - (0, 0, xi)``.
+    """
+    mx, my = m.T
+    r2 = mx * mx + my * my
+    with np.errstate(all="ignore"):
+        if model == "ds":
+            xi, alpha = dist
+            if alpha > 0.5:
+                r2 = np.where(r2 < 1.0 / (2.0 * alpha - 1.0), r2, np.nan)
+            mz = (1.0 - alpha * alpha * r2) / (alpha * np.sqrt(1.0 - (2.0 * alpha - 1.0) * r2) + 1.0 - alpha)
+            k = (mz * xi + np.sqrt(mz * mz + (1.0 - xi * xi) * r2)) / (mz * mz + r2)
+            X = np.c_[k * mx, k * my, k * mz - xi]
+        elif model == "eucm":
+            alpha, beta = dist
+            if alpha > 0.5:
+                r2 = np.where(r2 < 1.0 / ((2.0 * alpha - 1.0) * beta), r2, np.nan)
+            mz = (1.0 - beta * alpha * alpha * r2) / (alpha * np.sqrt(1.0 - (2.0 * alpha - 1.0) * beta * r2)
+                                                      + 1.0 - alpha)
+            X = np.c_[mx, my, mz]
+        else:
+            xi = dist[0]
+            lam = (xi + np.sqrt(1.0 + (1.0 - xi * xi) * r2)) / (1.0 + r2)
+            X = np.c_[lam * mx, lam * my, lam - xi]
+        X = X / np.linalg.norm(X, axis=1, keepdims=True)
+    X[~np.all(np.isfinite(X), axis=1)] = np.nan
+    return X
 
 
 def _check_points(name, value, dim=2):

@@ -299,8 +299,9 @@ def opencv_relative_pose_averaged(points_left, points_right, camera_left, camera
     """
     pl, pr = _check_inputs(points_left, points_right, camera_left, camera_right)
     name, flag = _method(method)
-    if "fisheye" in (camera_left.model, camera_right.model):
-        raise InputError("camera_left, camera_right: the two-camera overloads take pinhole models only")
+    if camera_left.model != "pinhole" or camera_right.model != "pinhole":
+        raise InputError(f"camera_left, camera_right: the two-camera overloads take pinhole models only, got "
+                         f"{camera_left.model} and {camera_right.model}")
     n = len(pl)
     t0 = time.perf_counter()
     K0 = 0.5 * (camera_left.K + camera_right.K)

@@ -62,7 +62,7 @@ def image_pixels(cam, n=2000, seed=0):
     (dict(K=K, dist=None, size=(640,)), "size:"),
     (dict(K=K, dist=None, size=(640, 0)), "size:"),
     (dict(K=K, dist=None, size=(640.5, 480)), "size:"),
-    (dict(K=K, dist=None, size=SIZE, model="omni"), "model:"),
+    (dict(K=K, dist=None, size=SIZE, model="kb8"), "model:"),
     (dict(K="abc", dist=None, size=SIZE), "K:"),
 ])
 def test_bad_cameras_raise_one_clear_input_error(kwargs, word):
