@@ -11,6 +11,15 @@ figure: ``|y_left - y_right|`` of the (inlier) matches after rectification, medi
 percentile in rectified pixels, to be reported with every result
 (:attr:`Rectified.quality` when :func:`rectify_pair` is given the matches).
 
+Wide cameras (ds, eucm, omni; docs/CAMERAS.md), which OpenCV's rectification does not take,
+alone or paired with any other model: the rotations are ``cv2.stereoRectify``'s, the targets
+pinhole cameras (:func:`stereo_ro.io.opencv_yaml.rectify`'s notes: the focal length of the
+coarser camera's centre, or wider with ``alpha``), and :func:`model_maps` builds the maps
+from the camera model's own projection, ``Camera.rays_to_pixels`` of the rectified rays. For
+Mei's model these maps equal ``cv2.omnidir.initUndistortRectifyMap(..., RECTIFY_PERSPECTIVE)``
+(tests/test_rectify_models.py). :func:`rectify_points` then rotates the model's rays and
+projects them with the target (NaN behind it).
+
 Convention: ``X_right = R @ X_left + t``; ``t`` may have unit length (only ``P2`` and
 ``Q`` carry its length). Pixels are OpenCV's ``(u, v)`` = (column, row), centres at integers.
 
@@ -50,7 +59,7 @@ from .io._common import atomic_path
 from .io.opencv_yaml import rectify as _stereo_rectify
 
 __all__ = ["Rectified", "rectify_pair", "rectify_points", "vertical_disparity", "preview", "guide_rows",
-           "DEFAULT_LINE_COLOUR"]
+           "model_maps", "can_rectify", "DEFAULT_LINE_COLOUR"]
 
 DEFAULT_LINE_COLOUR = (0, 255, 0)  # BGR green
 
@@ -74,7 +83,9 @@ class Rectified:
         ``(h, w)`` float32 ``cv2.remap`` maps of the left and the right image.
     size : (2,) tuple of int
         Rectified ``(width, height)`` in pixels.
-    model : {"pinhole", "fisheye"}
+    model : {"pinhole", "fisheye", "model"}
+        Which maps: OpenCV's two models, or ``"model"`` (:func:`model_maps`, a pair with a
+        wide camera).
     camera_left, camera_right : Camera
     quality : dict or None
         :func:`vertical_disparity` of the matches given to :func:`rectify_pair`.
@@ -103,6 +114,18 @@ class Rectified:
         """:func:`vertical_disparity` with this rectification."""
         return vertical_disparity(points_left, points_right, self.camera_left, self.camera_right,
                                   self.R1, self.R2, self.P1, self.P2, inliers=inliers)
+
+
+def can_rectify(camera_left, camera_right):
+    """Whether :func:`rectify_pair` takes this pair: every pair but a pinhole with a fisheye camera.
+
+    Two pinhole or two fisheye cameras go through OpenCV's rectification; a pair with a wide
+    camera (ds, eucm, omni) through maps of the camera models. OpenCV rectifies no mixed
+    pinhole-fisheye pair.
+    """
+    if camera_left.wide or camera_right.wide:
+        return True
+    return camera_left.model == camera_right.model
 
 
 # ---------------------------------------------------------------------------
@@ -198,7 +221,9 @@ def rectify_pair(image_left, image_right, camera_left, camera_right, R, t, *, al
     image_left, image_right : (h, w) or (h, w, c) ndarray
         Images of ``camera_left`` and ``camera_right`` (each of its camera's size).
     camera_left, camera_right : Camera
-        Both ``"pinhole"`` or both ``"fisheye"`` (OpenCV cannot rectify a mixed pair).
+        Both ``"pinhole"``, both ``"fisheye"``, or a pair with a wide camera (``"ds"``,
+        ``"eucm"``, ``"omni"``: maps from the models, module notes); OpenCV cannot rectify
+        a pinhole with a fisheye camera (:func:`can_rectify`).
     R : (3, 3) array_like
     t : (3,) array_like
         ``X_right = R @ X_left + t``; any length (a unit vector is fine: only ``P2`` and
@@ -248,16 +273,19 @@ def rectify_pair(image_left, image_right, camera_left, camera_right, R, t, *, al
     rect = _stereo_rectify(camera_left, camera_right, R, t, alpha=alpha)
     if rect is None:
         raise InputError(f"camera_left, camera_right: cannot rectify a {camera_left.model} camera with a "
-                         f"{camera_right.model} camera (OpenCV rectifies two pinhole or two fisheye cameras)")
+                         f"{camera_right.model} camera (OpenCV rectifies two pinhole or two fisheye cameras; "
+                         "stereo_ro any pair with a ds, eucm or omni camera)")
     R1, R2, P1, P2, Q = (np.asarray(rect[k], dtype=np.float64) for k in ("R1", "R2", "P1", "P2", "Q"))
     out_size = tuple(int(s) for s in rect["size"])
     if size is not None and new_size != out_size:
         P1, P2, Q = _rescale(P1, P2, Q, out_size, new_size)
         out_size = new_size
-    model = camera_left.model
+    model = "model" if rect["maps"] == "model" else camera_left.model
     maps, images = [], []
     for cam, Ri, Pi, img in ((camera_left, R1, P1, image_left), (camera_right, R2, P2, image_right)):
-        if model == "fisheye":
+        if model == "model":
+            mx, my = model_maps(cam, Ri, Pi, out_size)
+        elif model == "fisheye":
             mx, my = cv2.fisheye.initUndistortRectifyMap(cam.K, cam.dist.reshape(4, 1), Ri, Pi, out_size,
                                                          cv2.CV_32FC1)
         else:
@@ -273,6 +301,39 @@ def rectify_pair(image_left, image_right, camera_left, camera_right, R, t, *, al
     return result
 
 
+def model_maps(camera, Ri, Pi, size):
+    """``cv2.remap`` maps of a rectified pinhole view from a camera's own projection.
+
+    Each rectified pixel ``(u, v)`` is the ray ``Ri^T ((u - cx) / f, (v - cy) / f, 1)`` of the
+    camera, projected with :meth:`Camera.rays_to_pixels`; rays outside the model's domain
+    map to ``-10`` (``cv2.remap``'s constant border).
+
+    Parameters
+    ----------
+    camera : Camera
+    Ri : (3, 3) array_like
+        Rotation from the camera frame to the rectified frame (``R1`` or ``R2``).
+    Pi : (3, 4) or (3, 3) array_like
+        The rectified camera's projection (only its 3x3 intrinsic part is used).
+    size : (2,) tuple of int
+        Rectified ``(width, height)``.
+
+    Returns
+    -------
+    map_x, map_y : (h, w) float32 ndarray
+    """
+    Ri = np.asarray(Ri, dtype=np.float64)
+    Kn = np.asarray(Pi, dtype=np.float64)[:, :3]
+    w, h = size
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
+    rays = np.linalg.solve(Kn, pix.T).T @ Ri  # rows: Ri^T K^-1 (u, v, 1)
+    p, valid = camera.rays_to_pixels(rays, return_valid=True)
+    p[~valid] = -10.0
+    p = p.astype(np.float32).reshape(h, w, 2)
+    return np.ascontiguousarray(p[..., 0]), np.ascontiguousarray(p[..., 1])
+
+
 def _rectify_one(points, camera, Ri, Pi):
     Ri = _check_matrix("R1/R2", Ri, (3, 3))
     Pi = np.asarray(Pi, dtype=np.float64)
@@ -280,6 +341,13 @@ def _rectify_one(points, camera, Ri, Pi):
         raise InputError(f"P1/P2: expected a finite (3, 4) or (3, 3) matrix, got shape {Pi.shape}")
     out = np.full((len(points), 2), np.nan)
     if len(points) == 0:
+        return out
+    if camera.wide:  # the model's rays, rotated and projected by the pinhole target
+        rays, _, valid = camera.pixels_to_rays(points, return_valid=True)
+        p = (rays[valid] @ Ri.T) @ Pi[:, :3].T
+        front = p[:, 2] > 1e-12 * np.abs(p).max(axis=1)
+        idx = np.flatnonzero(valid)[front]
+        out[idx] = p[front, :2] / p[front, 2:3]
         return out
     src = points.reshape(-1, 1, 2)
     if camera.model == "fisheye":
@@ -310,7 +378,8 @@ def rectify_points(points_left, points_right, camera_left, camera_right, R1, R2,
     rectified_left, rectified_right : (N, 2) ndarray
         Rectified pixels; NaN where the camera model has no valid pre-image
         (:meth:`Camera.undistort`). ``cv2.undistortPoints(..., R, P)`` (fisheye:
-        ``cv2.fisheye.undistortPoints``) iterated to 1e-10 px.
+        ``cv2.fisheye.undistortPoints``) iterated to 1e-10 px; wide models: their rays
+        rotated by ``R`` and projected by ``P`` (NaN behind the rectified camera).
 
     Raises
     ------

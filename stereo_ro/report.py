@@ -34,7 +34,7 @@ from . import geometry
 from .camera import Camera, pixel_scale_from_jacobian
 from .errors import InputError
 from .io._common import write_text_atomic
-from .rectify import to_bgr8
+from .rectify import can_rectify, to_bgr8
 from .robust import sampson_px
 
 __all__ = ["CONVENTION", "FIGURES", "PairView", "epipolar_curves", "pair_figures", "sampson_residuals_px",
@@ -207,20 +207,26 @@ def _plane_curve(camera, normal, steps=1440):
     """Pixel polylines of the great circle ``normal . X = 0`` in front of a camera.
 
     Returns a list of (M, 2) arrays: the runs of directions in front of the camera, valid for
-    its model and on its image (with a margin of 2 px).
+    its model and on its image (with a margin of 2 px). A wide camera (ds, eucm, omni) sees
+    past 90 degrees: there the whole circle is tried and its model's domain decides.
     """
     n = np.asarray(normal, dtype=np.float64)
     n = n / np.linalg.norm(n)
     a = np.cross(n, [0.0, 0.0, 1.0])
-    if np.linalg.norm(a) < 1e-9:  # the plane is z = 0: no direction in front of the camera
-        return []
+    if np.linalg.norm(a) < 1e-9:
+        if not camera.wide:  # the plane is z = 0: no direction in front of the camera
+            return []
+        a = np.cross(n, [1.0, 0.0, 0.0])
     a /= np.linalg.norm(a)
     b = np.cross(n, a)  # a (z = 0) and b span the plane
     if b[2] < 0:
         b = -b
-    phi = np.linspace(0.0, np.pi, steps)  # z = sin(phi) b_z >= 0: the half in front
+    if camera.wide:
+        phi = np.linspace(0.0, 2 * np.pi, 2 * steps)
+    else:
+        phi = np.linspace(0.0, np.pi, steps)  # z = sin(phi) b_z >= 0: the half in front
     d = np.cos(phi)[:, None] * a + np.sin(phi)[:, None] * b
-    front = d[:, 2] > 1e-6
+    front = np.ones(len(d), bool) if camera.wide else d[:, 2] > 1e-6
     pix = np.full((len(d), 2), np.nan)
     if front.any():
         p, valid = camera.rays_to_pixels(d[front], return_valid=True)
@@ -652,7 +658,7 @@ def _build(view, max_width=960):
             if out:
                 stats["cells_covered"] = out[2]
     if have_images_for_cams and have_cams and pose is not None:
-        if view.camera_left.model == view.camera_right.model:
+        if can_rectify(view.camera_left, view.camera_right):
             out = attempt("rectified", lambda: _fig_rectified(view, pl, pr, inl, pose, max_width))
             if out and out[2]:
                 stats["vertical_disparity"] = out[2]

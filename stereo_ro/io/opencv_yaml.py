@@ -11,6 +11,17 @@ the key ``T_units`` says which (``"unit"`` or ``"mm"``). ``P2`` and ``Q`` carry 
 
 Rectification
 -------------
+Pairs with a wide camera (``ds``, ``eucm``, ``omni``; OpenCV's rectification cannot take
+them) get the rotations ``R1 R2`` of ``cv2.stereoRectify`` (which depend on ``R, T`` only)
+and pinhole targets of their own: square pixels, the principal point at the centre of the
+left image size, and the focal length ``f0``, the smaller of the two cameras' pixel scales
+on their axes (the centre resolution of the coarser camera) for ``alpha`` 0 (and -1); with
+``alpha`` 1 it shrinks to ``f1``, where the rectified width spans
+``RECTIFY_MAX_HALF_ANGLE_DEG`` = 60 degrees either side (a pinhole stretches a fisheye's
+periphery: 4x radially at 60 degrees, unbounded at 90), linearly between. The file then says
+``rectification: "model"``: the maps are the model's own projection of the rectified rays
+(:func:`stereo_ro.rectify.rectify_pair`), not ``cv2.initUndistortRectifyMap``'s.
+
 ``cv2.stereoRectify`` takes a single ``imageSize``. stereo_ro passes the left camera's size
 (and, as ``newImageSize``, the same), and writes it as ``rectified_width`` /
 ``rectified_height``. When the two cameras' sizes differ, the rectified right image has the
@@ -47,6 +58,8 @@ __all__ = ["write_extrinsics", "write_intrinsics", "read_extrinsics", "read_open
 _YAML_1_0 = getattr(cv2, "FILE_STORAGE_FORMAT_YAML_1_0", cv2.FILE_STORAGE_FORMAT_YAML)
 HEADERS = {"1.0": cv2.FILE_STORAGE_WRITE | _YAML_1_0, "1.2": cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML}
 CONVENTION = "X_right = R * X_left + T (cv2.stereoCalibrate); Horn's baseline b = -T / |T|"
+# Pinhole targets of wide cameras: with alpha = 1 the rectified width spans this half-angle.
+RECTIFY_MAX_HALF_ANGLE_DEG = 60.0
 
 
 @dataclass
@@ -220,12 +233,16 @@ def rectify(camera_left, camera_right, R, T, alpha=-1.0):
     Returns
     -------
     dict or None
-        ``R1 R2 P1 P2 Q`` and ``size`` (the left image size, module notes); None when one
-        camera is fisheye and the other is not.
+        ``R1 R2 P1 P2 Q``, ``size`` (the left image size, module notes) and ``maps``:
+        ``"opencv"`` (``cv2.initUndistortRectifyMap`` builds them) or ``"model"`` (a wide
+        camera: the maps come from the camera model, :func:`stereo_ro.rectify.rectify_pair`).
+        None when one camera is fisheye and the other pinhole.
     """
     R = np.asarray(R, dtype=np.float64).reshape(3, 3)
     T = np.asarray(T, dtype=np.float64).reshape(3, 1)
     size = tuple(camera_left.size)
+    if camera_left.wide or camera_right.wide:
+        return _rectify_to_pinhole(camera_left, camera_right, R, T, alpha)
     if camera_left.model == "fisheye" and camera_right.model == "fisheye":
         R1, R2, P1, P2, Q = cv2.fisheye.stereoRectify(
             camera_left.K, camera_left.dist.reshape(4, 1), camera_right.K, camera_right.dist.reshape(4, 1),
@@ -237,7 +254,28 @@ def rectify(camera_left, camera_right, R, T, alpha=-1.0):
         R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
             camera_left.K, camera_left.dist, camera_right.K, camera_right.dist, size, R, T,
             flags=cv2.CALIB_ZERO_DISPARITY, alpha=float(alpha), newImageSize=size)
-    return {"R1": R1, "R2": R2, "P1": P1, "P2": P2, "Q": Q, "size": size}
+    return {"R1": R1, "R2": R2, "P1": P1, "P2": P2, "Q": Q, "size": size, "maps": "opencv"}
+
+
+def _rectify_to_pinhole(camera_left, camera_right, R, T, alpha):
+    """Rectification of a pair with a wide camera (ds, eucm, omni): pinhole targets (module notes)."""
+    size = tuple(camera_left.size)
+    zero = np.zeros(5)
+    # cv2.stereoRectify's rotations (and its horizontal / vertical choice) depend on R and T only.
+    R1, R2, _, P2_cv, _, _, _ = cv2.stereoRectify(camera_left.K, zero, camera_right.K, zero, size, R, T,
+                                                  flags=cv2.CALIB_ZERO_DISPARITY, alpha=-1.0, newImageSize=size)
+    t_rect = P2_cv[:, 3] / P2_cv[0, 0]  # (Tx, 0, 0) or (0, Ty, 0): the baseline in the rectified frame
+    f0 = min(float(c.pixel_scale([[c.cx, c.cy]])[0]) for c in (camera_left, camera_right))
+    w, h = size
+    f1 = min(f0, 0.5 * w / np.tan(np.deg2rad(RECTIFY_MAX_HALF_ANGLE_DEG)))
+    f = f0 + (0.0 if alpha < 0 else float(alpha)) * (f1 - f0)
+    cx, cy = 0.5 * (w - 1), 0.5 * (h - 1)
+    P1 = np.array([[f, 0.0, cx, 0.0], [0.0, f, cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    P2 = P1.copy()
+    P2[:, 3] = f * t_rect
+    k = 0 if abs(t_rect[0]) >= abs(t_rect[1]) else 1
+    Q = np.array([[1.0, 0.0, 0.0, -cx], [0.0, 1.0, 0.0, -cy], [0.0, 0.0, 0.0, f], [0.0, 0.0, -1.0 / t_rect[k], 0.0]])
+    return {"R1": R1, "R2": R2, "P1": P1, "P2": P2, "Q": Q, "size": size, "maps": "model"}
 
 
 def _skew(v):
@@ -343,9 +381,15 @@ def write_extrinsics(path, result, camera_left, camera_right, *, baseline_mm=Non
         items += [("#", "No rectification: OpenCV cannot rectify a pinhole and a fisheye camera together."),
                   ("rectification", "none")]
     else:
-        items += [("#", "R1 R2 P1 P2 Q from cv2.stereoRectify (CALIB_ZERO_DISPARITY), imageSize = the left size."),
-                  ("R1", rect["R1"]), ("R2", rect["R2"]), ("P1", rect["P1"]), ("P2", rect["P2"]), ("Q", rect["Q"]),
-                  ("rectification", "fisheye" if camera_left.model == "fisheye" else "pinhole"),
+        if rect["maps"] == "model":
+            items += [("#", f"A {camera_left.model} and a {camera_right.model} camera: R1 R2 from cv2.stereoRectify "
+                            "(CALIB_ZERO_DISPARITY); P1 P2 Q are pinhole targets; rectification maps come from the "
+                            "camera models (stereo_ro.rectify), not cv2.initUndistortRectifyMap.")]
+        else:
+            items += [("#", "R1 R2 P1 P2 Q from cv2.stereoRectify (CALIB_ZERO_DISPARITY), imageSize = the left size.")]
+        kind = "model" if rect["maps"] == "model" else "fisheye" if camera_left.model == "fisheye" else "pinhole"
+        items += [("R1", rect["R1"]), ("R2", rect["R2"]), ("P1", rect["P1"]), ("P2", rect["P2"]), ("Q", rect["Q"]),
+                  ("rectification", kind),
                   ("rectified_width", int(rect["size"][0])), ("rectified_height", int(rect["size"][1]))]
     items += [("image_width1", int(camera_left.width)), ("image_height1", int(camera_left.height)),
               ("image_width2", int(camera_right.width)), ("image_height2", int(camera_right.height)),
