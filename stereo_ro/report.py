@@ -602,7 +602,8 @@ def _fig_rectified(view, pl, pr, inl, pose, max_width):
         extra += (f" Vertical disparity of {q['n']} inliers after rectification: median {q['median_px']:.3g} px, "
                  f"95% {q['p95_px']:.3g} px, max {q['max_px']:.3g} px (rectified pixels, axis {q['axis']}).")
         _text(img, f"|dy| median {q['median_px']:.2g} px, 95% {q['p95_px']:.2g} px", (8, 20), box=True)
-    caption = ("Both images rectified with the reported pose (cv2.stereoRectify, as in extrinsics.yml); green: "
+    how = ("pinhole targets, maps from the camera models" if rect.model == "model" else "cv2.stereoRectify")
+    caption = (f"Both images rectified with the reported pose ({how}, as in extrinsics.yml); green: "
                "guide rows. The same scene point must lie on the same row in both halves." + extra)
     return img, caption, q
 
