@@ -251,6 +251,12 @@ class Camera:
         return 0.5 * (self.fx + self.fy)
 
     @property
+    def axis_focal(self):
+        """Pixels per unit of the normalised plane ``x / z`` on the axis: :attr:`focal`, over
+        ``1 + xi`` for ds and omni (their projection is ``f x / ((1 + xi) z)`` there)."""
+        return self.focal / (1.0 + self.dist[0]) if self.model in ("ds", "omni") else self.focal
+
+    @property
     def width(self):
         return self.size[0]
 

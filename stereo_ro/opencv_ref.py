@@ -19,7 +19,8 @@ distance in pixels is ``d_px = e / sqrt(a_l^2 / f_l^2 + a_r^2 / f_r^2)``. With
 ``a_l ~ a_r`` (both are sines of the angles between the rays and the epipolar plane's
 normal, similar for a stereo pair) ``d_n = d_px * sqrt((1/f_l^2 + 1/f_r^2) / 2)``: the
 threshold in normalised units is ``threshold_px`` times the root-mean-square of the two
-inverse focal lengths (``f = (fx + fy) / 2``); for one camera, ``threshold_px / f`` as in
+inverse focal lengths (``f = (fx + fy) / 2``, over ``1 + xi`` for ds and omni cameras, whose normalised
+plane is scaled so on their axis); for one camera, ``threshold_px / f`` as in
 OpenCV's own overloads.
 
 The two-camera overload ``findEssentialMat(p1, p2, K1, d1, K2, d2, ...)`` (not used)
@@ -163,8 +164,12 @@ def _method(method):
 
 
 def normalized_threshold(threshold_px, camera_left, camera_right):
-    """A pixel threshold in normalised units: ``threshold_px * sqrt((1/f_l^2 + 1/f_r^2) / 2)`` (module notes)."""
-    return float(threshold_px) * float(np.sqrt(0.5 * (camera_left.focal ** -2 + camera_right.focal ** -2)))
+    """A pixel threshold in normalised units: ``threshold_px * sqrt((1/f_l^2 + 1/f_r^2) / 2)`` (module notes).
+
+    ``f`` is each camera's scale of the normalised plane on its axis (:attr:`Camera.axis_focal`:
+    the mean focal length, over ``1 + xi`` for the ds and omni models).
+    """
+    return float(threshold_px) * float(np.sqrt(0.5 * (camera_left.axis_focal ** -2 + camera_right.axis_focal ** -2)))
 
 
 def _repeats(points):

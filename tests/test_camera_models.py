@@ -212,6 +212,10 @@ def test_pixel_scale_on_axis():
     assert_allclose(Camera(K, [0.3, 0.6], (640, 480), "ds").pixel_scale(centre), [400 / 1.3], rtol=1e-12)
     assert_allclose(Camera(K, [0.6, 1.2], (640, 480), "eucm").pixel_scale(centre), [400.0], rtol=1e-12)
     assert_allclose(Camera(K, [0.9, 0.1, 0, 0, 0], (640, 480), "omni").pixel_scale(centre), [400 / 1.9], rtol=1e-12)
+    # axis_focal (the OpenCV comparison's threshold scale) is that on-axis scale.
+    for model, dist in (("ds", [0.3, 0.6]), ("eucm", [0.6, 1.2]), ("omni", [0.9, 0.1, 0, 0, 0])):
+        cam = Camera(K, dist, (640, 480), model)
+        assert_allclose(cam.axis_focal, cam.pixel_scale(centre)[0], rtol=1e-12)
 
 
 # ---------------------------------------------------------------------------

@@ -121,3 +121,18 @@ def test_cli_solve_with_a_ds_calibration_file(tmp_path):
     assert r.exit_code == 0, (r.output, r.stderr)
     record = json.loads((tmp_path / "o" / "result.json").read_text())
     check_pose(record)
+
+
+def test_report_epipolar_curves_of_a_wide_camera_reach_past_90_degrees():
+    """The report draws an epipolar plane as the camera's image of its great circle: for a ds
+    camera the part past 90 degrees is drawn too (steps of 360 / 2880 deg, 0.3 px here)."""
+    from stereo_ro.report import _plane_curve
+
+    cam = DS[0]
+    a, c = np.deg2rad(110.0), np.sqrt(0.5)
+    ray = np.array([c * np.sin(a), c * np.sin(a), np.cos(a)])  # towards the lower right corner
+    target = cam.rays_to_pixels(ray[None])[0]
+    assert cam.in_image(target[None])[0]
+    runs = _plane_curve(cam, np.cross(ray, [-c, c, 0.0]))
+    points = np.concatenate(runs)
+    assert np.linalg.norm(points - target, axis=1).min() < 1.0
