@@ -628,7 +628,7 @@ class Camera:
 def _ds_w2(xi, alpha):
     """The double sphere's domain bound ``w2``: valid points have ``z > -w2 |X|`` (Usenko et al., eq. 43-45)."""
     w1 = (1.0 - alpha) / alpha if alpha > 0.5 else alpha / (1.0 - alpha)
-    return (w1 + xi) / np.sqrt(2.0 * w1 * xi + xi * xi + 1.0)
+    return float(np.clip((w1 + xi) / np.sqrt(2.0 * w1 * xi + xi * xi + 1.0), -1.0, 1.0))  # |w2| <= 1 (w1 <= 1)
 
 
 def _eucm_w(alpha):
