@@ -137,3 +137,15 @@ def test_extrinsics_of_a_wide_pair_carry_the_pinhole_targets(tmp_path):
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     assert fs.getNode("rectification").string() == "model"
     fs.release()
+
+
+def test_intrinsics_yml_refuses_a_wide_camera(tmp_path):
+    from stereo_ro.io import write_intrinsics
+
+    for cam in (DS_L, OMNI):
+        with pytest.raises(InputError) as err:
+            write_intrinsics(tmp_path / "intrinsics.yml", PINHOLE, cam)
+        text = str(err.value)
+        assert text.startswith(str(tmp_path / "intrinsics.yml")) and f"cannot hold a {cam.model} camera" in text
+        assert "\n" not in text
+    assert not (tmp_path / "intrinsics.yml").exists()

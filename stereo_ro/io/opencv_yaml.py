@@ -377,6 +377,9 @@ def write_extrinsics(path, result, camera_left, camera_right, *, baseline_mm=Non
     items = [("#", f"stereo_ro extrinsics. Convention: {CONVENTION}."),
              ("#", "T_units: 'unit' means |T| = 1 (no metric scale); P2 and Q carry the units of T."),
              ("R", R), ("T", T.reshape(3, 1)), ("T_units", units), ("E", E), ("F", F)]
+    if camera_left.wide or camera_right.wide:
+        items.insert(-1, ("#", "F = K_right^-T E K_left^-1 of the cameras' K only: ds, eucm and omni images do not follow it "
+                               "(their epipolar lines are curves); use E with the camera models."))
     if rect is None:
         items += [("#", "No rectification: OpenCV cannot rectify a pinhole and a fisheye camera together."),
                   ("rectification", "none")]
@@ -425,7 +428,18 @@ def write_intrinsics(path, camera_left, camera_right, *, header="1.0"):
     path : str or Path
     camera_left, camera_right : stereo_ro.Camera
     header : {"1.0", "1.2"}
+
+    Raises
+    ------
+    InputError
+        A ds, eucm or omni camera: OpenCV's readers of ``M1 D1`` would take its coefficients
+        for a pinhole camera's (omni's five as ``k1 k2 p1 p2 k3``, silently wrong).
     """
+    for i, cam in ((1, camera_left), (2, camera_right)):
+        if cam.wide:
+            raise InputError(f"{Path(path)}: intrinsics.yml (OpenCV's M{i} D{i}) cannot hold a {cam.model} camera: "
+                             "OpenCV would read its coefficients as a pinhole camera's; write stereo_ro JSON "
+                             "(stereo_ro.io.write_json) or a Kalibr or Basalt file")
     items = [("#", "stereo_ro intrinsics (OpenCV stereo_calib keys): M1 D1 left camera, M2 D2 right camera.")]
     for i, cam in ((1, camera_left), (2, camera_right)):
         items += [(f"M{i}", np.array(cam.K)), (f"D{i}", np.array(cam.dist).reshape(1, -1)),
