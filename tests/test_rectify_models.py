@@ -84,6 +84,17 @@ def test_maps_name_the_source_pixel_of_each_rectified_pixel():
     assert np.abs(rect.left[ok] - mx[ok]).max() < 1e-2  # bilinear interpolation of a linear image
 
 
+def test_another_rectified_size_keeps_rows():
+    pl, pr = correspondences(DS_L, EUCM_R, R, T, seed=3)
+    img = np.zeros((512, 512), np.uint8)
+    rect = rectify_pair(img, img, DS_L, EUCM_R, R, T, size=(320, 240), alpha=0.5)
+    assert rect.size == (320, 240) and rect.left.shape == (240, 320) and rect.maps[1][0].shape == (240, 320)
+    rl, rr = rect.rectify_points(pl, pr)
+    inside = np.all(np.isfinite(rl) & np.isfinite(rr), axis=1)
+    inside[inside] = np.all((rl[inside] > 0) & (rl[inside] < [320, 240]), axis=1)
+    assert inside.sum() > 300 and np.abs(rl[inside, 1] - rr[inside, 1]).max() < 1e-9
+
+
 def test_omni_maps_equal_cv2_omnidir():
     rect = rectify_pair(np.zeros((480, 640), np.uint8), np.zeros((480, 640), np.uint8), OMNI, OMNI, R, T)
     for (mx, my), Ri, Pi in ((rect.maps[0], rect.R1, rect.P1), (rect.maps[1], rect.R2, rect.P2)):
