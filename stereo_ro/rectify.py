@@ -20,6 +20,21 @@ Mei's model these maps equal ``cv2.omnidir.initUndistortRectifyMap(..., RECTIFY_
 (tests/test_rectify_models.py). :func:`rectify_points` then rotates the model's rays and
 projects them with the target (NaN behind it).
 
+Targets
+-------
+``target="pinhole"`` (default) is OpenCV's rectified pinhole camera. A pinhole cannot show
+rays at 90 degrees or more from its axis and stretches the periphery by ``1 / cos^2``, so for
+fisheye fields ``target="longlat"`` gives the epipolar longitude-latitude projection: in the
+rectified frame (baseline along ``x``) a pixel ``(u, v)`` is the ray
+``(sin a, cos a sin b, cos a cos b)`` with ``a = (u - cx) / f`` (the angle within the
+epipolar plane) and ``b = (v - cy) / f`` (the plane's angle about the baseline), so that
+every row is one epipolar plane of both views over the whole sphere; a vertical rig swaps
+the roles of rows and columns. ``f`` is in pixels per radian: the pinhole target's focal
+length for ``alpha`` 0 (the same centre resolution), shrinking with ``alpha`` to the width
+spanning 180 degrees at ``alpha`` 1. Disparities are then angles, so ``Q`` is None; the maps
+come from the camera models for every pair (:func:`model_maps`), and ``extrinsics.yml``
+keeps the pinhole targets.
+
 Convention: ``X_right = R @ X_left + t``; ``t`` may have unit length (only ``P2`` and
 ``Q`` carry its length). Pixels are OpenCV's ``(u, v)`` = (column, row), centres at integers.
 
@@ -59,9 +74,11 @@ from .io._common import atomic_path
 from .io.opencv_yaml import rectify as _stereo_rectify
 
 __all__ = ["Rectified", "rectify_pair", "rectify_points", "vertical_disparity", "preview", "guide_rows",
-           "model_maps", "can_rectify", "DEFAULT_LINE_COLOUR"]
+           "model_maps", "can_rectify", "TARGETS", "DEFAULT_LINE_COLOUR"]
 
 DEFAULT_LINE_COLOUR = (0, 255, 0)  # BGR green
+# Rectified projections: a pinhole camera, or epipolar longitude-latitude (module notes).
+TARGETS = ("pinhole", "longlat")
 
 
 @dataclass(eq=False)
@@ -77,8 +94,9 @@ class Rectified:
     P1, P2 : (3, 4) ndarray
         Projection matrices of the rectified cameras (rectified left frame; pixels, and the
         length unit of ``t`` in ``P2[:, 3]``).
-    Q : (4, 4) ndarray
-        Disparity-to-depth matrix (``cv2.reprojectImageTo3D``), units of ``t``.
+    Q : (4, 4) ndarray or None
+        Disparity-to-depth matrix (``cv2.reprojectImageTo3D``), units of ``t``; None for the
+        ``"longlat"`` target (its disparities are angles, not pixels of a pinhole camera).
     maps : tuple of two (map_x, map_y)
         ``(h, w)`` float32 ``cv2.remap`` maps of the left and the right image.
     size : (2,) tuple of int
@@ -89,6 +107,8 @@ class Rectified:
     camera_left, camera_right : Camera
     quality : dict or None
         :func:`vertical_disparity` of the matches given to :func:`rectify_pair`.
+    target : {"pinhole", "longlat"}
+        The rectified projection (module notes).
     """
 
     left: np.ndarray
@@ -104,16 +124,17 @@ class Rectified:
     camera_left: Camera = field(repr=False, default=None)
     camera_right: Camera = field(repr=False, default=None)
     quality: dict | None = None
+    target: str = "pinhole"
 
     def rectify_points(self, points_left, points_right):
         """:func:`rectify_points` with this rectification."""
         return rectify_points(points_left, points_right, self.camera_left, self.camera_right,
-                              self.R1, self.R2, self.P1, self.P2)
+                              self.R1, self.R2, self.P1, self.P2, target=self.target)
 
     def vertical_disparity(self, points_left, points_right, inliers=None):
         """:func:`vertical_disparity` with this rectification."""
         return vertical_disparity(points_left, points_right, self.camera_left, self.camera_right,
-                                  self.R1, self.R2, self.P1, self.P2, inliers=inliers)
+                                  self.R1, self.R2, self.P1, self.P2, inliers=inliers, target=self.target)
 
 
 def can_rectify(camera_left, camera_right):
@@ -213,7 +234,8 @@ def _rescale(P1, P2, Q, old_size, new_size):
 
 
 def rectify_pair(image_left, image_right, camera_left, camera_right, R, t, *, alpha=0.0, size=None,
-                 interpolation=cv2.INTER_LINEAR, points_left=None, points_right=None, inliers=None):
+                 interpolation=cv2.INTER_LINEAR, points_left=None, points_right=None, inliers=None,
+                 target="pinhole"):
     """Rectify an image pair: epipolar lines become image rows.
 
     Parameters
@@ -240,6 +262,10 @@ def rectify_pair(image_left, image_right, camera_left, camera_right, R, t, *, al
         :func:`vertical_disparity`.
     inliers : (N,) array_like of bool or int, optional
         Which matches count (a mask or indices).
+    target : {"pinhole", "longlat"}
+        The rectified projection: OpenCV's pinhole cameras (default), or the epipolar
+        longitude-latitude projection for fields too wide for a pinhole (module notes; maps
+        from the camera models for every pair, ``Q`` None).
 
     Returns
     -------
@@ -270,6 +296,8 @@ def rectify_pair(image_left, image_right, camera_left, camera_right, R, t, *, al
             ok = False
         if not ok:
             raise InputError(f"size: expected two positive integers (width, height), got {size!r}")
+    if target not in TARGETS:
+        raise InputError(f"target: expected one of {TARGETS}, got {target!r}")
     rect = _stereo_rectify(camera_left, camera_right, R, t, alpha=alpha)
     if rect is None:
         raise InputError(f"camera_left, camera_right: cannot rectify a {camera_left.model} camera with a "
@@ -277,14 +305,19 @@ def rectify_pair(image_left, image_right, camera_left, camera_right, R, t, *, al
                          "stereo_ro any pair with a ds, eucm or omni camera)")
     R1, R2, P1, P2, Q = (np.asarray(rect[k], dtype=np.float64) for k in ("R1", "R2", "P1", "P2", "Q"))
     out_size = tuple(int(s) for s in rect["size"])
+    if target == "longlat":
+        P1, P2 = _longlat_targets(P1, P2, _stereo_rectify(camera_left, camera_right, R, t, alpha=0.0)["P1"],
+                                  out_size, alpha)
     if size is not None and new_size != out_size:
         P1, P2, Q = _rescale(P1, P2, Q, out_size, new_size)
         out_size = new_size
-    model = "model" if rect["maps"] == "model" else camera_left.model
+    model = "model" if rect["maps"] == "model" or target != "pinhole" else camera_left.model
+    if target != "pinhole":
+        Q = None
     maps, images = [], []
     for cam, Ri, Pi, img in ((camera_left, R1, P1, image_left), (camera_right, R2, P2, image_right)):
         if model == "model":
-            mx, my = model_maps(cam, Ri, Pi, out_size)
+            mx, my = model_maps(cam, Ri, Pi, out_size, target=target, vertical=_vertical(P2))
         elif model == "fisheye":
             mx, my = cv2.fisheye.initUndistortRectifyMap(cam.K, cam.dist.reshape(4, 1), Ri, Pi, out_size,
                                                          cv2.CV_32FC1)
@@ -293,7 +326,7 @@ def rectify_pair(image_left, image_right, camera_left, camera_right, R, t, *, al
         maps.append((mx, my))
         images.append(cv2.remap(img, mx, my, interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=0))
     result = Rectified(images[0], images[1], R1, R2, P1, P2, Q, tuple(maps), out_size, model,
-                       camera_left, camera_right)
+                       camera_left, camera_right, target=target)
     if points_left is not None or points_right is not None:
         if points_left is None or points_right is None:
             raise InputError("points_left and points_right: give both or neither")
@@ -301,12 +334,61 @@ def rectify_pair(image_left, image_right, camera_left, camera_right, R, t, *, al
     return result
 
 
-def model_maps(camera, Ri, Pi, size):
-    """``cv2.remap`` maps of a rectified pinhole view from a camera's own projection.
+def _longlat_targets(P1, P2, P1_alpha0, size, alpha):
+    """The longlat targets' pixels per radian: the pinhole target's focal length for alpha 0,
+    shrinking with alpha to the one where the rectified width spans 180 degrees."""
+    f0 = float(P1_alpha0[0, 0])
+    f1 = min(f0, 0.5 * size[0] / (0.5 * np.pi))
+    f = f0 + (0.0 if alpha < 0 else float(alpha)) * (f1 - f0)
+    out = []
+    for P in (P1, P2):
+        P = P.copy()
+        P[:, 3] *= f / P[0, 0]
+        P[0, 0] = P[1, 1] = f
+        out.append(P)
+    return out
 
-    Each rectified pixel ``(u, v)`` is the ray ``Ri^T ((u - cx) / f, (v - cy) / f, 1)`` of the
-    camera, projected with :meth:`Camera.rays_to_pixels`; rays outside the model's domain
-    map to ``-10`` (``cv2.remap``'s constant border).
+
+def _vertical(P2):
+    """A vertical rig (OpenCV makes its epipolar lines columns): ``|P2[1, 3]| > |P2[0, 3]|``."""
+    P2 = np.asarray(P2, dtype=np.float64)
+    return P2.shape == (3, 4) and abs(P2[1, 3]) > abs(P2[0, 3])
+
+
+def _target_rays(u, v, Kn, target, vertical):
+    """Rays (N, 3) of the rectified frame at target pixels ``u, v`` (N,)."""
+    if target == "pinhole":
+        return np.linalg.solve(Kn, np.stack([u, v, np.ones_like(u)])).T
+    a = (u - Kn[0, 2]) / Kn[0, 0]  # column angle
+    b = (v - Kn[1, 2]) / Kn[1, 1]  # row angle
+    if vertical:  # columns are the epipolar planes about the y axis
+        return np.c_[np.cos(b) * np.sin(a), np.sin(b), np.cos(b) * np.cos(a)]
+    return np.c_[np.sin(a), np.cos(a) * np.sin(b), np.cos(a) * np.cos(b)]
+
+
+def _target_pixels(X, Kn, target, vertical):
+    """Target pixels (N, 2) of rectified-frame rays (N, 3); NaN where the target has none."""
+    if target == "pinhole":
+        p = X @ Kn.T
+        out = np.full((len(X), 2), np.nan)
+        front = p[:, 2] > 1e-12 * np.abs(p).max(axis=1)
+        out[front] = p[front, :2] / p[front, 2:3]
+        return out
+    x, y, z = X.T
+    if vertical:
+        a, b = np.arctan2(x, z), np.arctan2(y, np.hypot(x, z))
+    else:
+        a, b = np.arctan2(x, np.hypot(y, z)), np.arctan2(y, z)
+    return np.c_[Kn[0, 2] + Kn[0, 0] * a, Kn[1, 2] + Kn[1, 1] * b]
+
+
+def model_maps(camera, Ri, Pi, size, *, target="pinhole", vertical=False):
+    """``cv2.remap`` maps of a rectified view from a camera's own projection.
+
+    Each rectified pixel ``(u, v)`` is a ray of the rectified frame (pinhole: ``K^-1 (u, v, 1)``
+    with ``K = Pi[:, :3]``; longlat: module notes), rotated into the camera by ``Ri^T`` and
+    projected with :meth:`Camera.rays_to_pixels`; rays outside the model's domain map to
+    ``-10`` (``cv2.remap``'s constant border).
 
     Parameters
     ----------
@@ -317,6 +399,9 @@ def model_maps(camera, Ri, Pi, size):
         The rectified camera's projection (only its 3x3 intrinsic part is used).
     size : (2,) tuple of int
         Rectified ``(width, height)``.
+    target : {"pinhole", "longlat"}
+    vertical : bool
+        A vertical rig (longlat: its epipolar planes are columns).
 
     Returns
     -------
@@ -326,15 +411,14 @@ def model_maps(camera, Ri, Pi, size):
     Kn = np.asarray(Pi, dtype=np.float64)[:, :3]
     w, h = size
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
-    rays = np.linalg.solve(Kn, pix.T).T @ Ri  # rows: Ri^T K^-1 (u, v, 1)
+    rays = _target_rays(u.ravel(), v.ravel(), Kn, target, vertical) @ Ri  # rows: Ri^T ray
     p, valid = camera.rays_to_pixels(rays, return_valid=True)
     p[~valid] = -10.0
     p = p.astype(np.float32).reshape(h, w, 2)
     return np.ascontiguousarray(p[..., 0]), np.ascontiguousarray(p[..., 1])
 
 
-def _rectify_one(points, camera, Ri, Pi):
+def _rectify_one(points, camera, Ri, Pi, target="pinhole", vertical=False):
     Ri = _check_matrix("R1/R2", Ri, (3, 3))
     Pi = np.asarray(Pi, dtype=np.float64)
     if Pi.shape not in ((3, 3), (3, 4)) or not np.all(np.isfinite(Pi)):
@@ -342,12 +426,9 @@ def _rectify_one(points, camera, Ri, Pi):
     out = np.full((len(points), 2), np.nan)
     if len(points) == 0:
         return out
-    if camera.wide:  # the model's rays, rotated and projected by the pinhole target
+    if camera.wide or target != "pinhole":  # the model's rays, rotated and projected by the target
         rays, _, valid = camera.pixels_to_rays(points, return_valid=True)
-        p = (rays[valid] @ Ri.T) @ Pi[:, :3].T
-        front = p[:, 2] > 1e-12 * np.abs(p).max(axis=1)
-        idx = np.flatnonzero(valid)[front]
-        out[idx] = p[front, :2] / p[front, 2:3]
+        out[valid] = _target_pixels(rays[valid] @ Ri.T, Pi[:, :3], target, vertical)
         return out
     src = points.reshape(-1, 1, 2)
     if camera.model == "fisheye":
@@ -361,7 +442,7 @@ def _rectify_one(points, camera, Ri, Pi):
     return out
 
 
-def rectify_points(points_left, points_right, camera_left, camera_right, R1, R2, P1, P2):
+def rectify_points(points_left, points_right, camera_left, camera_right, R1, R2, P1, P2, *, target="pinhole"):
     """Pixels of the original images in the rectified images.
 
     Parameters
@@ -372,6 +453,8 @@ def rectify_points(points_left, points_right, camera_left, camera_right, R1, R2,
     R1, R2 : (3, 3) array_like
     P1, P2 : (3, 4) array_like
         From :func:`rectify_pair` (or :func:`stereo_ro.io.rectify`).
+    target : {"pinhole", "longlat"}
+        :attr:`Rectified.target`.
 
     Returns
     -------
@@ -390,10 +473,15 @@ def rectify_points(points_left, points_right, camera_left, camera_right, R1, R2,
     pr = _check_points("points_right", points_right)
     _check_camera("camera_left", camera_left)
     _check_camera("camera_right", camera_right)
-    return _rectify_one(pl, camera_left, R1, P1), _rectify_one(pr, camera_right, R2, P2)
+    if target not in TARGETS:
+        raise InputError(f"target: expected one of {TARGETS}, got {target!r}")
+    vertical = _vertical(P2)
+    return (_rectify_one(pl, camera_left, R1, P1, target, vertical),
+            _rectify_one(pr, camera_right, R2, P2, target, vertical))
 
 
-def vertical_disparity(points_left, points_right, camera_left, camera_right, R1, R2, P1, P2, *, inliers=None):
+def vertical_disparity(points_left, points_right, camera_left, camera_right, R1, R2, P1, P2, *, inliers=None,
+                       target="pinhole"):
     """The rectification quality figure: ``|y_left - y_right|`` of matches after rectification.
 
     Parameters
@@ -405,6 +493,8 @@ def vertical_disparity(points_left, points_right, camera_left, camera_right, R1,
         The rectification (:class:`Rectified`).
     inliers : (N,) array_like of bool or int, optional
         A mask or indices of the matches to use (e.g. ``RobustResult.inliers``); default all.
+    target : {"pinhole", "longlat"}
+        :attr:`Rectified.target`.
 
     Returns
     -------
@@ -432,7 +522,7 @@ def vertical_disparity(points_left, points_right, camera_left, camera_right, R1,
         else:
             raise InputError(f"inliers: expected a boolean mask or integer indices, got dtype {idx.dtype}")
         pl, pr = pl[idx], pr[idx]
-    rl, rr = rectify_points(pl, pr, camera_left, camera_right, R1, R2, P1, P2)
+    rl, rr = rectify_points(pl, pr, camera_left, camera_right, R1, R2, P1, P2, target=target)
     P2 = np.asarray(P2, dtype=np.float64)
     vertical_rig = P2.shape == (3, 4) and abs(P2[1, 3]) > abs(P2[0, 3])
     k = 0 if vertical_rig else 1

@@ -160,3 +160,40 @@ def test_intrinsics_yml_refuses_a_wide_camera(tmp_path):
         assert text.startswith(str(tmp_path / "intrinsics.yml")) and f"cannot hold a {cam.model} camera" in text
         assert "\n" not in text
     assert not (tmp_path / "intrinsics.yml").exists()
+
+
+@pytest.mark.parametrize("cam_l, cam_r", [(DS_L, DS_R), (DS_L, EUCM_R), (PINHOLE, PINHOLE)],
+                         ids=["ds-ds", "ds-eucm", "pinhole-pinhole"])
+def test_longlat_target_keeps_rows_over_the_whole_field(cam_l, cam_r):
+    """Every row of the longitude-latitude target is one epipolar plane: exact correspondences
+    keep their row out to the fisheyes' rays beyond 90 degrees from the rectified axis."""
+    pl, pr = correspondences(cam_l, cam_r, R, T, seed=4)
+    img_l = np.zeros(cam_l.size[::-1], np.uint8)
+    img_r = np.zeros(cam_r.size[::-1], np.uint8)
+    rect = rectify_pair(img_l, img_r, cam_l, cam_r, R, T, target="longlat", alpha=1.0, points_left=pl,
+                        points_right=pr)
+    assert rect.target == "longlat" and rect.Q is None and rect.model == "model"
+    w, h = rect.size
+    assert np.isclose(rect.P1[0, 0], 0.5 * w / (0.5 * np.pi)) or rect.P1[0, 0] < 0.5 * w / (0.5 * np.pi)
+    rl, rr = rect.rectify_points(pl, pr)
+    ok = np.all(np.isfinite(rl) & np.isfinite(rr), axis=1)
+    assert ok.all()  # every ray has a longitude and a latitude
+    assert np.abs(rl[:, 1] - rr[:, 1]).max() < 1e-9
+    assert rect.quality["n"] == len(pl) and rect.quality["max_px"] < 1e-9
+    # The field: columns at angle (u - cx) / f from the rectified axis, beyond 90 deg for the fisheyes.
+    rays, _ = cam_l.pixels_to_rays(pl)
+    behind = (rays @ rect.R1.T)[:, 2] < 0
+    assert behind.any() == cam_l.wide
+    # The maps name source pixels that rectify back to the rectified pixel (float32 maps).
+    mx, my = rect.maps[0]
+    g = np.random.default_rng(5).integers(0, [w, h], size=(400, 2))
+    src = np.c_[mx[g[:, 1], g[:, 0]], my[g[:, 1], g[:, 0]]].astype(np.float64)
+    on = cam_l.in_image(src)
+    assert on.sum() > 40  # a pinhole camera fills 15 % of a 180-degree view
+    back, _ = rectify_points(src[on], src[on], cam_l, cam_l, rect.R1, rect.R1, rect.P1, rect.P1, target="longlat")
+    assert np.abs(back - g[on]).max() < 1e-3
+
+
+def test_bad_target():
+    with pytest.raises(InputError, match="target: expected one of"):
+        rectify_pair(np.zeros((512, 512)), np.zeros((512, 512)), DS_L, DS_R, R, T, target="cylinder")
