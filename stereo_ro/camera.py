@@ -151,16 +151,20 @@ class Camera:
         undistortion ignore the skew ``K[0, 1]``, so it must be 0.
     dist : array_like or None
         Distortion coefficients: 0, 4, 5, 8, 12 or 14 for ``"pinhole"`` (OpenCV's order),
-        exactly 4 for ``"fisheye"``. None means no distortion (pinhole only).
+        exactly 4 for ``"fisheye"``; ``(xi, alpha)`` for ``"ds"``, ``(alpha, beta)`` for
+        ``"eucm"``, ``(xi, k1, k2, p1, p2)`` for ``"omni"`` (:data:`COEFFICIENT_NAMES`,
+        docs/CAMERAS.md). None means no distortion (pinhole only).
     size : (2,) tuple of int
         ``(width, height)`` in pixels.
-    model : {"pinhole", "fisheye"}
+    model : {"pinhole", "fisheye", "ds", "eucm", "omni"}
 
     Raises
     ------
     InputError
         Non-finite values, ``fx`` or ``fy`` not positive, a singular or malformed ``K``,
-        a coefficient count the model does not have, a bad size or model name.
+        a coefficient count the model does not have, wide-model coefficients outside their
+        ranges (ds: ``-1 < xi <= 1``, ``0 <= alpha <= 1``; eucm: ``0 <= alpha <= 1``,
+        ``beta > 0``; omni: ``xi >= 0``), a bad size or model name.
 
     Examples
     --------
@@ -571,7 +575,8 @@ class Camera:
         return rays, jac
 
     def rays_to_pixels(self, rays, *, return_valid=False):
-        """Pixels of rays (or points) in the camera frame, through ``cv2.projectPoints``.
+        """Pixels of rays (or points) in the camera frame (``cv2.projectPoints``, ``cv2.fisheye`` or
+        ``cv2.omnidir.projectPoints``; ds and eucm in closed form).
 
         Parameters
         ----------
@@ -585,8 +590,8 @@ class Camera:
         -------
         pixels : (N, 2) ndarray
         valid : (N,) ndarray of bool
-            In front of the camera and inside the first fold (module notes); only with
-            ``return_valid``.
+            In front of the camera (wide models: inside their domain) and inside the first
+            fold (module notes); only with ``return_valid``.
         """
         X = _check_points("rays", rays, dim=3)
         valid = self._within_fold(X)
