@@ -8,7 +8,7 @@ camera, in one of five central models (equations, domains and sources: docs/CAME
 - ``model="fisheye"``: ``cv2.fisheye.projectPoints`` / ``cv2.fisheye.undistortPoints``
   with 4 coefficients ``(k1, k2, k3, k4)`` (Kannala-Brandt).
 - ``model="ds"``: double sphere (Usenko, Demmel, Cremers 2018), ``dist = (xi, alpha)``.
-- ``model="eucm"``: enhanced unified model (Khomenko et al. 2016), ``dist = (alpha, beta)``.
+- ``model="eucm"``: enhanced unified model (Khomutenko et al. 2016), ``dist = (alpha, beta)``.
 - ``model="omni"``: Mei's unified model with radial-tangential distortion (Kalibr's
   ``omni``, ``cv2.omnidir``), ``dist = (xi, k1, k2, p1, p2)``.
 
@@ -631,7 +631,7 @@ class Camera:
 
 
 def _ds_w2(xi, alpha):
-    """The double sphere's domain bound ``w2``: valid points have ``z > -w2 |X|`` (Usenko et al., eq. 43-45)."""
+    """The double sphere's domain bound ``w2``: valid points have ``z > -w2 |X|`` (Usenko et al. 2018; Basalt)."""
     w1 = (1.0 - alpha) / alpha if alpha > 0.5 else alpha / (1.0 - alpha)
     return float(np.clip((w1 + xi) / np.sqrt(2.0 * w1 * xi + xi * xi + 1.0), -1.0, 1.0))  # |w2| <= 1 (w1 <= 1)
 
@@ -699,7 +699,7 @@ def _project_closed_form(model, X, K, dist, jacobian):
 def _unproject_closed_form(model, m, dist):
     """Unit rays (N, 3) of points ``m`` (N, 2) of a wide model's normalised plane; NaN outside its domain.
 
-    ds, eucm: ``m = ((u - cx) / fx, (v - cy) / fy)``, Usenko et al.'s and Khomenko et al.'s
+    ds, eucm: ``m = ((u - cx) / fx, (v - cy) / fy)``, Usenko et al.'s and Khomutenko et al.'s
     closed-form inverses; omni: ``m`` the undistorted point of Mei's plane, lifted onto the
     sphere as ``lambda (mx, my, 1) - (0, 0, xi)``.
     """

@@ -238,7 +238,7 @@ def test_special_cases_agree_with_the_models_they_reduce_to():
     r, _ = Camera(K, [0.0] + radtan, size, "omni").pixels_to_rays(pix)
     assert_allclose(r, Camera(K, radtan, size).pixels_to_rays(pix)[0], atol=1e-12)
     # ds with alpha = 0 is the unified model with its xi; eucm with beta = 1 is the unified
-    # model with xi = alpha / (1 - alpha) and focal lengths f / (1 - alpha) (Khomenko et al.).
+    # model with xi = alpha / (1 - alpha) and focal lengths f / (1 - alpha) (Khomutenko et al.).
     xi, alpha = 0.7, 0.35
     ucm = Camera(K, [xi, 0, 0, 0, 0], size, "omni")
     assert_allclose(Camera(K, [xi, 0.0], size, "ds").pixels_to_rays(pix)[0], ucm.pixels_to_rays(pix)[0], atol=1e-13)
@@ -257,8 +257,9 @@ def test_special_cases_agree_with_the_models_they_reduce_to():
 
 
 def test_closed_form_domains():
-    """ds: z > -w2 |X| (Usenko et al. 2018, eq. 43-45); eucm: z > -w rho (Khomenko et al. 2016);
-    omni: z > -min(xi, 1 / xi) |X| (Mei and Rives 2007), then its distortion's first fold."""
+    """ds: z > -w2 |X| (Usenko et al. 2018, Basalt's double_sphere_camera.hpp); eucm: z > -w rho
+    (Khomutenko et al. 2016, Basalt's extended_camera.hpp); omni: z > -min(xi, 1 / xi) |X| (Mei and
+    Rives 2007), then its distortion's first fold."""
     xi, alpha = TUMVI_DS.dist
     w1 = (1 - alpha) / alpha
     w2 = (w1 + xi) / np.sqrt(2 * w1 * xi + xi ** 2 + 1)

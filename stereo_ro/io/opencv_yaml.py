@@ -378,8 +378,8 @@ def write_extrinsics(path, result, camera_left, camera_right, *, baseline_mm=Non
              ("#", "T_units: 'unit' means |T| = 1 (no metric scale); P2 and Q carry the units of T."),
              ("R", R), ("T", T.reshape(3, 1)), ("T_units", units), ("E", E), ("F", F)]
     if camera_left.wide or camera_right.wide:
-        items.insert(-1, ("#", "F = K_right^-T E K_left^-1 of the cameras' K only: ds, eucm and omni images do not follow it "
-                               "(their epipolar lines are curves); use E with the camera models."))
+        items.insert(-1, ("#", "F = K_right^-T E K_left^-1 of the cameras' K only: ds, eucm and omni images do "
+                               "not follow it (their epipolar lines are curves); use E with the camera models."))
     if rect is None:
         items += [("#", "No rectification: OpenCV cannot rectify a pinhole and a fisheye camera together."),
                   ("rectification", "none")]
