@@ -253,6 +253,8 @@ def rectify_pair(image_left, image_right, camera_left, camera_right, R, t, *, al
     alpha : float
         ``cv2.stereoRectify``'s free scaling in [0, 1] (0: only valid pixels, 1: every
         source pixel kept), or -1 for OpenCV's default. Fisheye: the ``balance`` (-1 means 0).
+        A pair with a wide camera: 0 (and -1) keeps the coarser camera's centre resolution, 1
+        widens the pinhole target to +-60 degrees (longlat: to 180 degrees across).
     size : (2,) tuple of int, optional
         Rectified ``(width, height)``; default the left camera's size (module notes).
     interpolation : int

@@ -228,7 +228,9 @@ def rectify(camera_left, camera_right, R, T, alpha=-1.0):
     T : (3,) array_like
         ``X_right = R @ X_left + T``, in any length unit (P2 and Q carry it).
     alpha : float
-        OpenCV's free scaling (-1 default, 0 only valid pixels, 1 all pixels).
+        OpenCV's free scaling (-1 default, 0 only valid pixels, 1 all pixels); for a pair with
+        a wide camera, from the coarser camera's centre resolution (0, -1) to a +-60 degree
+        field (1), module notes.
 
     Returns
     -------
