@@ -518,6 +518,28 @@ class Camera:
         x[~valid] = np.nan
         return x, valid
 
+    def unit_rays(self, pixels):
+        """Unit rays of pixels and their validity, without the Jacobians.
+
+        Parameters
+        ----------
+        pixels : (N, 2) array_like
+
+        Returns
+        -------
+        rays : (N, 3) ndarray
+            The rays of :meth:`pixels_to_rays`; NaN where not valid.
+        valid : (N,) ndarray of bool
+        """
+        pixels = _check_points("pixels", pixels)
+        if self.wide:
+            return self._wide_rays(pixels)
+        x, valid = self.undistort(pixels)
+        rays = np.full((len(x), 3), np.nan)
+        X = np.c_[x[valid], np.ones(int(valid.sum()))]
+        rays[valid] = X / np.linalg.norm(X, axis=1, keepdims=True)
+        return rays, valid
+
     def pixels_to_rays(self, pixels, *, return_valid=False):
         """Unit rays of pixels and their Jacobians ``d ray / d pixel``.
 

@@ -190,9 +190,7 @@ class RenderedScene:
             -1 for no hit.
         """
         v = self.views[i]
-        x, valid = v.camera.undistort(pixels)
-        rays = np.c_[x, np.ones(len(x))]
-        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        rays, valid = v.camera.unit_rays(pixels)  # past 90 degrees too for the wide models
         rng_, idx = _cast(self.planes, v.center, rays[valid] @ v.R)
         n = len(rays)
         points = np.full((n, 3), np.nan)
@@ -567,12 +565,8 @@ def _grid_rays(camera):
         w, h = camera.size
         uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
         pix = np.stack([uu.ravel(), vv.ravel()], axis=1)
-        x, valid = camera.undistort(pix)  # to 1e-10 px: depth maps agree with cast()
-        x[~valid] = 0.0
-        rays = np.empty((len(x), 3))
-        rays[:, :2] = x
-        rays[:, 2] = 1.0
-        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        rays, valid = camera.unit_rays(pix)  # to 1e-10 px: depth maps agree with cast()
+        rays[~valid] = [0.0, 0.0, 1.0]
         if len(_GRID_CACHE) >= 8:
             _GRID_CACHE.pop(next(iter(_GRID_CACHE)))
         _GRID_CACHE[key] = (rays, valid)

@@ -317,3 +317,12 @@ def test_in_image_and_empty_inputs():
     assert rays.shape == (0, 3) and J.shape == (0, 3, 2)
     x, valid = cam.undistort(np.zeros((0, 2)))
     assert x.shape == (0, 2) and valid.shape == (0,)
+
+
+@pytest.mark.parametrize("cam", wide_cameras() + [pytest.param(KALIBR_PINHOLE, id="pinhole")])
+def test_unit_rays_are_pixels_to_rays_without_jacobians(cam):
+    pix = image_pixels(cam, 1000, seed=9)
+    rays, valid = cam.unit_rays(pix)
+    rays0, _, valid0 = cam.pixels_to_rays(pix, return_valid=True)
+    assert np.array_equal(valid, valid0)
+    assert np.array_equal(rays[valid], rays0[valid]) and np.all(np.isnan(rays[~valid]))

@@ -136,3 +136,37 @@ def test_report_epipolar_curves_of_a_wide_camera_reach_past_90_degrees():
     runs = _plane_curve(cam, np.cross(ray, [-c, c, 0.0]))
     points = np.concatenate(runs)
     assert np.linalg.norm(points - target, axis=1).min() < 1.0
+
+
+def test_cli_pair_on_rendered_fisheye_images(tmp_path):
+    """`stereo-ro pair` on a box room rendered through Basalt's two TUM VI ds cameras (SIFT
+    matches, their mismatches included; rays behind the image plane among them).
+
+    Bounds: 5 of the result's own predicted standard deviations (from its noise estimate; SIFT
+    on these renders is 0.05-0.3 px), which must themselves be small (below 0.1 deg)."""
+    from stereo_ro.render import look_at, render_scene
+
+    poses = [look_at([0.0, 0.0, 0.0], [0.0, 0.1, 5.0]), look_at([0.3, 0.02, 0.05], [0.1, 0.12, 5.0])]
+    scene = render_scene(seed=3, cameras=list(DS), poses=poses)
+    for name, img in zip(("left.png", "right.png"), scene.images):
+        assert cv2.imwrite(str(tmp_path / name), img)
+    write_json(tmp_path / "calibration.json", Calibration(left=DS[0], right=DS[1], format="json"))
+    r = CliRunner().invoke(main, ["pair", str(tmp_path / "left.png"), str(tmp_path / "right.png"),
+                                  "--intrinsics", str(tmp_path / "calibration.json"), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, (r.output, r.stderr)
+    record = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert record["status"] == "ok", record["message"]
+    R_true, t_true = scene.relative_pose(0, 1)
+    rot = np.rad2deg(rotation_angle(np.asarray(record["R"]), R_true))
+    base = np.rad2deg(direction_angle(np.asarray(record["t"]), t_true))
+    assert record["rotation_sigma_deg"] < 0.1 and record["baseline_sigma_deg"] < 0.1
+    assert rot < 5 * record["rotation_sigma_deg"] and base < 5 * record["baseline_sigma_deg"], (rot, base)
+    assert 0.02 < record["sigma_px"] < 0.5
+    # Matches past 90 degrees were used, and the report shows the pair rectified from the models.
+    m = np.load(tmp_path / "o" / "matches.npz")
+    keys = list(m.keys())
+    pl = m[[k for k in keys if "left" in k][0]]
+    rays, _, valid = DS[0].pixels_to_rays(pl, return_valid=True)
+    assert np.sum(rays[valid, 2] < 0) > 10
+    html = (tmp_path / "o" / "report.html").read_text()
+    assert "pinhole targets, maps from the camera models" in html
