@@ -429,7 +429,7 @@ def _rectify_one(points, camera, Ri, Pi, target="pinhole", vertical=False):
     if len(points) == 0:
         return out
     if camera.wide or target != "pinhole":  # the model's rays, rotated and projected by the target
-        rays, _, valid = camera.pixels_to_rays(points, return_valid=True)
+        rays, valid = camera.unit_rays(points)
         out[valid] = _target_pixels(rays[valid] @ Ri.T, Pi[:, :3], target, vertical)
         return out
     src = points.reshape(-1, 1, 2)
