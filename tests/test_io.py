@@ -269,7 +269,7 @@ def test_author_files():
 
 @needs_chessboard
 def test_chessboard_files_need_a_size_and_say_so():
-    with pytest.raises(InputError, match=r"author_intrinsics\.yml: no image size.*size="):
+    with pytest.raises(InputError, match=r"author_intrinsics\.yml: M1 has no image size.*size="):
         read_calibration(CHESSBOARD / "author_intrinsics.yml")
     with pytest.raises(InputError, match=r"author_intrinsics\.yml: not an extrinsics file"):
         read_extrinsics(CHESSBOARD / "author_intrinsics.yml")
@@ -338,12 +338,26 @@ def test_metric_formats_need_known_units(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_ros_unit_baseline_round_trip(tmp_path):
+def test_ros_and_kalibr_refuse_a_unit_baseline(tmp_path):
+    """Their readers take T as metres (and ignore stereo_ro_T_units): |T| = 1 would be read as 1 m."""
     t = T_RIG_MM / np.linalg.norm(T_RIG_MM)
-    write_ros_camera_info(tmp_path / "l.yaml", tmp_path / "r.yaml", Calibration(CAM_L, CAM_R, R_RIG, t, "unit"))
+    c = Calibration(CAM_L4, CAM_R4, R_RIG, t, "unit")
+    for write, paths in ((write_ros_camera_info, ("l.yaml", "r.yaml")), (write_kalibr, ("k.yaml",))):
+        with pytest.raises(InputError, match=r"needs a metric baseline .*--baseline 120mm"):
+            write(*[tmp_path / p for p in paths], c)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_ros_unit_baseline_files_of_earlier_versions_are_read(tmp_path):
+    """Files written before the refusal carry stereo_ro_T_units: unit, which the reader honours."""
+    t = T_RIG_MM / np.linalg.norm(T_RIG_MM)
+    write_ros_camera_info(tmp_path / "l.yaml", tmp_path / "r.yaml", Calibration(CAM_L, CAM_R, R_RIG, T_RIG_MM, "mm"))
+    for name in ("l.yaml", "r.yaml"):  # as stereo_ro 0.x wrote a unit baseline
+        text = (tmp_path / name).read_text()
+        (tmp_path / name).write_text(text + "stereo_ro_T_units: unit\n")
     pair = read_ros_pair(tmp_path / "l.yaml", tmp_path / "r.yaml")
     assert pair.T_units == "unit"
-    np.testing.assert_allclose(pair.T, t, atol=1e-12)
+    np.testing.assert_allclose(pair.T / np.linalg.norm(pair.T), t, atol=1e-12)
     with pytest.raises(InputError, match="'unit' to 'mm'"):
         pair.T_in("mm")
 
@@ -399,13 +413,9 @@ def test_kalibr_round_trip(tmp_path, left, right):
     assert "distortion_model: " + ("equidistant" if left.model == "fisheye" else "radtan") in path.read_text()
 
 
-def test_kalibr_unit_baseline_and_single_camera(tmp_path):
-    t = T_RIG_MM / np.linalg.norm(T_RIG_MM)
-    write_kalibr(tmp_path / "a.yaml", Calibration(CAM_L4, CAM_R4, R_RIG, t, "unit"))
-    c = read_calibration(tmp_path / "a.yaml")
-    assert c.T_units == "unit"
-    np.testing.assert_allclose(c.T, t, atol=1e-15)
+def test_kalibr_single_camera(tmp_path):
     write_kalibr(tmp_path / "b.yaml", Calibration(CAM_L4))
+    assert "cam_overlaps" not in (tmp_path / "b.yaml").read_text()
     c = read_calibration(tmp_path / "b.yaml")
     assert c.right is None and c.R is None
 
@@ -560,7 +570,7 @@ def test_missing_and_wrong_kind(tmp_path):
         read_extrinsics(tmp_path / "nothere.yml")
     (tmp_path / "ros.yaml").write_text(ROS_TEXT)
     (tmp_path / "kalibr.yaml").write_text(KALIBR_TEXT)
-    with pytest.raises(InputError, match=r"kalibr\.yaml: not a ROS camera_info file \(it looks like kalibr\)"):
+    with pytest.raises(InputError, match=r"kalibr\.yaml: not a ROS camera_info file \(it looks like Kalibr/OpenVINS camchain\)"):
         read_ros_camera_info(tmp_path / "kalibr.yaml")
     with pytest.raises(InputError, match=r"ros\.yaml: not a Kalibr camchain file"):
         read_kalibr(tmp_path / "ros.yaml")

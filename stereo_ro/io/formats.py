@@ -45,8 +45,8 @@ import yaml
 
 from ..camera import Camera
 from ..errors import InputError
-from ._common import T_UNITS, as_matrix, check_rotation, convert_length, read_text, write_text_atomic
-from .opencv_yaml import CONVENTION, read_filestorage, read_opencv_cameras, rectify
+from ._common import T_UNITS, as_matrix, check_rotation, convert_length, write_text_atomic
+from .opencv_yaml import CONVENTION, rectify
 
 __all__ = ["Calibration", "read_calibration", "detect_format", "read_ros_camera_info", "read_ros_pair",
            "write_ros_camera_info", "RosCameraInfo", "read_kalibr", "write_kalibr", "read_json", "write_json",
@@ -74,6 +74,14 @@ class Calibration:
     path : Path or None
     extra : dict
         Other values of the file (OpenCV keys, rectification, statistics).
+    kind : str
+        The layout within the format (``stereo_ro.io.registry``), e.g. ``"opencv_stereo_calib"``.
+    paths : list of Path
+        The file, or the two files (left, right).
+    T_source : str or None
+        What in which file gave ``R`` and ``T`` (e.g. ``"camchain.yaml: cam1/T_cn_cnm1"``).
+    notes : list of str
+        What the readers had to assume (reported as warnings).
     """
 
     left: Camera
@@ -84,6 +92,10 @@ class Calibration:
     format: str = ""
     path: Path | None = None
     extra: dict = field(default_factory=dict)
+    kind: str = ""
+    paths: list = field(default_factory=list)
+    T_source: str | None = None
+    notes: list = field(default_factory=list)
 
     def T_in(self, units):
         """``T`` in ``units`` ("m", "mm", "cm"), converted; InputError when it has no metric scale."""
@@ -138,37 +150,11 @@ def _yaml_load(path, text):
     return data
 
 
-def _classify(path, text):
-    """(format, parsed data or None) of a file's text."""
-    head = text.lstrip()
-    if head.startswith("{") and '"opencv-matrix"' in text:
-        return "opencv", None  # cv2.FileStorage's JSON
-    if head.startswith("{"):
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{path}: line {exc.lineno}: malformed JSON ({exc.msg})") from None
-        if isinstance(data, dict) and data.get("format") == JSON_FORMAT:
-            return "json", data
-        raise InputError(f"{path}: JSON but not a stereo_ro calibration (no \"format\": \"{JSON_FORMAT}\")")
-    if "!!opencv-matrix" in text or head.startswith("<?xml") or head.startswith("<opencv_storage"):
-        return "opencv", None
-    data = _yaml_load(path, text)
-    cm = data.get("camera_matrix")
-    if isinstance(cm, dict) and "data" in cm:
-        return "ros", data
-    if isinstance(data.get("cam0"), dict):
-        return "kalibr", data
-    if "%YAML:" in text.splitlines()[0]:
-        return "opencv", None
-    raise InputError(f"{path}: not a calibration file stereo_ro knows (OpenCV, ROS camera_info, Kalibr, "
-                     f"stereo_ro JSON); top-level keys: {', '.join(map(str, list(data)[:8]))}")
-
-
 def detect_format(path):
-    """The format of a calibration file, one of :data:`FORMATS` (from the content)."""
-    p = Path(path)
-    return _classify(p, read_text(p))[0]
+    """The format family of a calibration file (``Calibration.format``), from its content."""
+    from .registry import detect_kind
+
+    return detect_kind(path)[0].family
 
 
 def read_calibration(path, *, size=None):
@@ -176,37 +162,36 @@ def read_calibration(path, *, size=None):
 
     Parameters
     ----------
-    path : str or Path
-    size : (width, height), optional
-        Image size for OpenCV files that have none (stereo_calib's ``intrinsics.yml``).
+    path : str or Path, or a list of one or two of them
+        Two files are the left and the right camera (:func:`stereo_ro.io.registry.read_calibration_files`).
+    size : (width, height) or a pair of them, optional
+        Image size for files that have none (stereo_calib's ``intrinsics.yml``); checked
+        against the file's where it has one.
 
     Returns
     -------
     Calibration
-        A ROS camera_info file is one camera (``right`` None, the rectification in
-        ``extra``); use :func:`read_ros_pair` for a stereo pair.
+        A single-camera file has ``right`` None (a ROS camera_info file keeps its
+        rectification in ``extra``; :func:`read_ros_pair` reads a stereo pair).
 
     Raises
     ------
     InputError
         Missing, empty, malformed, unknown or incomplete file, naming it.
     """
-    p = Path(path)
-    kind, data = _classify(p, read_text(p))
-    if kind == "opencv":
-        fields = read_filestorage(p)
-        left, right, ext = read_opencv_cameras(p, size=size, fields=fields)
-        if ext is None:
-            return Calibration(left, right, format="opencv", path=p, extra=fields)
-        return Calibration(left, right, ext.R, ext.T, ext.T_units, "opencv", p, ext.fields)
-    if kind == "ros":
-        info = _ros_from_data(p, data)
-        return Calibration(info.camera, None, format="ros", path=p,
-                           extra={"R_rect": info.R_rect, "P": info.P, "camera_name": info.name,
-                                  "T_units": info.T_units})
-    if kind == "kalibr":
-        return _kalibr_from_data(p, data)
-    return _json_from_data(p, data)
+    from .registry import read_calibration_files
+
+    return read_calibration_files(path if isinstance(path, (list, tuple)) else [path], size)
+
+
+def _document_of(path, family):
+    from .registry import detect_kind
+
+    kind, doc = detect_kind(path)
+    if kind.family != family:
+        label = {"ros": "ROS camera_info", "kalibr": "Kalibr camchain", "json": "stereo_ro JSON calibration"}[family]
+        raise InputError(f"{doc.path}: not a {label} file (it looks like {kind.label})")
+    return kind, doc
 
 
 # ---------------------------------------------------------------------------
@@ -224,8 +209,8 @@ class RosCameraInfo:
     T_units: str = "m"
 
 
-_ROS_MODELS = {"plumb_bob": ("pinhole", (4, 5)), "rational_polynomial": ("pinhole", (8,)),
-               "equidistant": ("fisheye", (4,))}
+_ROS_MODELS = {"plumb_bob": ("pinhole", (5,)), "rational_polynomial": ("pinhole", (8,)),
+               "equidistant": ("fisheye", (4,)), "fisheye": ("fisheye", (4,))}
 
 
 def _ros_matrix(path, data, key, shape, required=True):
@@ -251,6 +236,13 @@ def _ros_from_data(path, data):
         raise InputError(f"{path}: distortion_model {model_name!r} is not one of {tuple(_ROS_MODELS)}")
     model, counts = _ROS_MODELS[model_name]
     D = _ros_matrix(path, data, "distortion_coefficients", None)
+    if model_name == "plumb_bob" and D.size == 4:
+        # ROS's camera_calibration writes plumb_bob with 5 coefficients (k1 k2 p1 p2 k3); 4 are
+        # a fisheye calibration's k1..k4 under the wrong label (a hard-coded or edited model name).
+        raise InputError(f"{path}: distortion_model plumb_bob with 4 coefficients {np.round(D, 6).tolist()}: "
+                         "ROS writes plumb_bob with 5 (k1 k2 p1 p2 k3); 4 are a fisheye calibration's k1..k4 "
+                         "mislabelled. Set distortion_model: equidistant if it is a fisheye calibration, "
+                         "or add k3 = 0 if it is a pinhole one")
     if D.size not in counts and not (D.size == 0):
         raise InputError(f"{path}: distortion_model {model_name} takes {counts} coefficients, got {D.size}")
     try:
@@ -278,11 +270,27 @@ def read_ros_camera_info(path):
     -------
     RosCameraInfo
     """
-    p = Path(path)
-    kind, data = _classify(p, read_text(p))
-    if kind != "ros":
-        raise InputError(f"{p}: not a ROS camera_info file (it looks like {kind})")
-    return _ros_from_data(p, data)
+    _, doc = _document_of(path, "ros")
+    return _ros_from_data(doc.path, doc.fields)
+
+
+def _ros_pair_pose(a, b):
+    """The pose of two parsed ROS camera_info files (``registry.Parsed`` with ``extra`` R_rect, P)."""
+    from .model import PoseSpec
+
+    if a.extra["T_units"] != b.extra["T_units"]:
+        raise InputError(f"{b.path}: stereo_ro_T_units {b.extra['T_units']!r} differs from {a.path}'s "
+                         f"{a.extra['T_units']!r}")
+    Kp = b.extra["P"][:, :3]
+    if abs(np.linalg.det(Kp)) < 1e-12:
+        raise InputError(f"{b.path}: projection_matrix has a singular left 3x3 block")
+    T_rect = np.linalg.solve(Kp, b.extra["P"][:, 3])
+    R = b.extra["R_rect"].T @ a.extra["R_rect"]
+    T = b.extra["R_rect"].T @ T_rect
+    if np.linalg.norm(T) == 0:
+        return None  # two monocular files: no stereo pose
+    return PoseSpec(R, T, a.extra["T_units"], f"{b.path.name}: projection_matrix (P2, Tx = -fx' * B) and "
+                                             "rectification_matrix of both files")
 
 
 def read_ros_pair(path_left, path_right):
@@ -294,26 +302,31 @@ def read_ros_pair(path_left, path_right):
     -------
     Calibration
     """
-    a, b = read_ros_camera_info(path_left), read_ros_camera_info(path_right)
-    if a.T_units != b.T_units:
-        raise InputError(f"{path_right}: stereo_ro_T_units {b.T_units!r} differs from {path_left}'s {a.T_units!r}")
-    Kp = b.P[:, :3]
-    if abs(np.linalg.det(Kp)) < 1e-12:
-        raise InputError(f"{path_right}: projection_matrix has a singular left 3x3 block")
-    T_rect = np.linalg.solve(Kp, b.P[:, 3])
-    R = b.R_rect.T @ a.R_rect
-    T = b.R_rect.T @ T_rect
-    return Calibration(a.camera, b.camera, R, T, a.T_units, "ros", Path(path_left),
-                       {"R1": a.R_rect, "R2": b.R_rect, "P1": a.P, "P2": b.P})
+    from .registry import read_calibration_files
+
+    _document_of(path_left, "ros")
+    _document_of(path_right, "ros")
+    c = read_calibration_files([path_left, path_right])
+    if c.R is None:
+        raise InputError(f"{path_right}: projection_matrix has no baseline (P[0, 3] = 0): not the right camera "
+                         "of a stereo pair")
+    c.extra = {"R1": c.extra["R_rect"], "R2": c.extra["right_file"]["R_rect"], "P1": c.extra["P"],
+               "P2": c.extra["right_file"]["P"]}
+    return c
 
 
-def _metres_or_unit(path, c):
-    """``T`` in metres (or unit length as is) for the metric formats, and its units."""
+def _metres_or_unit(path, c, what="this format"):
+    """``T`` in metres for the metric formats, and its units; InputError without a metric baseline.
+
+    ROS and Kalibr readers take ``T`` as metres: a unit-length ``T`` would be read as a 1 m
+    baseline (they ignore ``stereo_ro_T_units``), so it is refused.
+    """
     if c.T_units is None:
-        raise InputError(f"{path}: the units of T are not known (T_units is None); set them ('mm', 'm' or "
-                         "'unit') before writing a metric format")
+        raise InputError(f"{path}: the units of T are not known (T_units is None); set them ('mm' or 'm') "
+                         "before writing a metric format")
     if c.T_units == "unit":
-        return np.asarray(c.T, dtype=np.float64), "unit"
+        raise InputError(f"{path}: {what} needs a metric baseline (its readers take |T| = 1 as 1 metre); give "
+                         "one with --baseline 120mm, --baseline from-calibration or rig.baseline_mm")
     return convert_length(c.T, c.T_units, "m"), "m"
 
 
@@ -368,120 +381,12 @@ def write_ros_camera_info(path_left, path_right, calibration, *, names=("left", 
     c = calibration
     if c.right is None or c.R is None or c.T is None:
         raise InputError(f"{path_left}: a ROS stereo pair needs two cameras, R and T")
-    T, units = _metres_or_unit(path_left, c)
+    T, units = _metres_or_unit(path_left, c, "ROS camera_info")
     rect = rectify(c.left, c.right, c.R, T, alpha=alpha)
     if rect is None:
         raise InputError(f"{path_left}: OpenCV cannot rectify a pinhole and a fisheye camera together")
     write_text_atomic(path_left, _ros_text(c.left, names[0], rect["R1"], rect["P1"], units))
     write_text_atomic(path_right, _ros_text(c.right, names[1], rect["R2"], rect["P2"], units))
-
-
-# ---------------------------------------------------------------------------
-# Kalibr camchain
-
-
-def _kalibr_camera(path, key, node):
-    if not isinstance(node, dict):
-        raise InputError(f"{path}: {key} must be a mapping")
-    if node.get("camera_model", "pinhole") != "pinhole":
-        raise InputError(f"{path}: {key}/camera_model {node.get('camera_model')!r} is not supported (pinhole only)")
-    fu, fv, pu, pv = as_matrix(path, f"{key}/intrinsics", node.get("intrinsics", []), (4,))
-    dm = node.get("distortion_model", "radtan")
-    coeffs = as_matrix(path, f"{key}/distortion_coeffs", node.get("distortion_coeffs", [0, 0, 0, 0]), (4,))
-    if dm in ("radtan", "plumb_bob"):
-        model = "pinhole"
-    elif dm in ("equidistant", "fisheye"):
-        model = "fisheye"
-    elif dm == "none":
-        model, coeffs = "pinhole", np.zeros(4)
-    else:
-        raise InputError(f"{path}: {key}/distortion_model {dm!r} is not supported (radtan, equidistant, none)")
-    res = node.get("resolution")
-    if not (isinstance(res, list) and len(res) == 2 and all(isinstance(v, int) for v in res)):
-        raise InputError(f"{path}: {key}/resolution must be [width, height], got {res!r}")
-    try:
-        return Camera([[fu, 0, pu], [0, fv, pv], [0, 0, 1]], coeffs, tuple(res), model)
-    except InputError as exc:
-        raise InputError(f"{path}: {key}: {exc}") from None
-
-
-def _kalibr_from_data(path, data):
-    left = _kalibr_camera(path, "cam0", data["cam0"])
-    if "cam1" not in data:
-        return Calibration(left, None, format="kalibr", path=path)
-    right = _kalibr_camera(path, "cam1", data["cam1"])
-    if "T_cn_cnm1" not in data["cam1"]:
-        raise InputError(f"{path}: cam1 has no T_cn_cnm1")
-    M = as_matrix(path, "cam1/T_cn_cnm1", data["cam1"]["T_cn_cnm1"], (4, 4))
-    if np.abs(M[3] - [0, 0, 0, 1]).max() > 1e-9:
-        raise InputError(f"{path}: cam1/T_cn_cnm1 last row must be [0, 0, 0, 1]")
-    R = check_rotation(path, "cam1/T_cn_cnm1 rotation", M[:3, :3])
-    units = data["cam1"].get("stereo_ro_T_units", "m")
-    if units not in T_UNITS:
-        raise InputError(f"{path}: cam1/stereo_ro_T_units must be one of {T_UNITS}, got {units!r}")
-    return Calibration(left, right, R, M[:3, 3].copy(), units, "kalibr", path)
-
-
-def read_kalibr(path):
-    """Read a Kalibr camchain YAML (``cam0``, ``cam1`` with ``T_cn_cnm1``), see the module notes.
-
-    Returns
-    -------
-    Calibration
-        ``T`` in metres (``T_units="m"``) unless the file says ``stereo_ro_T_units``.
-    """
-    p = Path(path)
-    kind, data = _classify(p, read_text(p))
-    if kind != "kalibr":
-        raise InputError(f"{p}: not a Kalibr camchain file (it looks like {kind})")
-    return _kalibr_from_data(p, data)
-
-
-def _kalibr_node(cam, path):
-    d = np.asarray(cam.dist, dtype=float)
-    if cam.model == "fisheye":
-        dm = "equidistant"
-    else:
-        dm = "radtan"
-        if d.size == 0:
-            d = np.zeros(4)
-        elif d.size > 4:
-            if np.any(d[4:] != 0):
-                raise InputError(f"{path}: Kalibr radtan has 4 coefficients (k1 k2 p1 p2); this camera has "
-                                 f"non-zero k3 or higher ({d.size} coefficients)")
-            d = d[:4]
-    return {"camera_model": "pinhole", "intrinsics": [cam.fx, cam.fy, cam.cx, cam.cy],
-            "distortion_model": dm, "distortion_coeffs": [float(x) for x in d],
-            "resolution": [int(cam.width), int(cam.height)]}
-
-
-def write_kalibr(path, calibration, *, topics=("/cam0/image_raw", "/cam1/image_raw")):
-    """Write a Kalibr camchain YAML (``T_cn_cnm1 = [R T; 0 1]``, ``T`` in metres when metric).
-
-    Parameters
-    ----------
-    path : str or Path
-    calibration : Calibration
-    topics : (str, str)
-        ``rostopic`` entries.
-    """
-    c = calibration
-    data = {"cam0": dict(_kalibr_node(c.left, path), rostopic=topics[0])}
-    if c.right is not None:
-        if c.R is None or c.T is None:
-            raise InputError(f"{path}: a Kalibr camchain with cam1 needs R and T")
-        T, units = _metres_or_unit(path, c)
-        M = np.eye(4)
-        M[:3, :3], M[:3, 3] = c.R, T
-        node = {"T_cn_cnm1": [[float(x) for x in row] for row in M]}
-        node.update(_kalibr_node(c.right, path))
-        node["rostopic"] = topics[1]
-        if units != "m":
-            node["stereo_ro_T_units"] = units
-        data["cam1"] = node
-    head = ("# Kalibr camchain written by stereo_ro. cam1/T_cn_cnm1 maps cam0 points into cam1: "
-            "X_cam1 = R X_cam0 + T (metres).\n")
-    write_text_atomic(path, head + yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
 
 
 # ---------------------------------------------------------------------------
@@ -552,8 +457,8 @@ def read_json(path):
     -------
     Calibration
     """
-    p = Path(path)
-    kind, data = _classify(p, read_text(p))
-    if kind != "json":
-        raise InputError(f"{p}: not a stereo_ro JSON calibration (it looks like {kind})")
-    return _json_from_data(p, data)
+    _, doc = _document_of(path, "json")
+    return _json_from_data(doc.path, doc.fields)
+
+
+from .kalibr import read_kalibr, write_kalibr  # noqa: E402  (kalibr.py uses this module's Calibration)

@@ -40,7 +40,7 @@ from ..errors import InputError
 from ._common import T_UNITS, as_matrix, atomic_path, check_readable, check_rotation
 
 __all__ = ["write_extrinsics", "write_intrinsics", "read_extrinsics", "read_opencv_cameras", "rectify",
-           "Extrinsics", "HEADERS", "CONVENTION"]
+           "Extrinsics", "HEADERS", "CONVENTION", "read_filestorage_text"]
 
 # OpenCV 5 added FILE_STORAGE_FORMAT_YAML_1_0 (and made plain YAML mean %YAML 1.2); OpenCV 4
 # has only FORMAT_YAML, which writes %YAML:1.0, so there "1.2" also gives %YAML:1.0.
@@ -168,6 +168,35 @@ def read_filestorage(path):
         fs.release()
     if not out:
         raise InputError(f"{Path(path)}: no keys (an empty or non-mapping FileStorage file)")
+    return out
+
+
+def read_filestorage_text(path, text):
+    """Every top-level key of FileStorage text (any file name: ``cv2.FileStorage`` in memory mode).
+
+    The same as :func:`read_filestorage`, for files whose name does not end in .yml, .yaml, .xml
+    or .json (the readers recognise a file from its content).
+    """
+    p = Path(path)
+    if p.suffix.lower() in (".yml", ".yaml", ".xml", ".json"):
+        return read_filestorage(p)
+    try:
+        fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
+    except (cv2.error, SystemError) as exc:
+        cause = exc.__cause__ if isinstance(exc, SystemError) and exc.__cause__ is not None else exc
+        msg = " ".join(str(cause).split())
+        msg = msg.split("error: ")[-1] if "error: " in msg else msg
+        raise InputError(f"{p}: not a valid OpenCV FileStorage file ({msg[:160]})") from None
+    if not fs.isOpened():
+        raise InputError(f"{p}: cv2.FileStorage cannot open it")
+    try:
+        root = fs.root()
+        keys = root.keys() if root.isMap() else ()
+        out = {k: node_value(root.getNode(k)) for k in keys}
+    finally:
+        fs.release()
+    if not out:
+        raise InputError(f"{p}: no keys (an empty or non-mapping FileStorage file)")
     return out
 
 
@@ -430,28 +459,54 @@ def read_extrinsics(path):
     return Extrinsics(R=R, T=T, T_units=units, fields=rest, path=p)
 
 
-def _size_from(path, fields, suffix, size):
-    w, h = fields.get(f"image_width{suffix}"), fields.get(f"image_height{suffix}")
-    if w is None and suffix:
-        w, h = fields.get("image_width"), fields.get("image_height")
-    if w is not None and h is not None:
-        return (int(w), int(h))
-    if size is not None:
-        return tuple(size)
-    raise InputError(f"{path}: no image size in the file (image_width/image_height); pass size=(width, height)")
+# OpenCV 2.4's calibration tutorial (out_camera_data.xml) capitalises its keys.
+TUTORIAL_KEYS = {"Camera_Matrix": "camera_matrix", "Distortion_Coefficients": "distortion_coefficients",
+                 "image_Width": "image_width", "image_Height": "image_height"}
 
 
-def _camera(path, key, K, D, size, model):
-    K = as_matrix(path, key, K, (3, 3))
-    if D is not None:
+def opencv_camera_specs(path, f):
+    """``(specs, pose)`` of an OpenCV FileStorage file's fields: one or two CameraSpec, PoseSpec or None.
+
+    The layouts are those of :func:`read_opencv_cameras`; a spec's size is None where the file
+    has none.
+    """
+    from .model import CameraSpec, PoseSpec
+
+    p = Path(path)
+    f = {TUTORIAL_KEYS.get(k, k): v for k, v in f.items()}
+
+    def spec(key, K, D, suffix, model):
+        K = as_matrix(p, key, K, (3, 3))
         try:
-            D = np.asarray(D, dtype=np.float64).ravel()
+            D = np.zeros(0) if D is None else np.asarray(D, dtype=np.float64).ravel()
         except (TypeError, ValueError):
-            raise InputError(f"{path}: the distortion coefficients of {key} are not numeric") from None
-    try:
-        return Camera(K, D, size, model)
-    except InputError as exc:
-        raise InputError(f"{path}: {key}: {exc}") from None
+            raise InputError(f"{p}: the distortion coefficients of {key} are not numeric") from None
+        w, h = f.get(f"image_width{suffix}"), f.get(f"image_height{suffix}")
+        if w is None and suffix:
+            w, h = f.get("image_width"), f.get("image_height")
+        size = (int(w), int(h)) if w is not None and h is not None else None
+        return CameraSpec(model, K, D, size, key)
+
+    specs = None
+    for kl, kr in (("M1", "M2"), ("K1", "K2")):
+        if kl in f and kr in f:
+            specs = [spec(k, f[k], f.get(f"D{i}"), str(i), f.get(f"model{i}", "pinhole"))
+                     for i, k in ((1, kl), (2, kr))]
+            break
+    if specs is None and "camera_matrix" in f:
+        model = "fisheye" if int(f.get("fisheye_model", 0) or 0) else "pinhole"
+        specs = [spec("camera_matrix", f["camera_matrix"], f.get("distortion_coefficients"), "", model)]
+    if specs is None:
+        raise InputError(f"{p}: no camera in the file (expected M1/M2, K1/K2 or camera_matrix; "
+                         f"found {', '.join(sorted(f)) or 'no keys'})")
+    pose = None
+    if "R" in f and "T" in f:
+        R, T = _pose_from_fields(p, f)
+        units = f.get("T_units")
+        if units is not None and units not in T_UNITS:
+            raise InputError(f"{p}: T_units must be one of {T_UNITS}, got {units!r}")
+        pose = PoseSpec(R, T, units, "R, T" + (f" (T_units: {units})" if units else ""))
+    return specs, pose
 
 
 def read_opencv_cameras(path, *, size=None, fields=None):
@@ -483,24 +538,12 @@ def read_opencv_cameras(path, *, size=None, fields=None):
     """
     p = Path(path)
     f = read_filestorage(p) if fields is None else fields
-    cams = None
-    for kl, kr in (("M1", "M2"), ("K1", "K2")):
-        if kl in f and kr in f:
-            cams = []
-            for i, k in ((1, kl), (2, kr)):
-                model = f.get(f"model{i}", "pinhole")
-                cams.append(_camera(p, k, f[k], f.get(f"D{i}"), _size_from(p, f, str(i), size), model))
-            break
-    if cams is None and "camera_matrix" in f:
-        model = "fisheye" if int(f.get("fisheye_model", 0) or 0) else "pinhole"
-        cams = [_camera(p, "camera_matrix", f["camera_matrix"], f.get("distortion_coefficients"),
-                        _size_from(p, f, "", size), model), None]
-    if cams is None:
-        raise InputError(f"{p}: no camera in the file (expected M1/M2, K1/K2 or camera_matrix; "
-                         f"found {', '.join(sorted(f)) or 'no keys'})")
+    specs, pose = opencv_camera_specs(p, f)
+    names = ("the left camera", "the right camera")
+    cams = [sp.camera(p, size, sp.name if len(specs) == 1 else f"{sp.name} ({names[i]})")
+            for i, sp in enumerate(specs)]
     ext = None
-    if "R" in f and "T" in f:
-        R, T = _pose_from_fields(p, f)
-        ext = Extrinsics(R=R, T=T, T_units=f.get("T_units"),
+    if pose is not None:
+        ext = Extrinsics(R=pose.R, T=pose.T, T_units=f.get("T_units"),
                          fields={k: v for k, v in f.items() if k not in ("R", "T", "T_units")}, path=p)
-    return cams[0], cams[1], ext
+    return cams[0], (cams[1] if len(cams) > 1 else None), ext
