@@ -31,6 +31,7 @@ import numpy as np
 
 from .batch import PAIRS_FOLDER, run_pairs
 from .errors import InputError
+from .inputs import image_size, load_cameras
 from .pipeline import (
     USABLE_STATUSES,
     commit_folder,
@@ -240,15 +241,21 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
     cfg = config if isinstance(config, RigConfig) else load_rig_config(config)
     if cfg.images is None:
         raise InputError(f"{cfg.path}: images: required section missing for calibrate (left, right, pairing)")
-    calibration = cfg.load_calibration()
-    cam_l, cam_r, _ = load_calibration(calibration)
+    pairing = pair_images(cfg.images["left"], cfg.images.get("right"), cfg.images.get("pairing", "auto"))
+    sizes = cfg.image_size
+    if sizes is None and cfg.calibration is not None and pairing.pairs:
+        # Files without an image size (stereo_calib's intrinsics.yml) take the first pair's.
+        first = pairing.pairs[0]
+        sizes = (image_size(first.left), image_size(first.right))
+    cams = load_cameras(cfg.load_calibration(sizes))
+    _check_metric_formats(cfg)
+    cam_l, cam_r = cams.left, cams.right
     ext_name = cfg.output["extrinsics"].name if cfg.output.get("extrinsics") is not None else "extrinsics.yml"
     if out_dir is None:
         out_dir = (cfg.output["extrinsics"].parent if cfg.output.get("extrinsics") is not None
                    else cfg.path.parent / f"{cfg.path.stem}_ro")
     names = tuple(dict.fromkeys((ext_name,) + RIG_FILES))
     out = _check_out(out_dir, overwrite, resume, names)
-    pairing = pair_images(cfg.images["left"], cfg.images.get("right"), cfg.images.get("pairing", "auto"))
     robust = dict(cfg.robust)
     seed = robust.pop("rng", 0)
     out.mkdir(exist_ok=True)
@@ -260,7 +267,7 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
     timings = {"pairs_s": time.perf_counter() - t1}
     _all_failed(outcomes)
 
-    warnings = []
+    warnings = list(cams.warnings)
     if pairing.unpaired_left or pairing.unpaired_right:
         warnings.append(f"unpaired images: {pairing.describe()}")
     for o in outcomes:
@@ -275,7 +282,8 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
               "pairing": {"rule": pairing.rule, "pairs": len(pairing.pairs),
                           "unpaired_left": [str(p) for p in pairing.unpaired_left],
                           "unpaired_right": [str(p) for p in pairing.unpaired_right]},
-              "baseline_mm": cfg.baseline_mm, "T_units": "unit" if cfg.baseline_mm is None else "mm"}
+              "baseline_mm": cfg.baseline_mm, "T_units": "unit" if cfg.baseline_mm is None else "mm",
+              "calibration": cams.record()}
     pooled = None
     if not obs:
         record.update(status="failed", ok=False, message=f"no usable pair among {len(outcomes)}: nothing to pool",
@@ -335,6 +343,14 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
     result = plain(record)
     result["out_dir"] = str(out)
     return result
+
+
+def _check_metric_formats(cfg):
+    """InputError before any work when output.formats asks for a metric format without a baseline."""
+    metric = [f for f in cfg.output.get("formats", []) if f in ("ros", "kalibr")]
+    if metric and cfg.baseline_mm is None:
+        raise InputError(f"{cfg.path}: output.formats {', '.join(metric)} need a metric baseline (their readers take "
+                         "|T| = 1 as 1 metre); set rig.baseline_mm or drop them")
 
 
 def _write_calibration_files(tmp, ext_name, solution, cam_l, cam_r, cfg):
@@ -433,9 +449,11 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
     from .pairing import sequence_frames
 
     t0 = time.perf_counter()
-    cam, _, source = load_calibration(calibration)
-    out = _check_out(out_dir, overwrite, resume, SEQUENCE_FILES)
     pairs = sequence_frames(folder, step)
+    # One moving camera: the left camera of a two-camera file, no warning; the size from the frames.
+    cams = load_cameras(calibration, (image_size(pairs[0].left), None) if pairs else None, two_views=False)
+    cam, source = cams.left, cams.source
+    out = _check_out(out_dir, overwrite, resume, SEQUENCE_FILES)
     out.mkdir(exist_ok=True)
     _start_over(out, overwrite, resume)
     outcomes = run_pairs(pairs, (cam, cam), out, features=features, robust=robust, seed=seed, jobs=jobs,

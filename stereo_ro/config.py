@@ -8,7 +8,7 @@ Only ``yaml.SafeLoader`` is used (``yaml.compose``, for the line numbers).
 Layout (``configs/rig.example.yaml``, ``configs/README.md``)::
 
     version: 1
-    rig:       {calibration: PATH | left: CAMERA + right: CAMERA, image_size: [W, H], baseline_mm: FLOAT}
+    rig:       {calibration: PATH | [LEFT, RIGHT] | left: CAMERA + right: CAMERA, image_size: [W, H], baseline_mm: FLOAT}
     images:    {left: FOLDER|GLOB, right: FOLDER|GLOB, pairing: auto|same_names|subfolders|frame_number|suffix}
     features:  {preset: sift|orb|akaze, detector (or chessboard), max_features, ratio, mutual, matcher,
                 pattern_size: [COLUMNS, ROWS] (chessboard)}
@@ -137,9 +137,22 @@ def _yml(v):
     return None if v.endswith((".yml", ".yaml")) else f"expected a .yml or .yaml path, got {v!r}"
 
 
+def _calibration_files(v):
+    """A path, or a list of one or two paths (left, right)."""
+    if isinstance(v, list):
+        if not 1 <= len(v) <= 2:
+            return f"expected a path or a list of one or two paths [left, right], got {len(v)} entries"
+        for item in v:
+            problem = _string(item)
+            if problem:
+                return problem
+        return None
+    return _string(v)
+
+
 # section -> key -> (check, required)
 SCHEMA = {
-    "rig": {"calibration": (_string, False), "left": (_camera, False), "right": (_camera, False),
+    "rig": {"calibration": (_calibration_files, False), "left": (_camera, False), "right": (_camera, False),
             "image_size": (_size, False), "baseline_mm": (_number(0.0), False)},
     "images": {"left": (_string, True), "right": (_string, False), "pairing": (_choice(*PAIRINGS), False)},
     "features": {"preset": (_choice(*PRESETS), False), "detector": (_detector, False),
@@ -166,8 +179,8 @@ class RigConfig:
     Attributes
     ----------
     path : Path
-    calibration : Path or None
-        Absolute (relative paths resolved against the configuration's folder); None when
+    calibration : Path, list of Path, or None
+        One file, or ``[left, right]``. Absolute (relative paths resolved against the configuration's folder); None when
         the cameras are given inline.
     cameras : dict or None
         ``{"left": {...}, "right": {...}}``, the inline camera fields.
@@ -201,13 +214,18 @@ class RigConfig:
     pooling: dict = field(default_factory=dict)
     output: dict = field(default_factory=dict)
 
-    def load_calibration(self):
-        """The cameras (and pose, if any) of ``calibration``, through :func:`stereo_ro.io.read_calibration`."""
+    def load_calibration(self, sizes=None):
+        """The cameras (and pose, if any) of ``calibration``, through :func:`stereo_ro.io.read_calibration`.
+
+        ``sizes`` (one size, or left and right) completes files without an image size when
+        ``rig.image_size`` is not given (the images' sizes).
+        """
         from .camera import Camera
         from .io import Calibration, read_calibration
 
         if self.calibration is not None:
-            return read_calibration(self.calibration, size=self.image_size)
+            files = self.calibration if isinstance(self.calibration, list) else [self.calibration]
+            return read_calibration(files, size=self.image_size or sizes)
         left, right = (Camera(c["K"], c.get("dist", []), tuple(c["size"]), c.get("model", "pinhole"))
                        for c in (self.cameras["left"], self.cameras["right"]))
         return Calibration(left=left, right=right, format="inline", path=self.path)
@@ -354,7 +372,12 @@ def load_rig_config(path):
     out.update(values.get("output", {}))
     if out["extrinsics"] is not None:
         out["extrinsics"] = base / out["extrinsics"]
-    return RigConfig(path=p, calibration=base / rig["calibration"] if "calibration" in rig else None,
+    calibration = rig.get("calibration")
+    if isinstance(calibration, list):
+        calibration = [base / c for c in calibration]
+    elif calibration is not None:
+        calibration = base / calibration
+    return RigConfig(path=p, calibration=calibration,
                      cameras={k: rig[k] for k in inline} or None, images=images,
                      image_size=tuple(rig["image_size"]) if "image_size" in rig else None,
                      baseline_mm=float(rig["baseline_mm"]) if "baseline_mm" in rig else None,

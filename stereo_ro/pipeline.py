@@ -66,25 +66,16 @@ USABLE_STATUSES = ("ok", "near_planar")
 # Inputs
 
 
-def load_calibration(calibration):
-    """``(camera_left, camera_right, source)`` from a calibration file, a Calibration or two Cameras.
+def load_calibration(calibration, sizes=None):
+    """``(camera_left, camera_right, source)`` from calibration file(s), a Calibration or Cameras.
 
-    A single-camera file (one ``camera_matrix``, a ROS camera_info) is used for both views.
+    A single-camera file (one ``camera_matrix``, a ROS camera_info) is used for both views;
+    :func:`stereo_ro.inputs.load_cameras` also gives the warning that says so.
     """
-    from .io import Calibration, read_calibration
+    from .inputs import load_cameras
 
-    if isinstance(calibration, (tuple, list)) and len(calibration) == 2 and all(
-            isinstance(c, Camera) for c in calibration):
-        return calibration[0], calibration[1], None
-    if isinstance(calibration, Camera):
-        return calibration, calibration, None
-    if not isinstance(calibration, Calibration):
-        calibration = read_calibration(calibration)
-    right = calibration.right if calibration.right is not None else calibration.left
-    source = None if calibration.path is None else str(calibration.path)
-    for side, cam in (("left", calibration.left), ("right", right)):
-        check_no_fold_inside(cam, f"{source or 'calibration'}: the {side} camera")
-    return calibration.left, right, source
+    c = load_cameras(calibration, sizes)
+    return c.left, c.right, c.source
 
 
 def check_no_fold_inside(cam, what):
@@ -380,13 +371,16 @@ def _pair_report(tmp, record, pl, pr, inliers, cam_l, cam_r, images):
 
 
 def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, timings, extra=None,
-         robust=None, scores=None, report=True, images=(None, None)):
+         robust=None, scores=None, report=True, images=(None, None), cameras=None):
+    from .inputs import CameraInputs, resolve_baseline
     from .io import write_extrinsics
 
     t0 = time.perf_counter()
+    cameras = cameras if cameras is not None else CameraInputs(cam_l, cam_r)
+    baseline_mm, baseline_source = resolve_baseline(baseline_mm, cameras)
     baseline_mm = _check_baseline(baseline_mm)
     out = _check_out_dir(out_dir, overwrite)
-    warnings = _check_in_image(pl, pr, cam_l, cam_r)
+    warnings = list(cameras.warnings) + _check_in_image(pl, pr, cam_l, cam_r)
     options = dict(robust or {})
     options.setdefault("rng", rng)
     result = estimate_from_pixels(pl, pr, cam_l, cam_r, **options)
@@ -410,6 +404,7 @@ def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, 
         "rms_px": result.rms_px, "sigma_px": result.sigma_px, "threshold_px": result.threshold_px,
         "rotation_sigma_deg": result.rotation_sigma_deg, "baseline_sigma_deg": result.baseline_sigma_deg,
         "baseline_mm": baseline_mm, "T_units": "unit" if baseline_mm is None else "mm",
+        "baseline_source": baseline_source, "calibration": cameras.record(),
         "diagnostics": {k: v for k, v in result.diagnostics.items() if k != "timings"},
         "opencv": opencv, "inputs": inputs, "cameras": {"left": repr(cam_l), "right": repr(cam_r)},
         "warnings": warnings, "files": [], "timings": timings, "versions": versions(),
@@ -454,25 +449,30 @@ def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, 
 
 
 def solve_matches(points_left, points_right, calibration, *, out_dir, baseline_mm=None, rng=0, overwrite=False,
-                  inputs=None):
+                  inputs=None, sizes=None):
     """Relative orientation of matched pixels, written into ``out_dir``.
 
     Parameters
     ----------
     points_left, points_right : (N, 2) array_like
         Matched pixels ``(u, v)``.
-    calibration : path, stereo_ro.io.Calibration, Camera or (Camera, Camera)
-        The intrinsics; a single camera is used for both views.
+    calibration : path, [left path, right path], stereo_ro.io.Calibration, Camera or (Camera, Camera)
+        The intrinsics (:func:`stereo_ro.inputs.load_cameras`); a single camera is used for
+        both views, with a warning.
     out_dir : path
         Created (atomically, with all its files) when the run succeeds.
-    baseline_mm : float, optional
-        Metric baseline length: ``extrinsics.yml`` then has ``T`` in mm.
+    baseline_mm : float or "from-calibration", optional
+        Metric baseline length: ``extrinsics.yml`` then has ``T`` in mm. ``"from-calibration"``
+        takes ``|T|`` of the calibration's metric pose (``result.json``'s ``baseline_source``
+        says where it came from).
     rng : int or numpy.random.Generator
         Seed of the robust search.
     overwrite : bool
         Replace the results of an earlier run in ``out_dir``.
     inputs : dict, optional
         Provenance recorded in ``result.json`` (file names).
+    sizes : (width, height) or a pair of them, optional
+        Image sizes for calibration files that have none (checked where they have one).
 
     Returns
     -------
@@ -486,38 +486,48 @@ def solve_matches(points_left, points_right, calibration, *, out_dir, baseline_m
         Bad calibration, points, baseline or output folder; fewer than 5 usable pairs.
         Nothing is written then.
     """
-    cam_l, cam_r, source = load_calibration(calibration)
+    from .inputs import load_cameras
+
+    cams = load_cameras(calibration, sizes)
     timings = {}
     info = dict(inputs or {})
-    if source is not None:
-        info.setdefault("intrinsics", source)
-    return _run(points_left, points_right, cam_l, cam_r, out_dir=out_dir, baseline_mm=baseline_mm, rng=rng,
-                overwrite=overwrite, inputs=info, timings=timings)
+    if cams.source is not None:
+        info.setdefault("intrinsics", cams.source)
+    return _run(points_left, points_right, cams.left, cams.right, out_dir=out_dir, baseline_mm=baseline_mm, rng=rng,
+                overwrite=overwrite, inputs=info, timings=timings, cameras=cams)
 
 
-def solve_matches_file(matches, calibration, *, out_dir, baseline_mm=None, rng=0, overwrite=False):
+def solve_matches_file(matches, calibration, *, out_dir, baseline_mm=None, rng=0, overwrite=False, sizes=None):
     """:func:`solve_matches` on a matches file (:func:`stereo_ro.features.load_matches`).
 
     InputError messages of the estimate name the file.
     """
     from .features import MIN_MATCHES, load_matches
+    from .inputs import load_cameras, resolve_baseline
 
-    cam_l, cam_r, source = load_calibration(calibration)
+    cams = load_cameras(calibration, sizes)
     m = load_matches(matches, min_rows=MIN_MATCHES)
-    _check_baseline(baseline_mm)
+    resolve_baseline(baseline_mm, cams)
     _check_out_dir(out_dir, overwrite)
     try:
-        return solve_matches(m.points_left, m.points_right, (cam_l, cam_r), out_dir=out_dir,
-                             baseline_mm=baseline_mm, rng=rng, overwrite=overwrite,
-                             inputs={"matches": str(matches), "intrinsics": source})
+        return solve_matches(m.points_left, m.points_right, cams.calibration or (cams.left, cams.right),
+                             out_dir=out_dir, baseline_mm=baseline_mm, rng=rng, overwrite=overwrite,
+                             inputs={"matches": str(matches), "intrinsics": cams.source}, sizes=sizes)
     except InputError as exc:
         text = str(exc)
-        if text.startswith((str(Path(out_dir)), "baseline_mm")):
+        if text.startswith((str(Path(out_dir)), "baseline_mm")) or (cams.source and text.startswith(cams.source)):
             raise
         raise InputError(f"{matches}: {text}") from None
 
 
-def match_images(image_left, image_right, cam_l, cam_r, features=None):
+def _are_cameras(calibration):
+    if isinstance(calibration, Camera):
+        return True
+    return isinstance(calibration, (tuple, list)) and bool(calibration) and all(
+        isinstance(c, Camera) for c in calibration)
+
+
+def match_images(image_left, image_right, cam_l, cam_r, features=None, images=None):
     """Read two images, check them against their cameras and match them.
 
     Parameters
@@ -529,6 +539,8 @@ def match_images(image_left, image_right, cam_l, cam_r, features=None):
         ``max_features``, ``ratio``, ``mutual``, ``matcher``); ``detector="chessboard"``
         with ``pattern_size`` finds the inner corners of a chessboard instead
         (:func:`stereo_ro.features.chessboard_correspondences`).
+    images : (ndarray, ndarray), optional
+        The two images already read (else they are read here).
 
     Returns
     -------
@@ -550,9 +562,10 @@ def match_images(image_left, image_right, cam_l, cam_r, features=None):
         load_image,
     )
 
+    given = images
     images = []
-    for path, cam in ((image_left, cam_l), (image_right, cam_r)):
-        img = load_image(path, name=None)
+    for i, (path, cam) in enumerate(((image_left, cam_l), (image_right, cam_r))):
+        img = load_image(path, name=None) if given is None else given[i]
         h, w = img.shape[:2]
         if (w, h) != tuple(cam.size):
             raise InputError(f"{path}: image is {w}x{h} but the intrinsics say {cam.size[0]}x{cam.size[1]}")
@@ -610,12 +623,22 @@ def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift"
         an unknown detector, fewer than 5 matches (naming the left image), a bad output
         folder. Nothing is written then.
     """
-    cam_l, cam_r, source = load_calibration(calibration)
-    _check_baseline(baseline_mm)
+    from .features import load_image
+    from .inputs import load_cameras, resolve_baseline
+
+    pictures = None
+    sizes = None
+    if not _are_cameras(calibration):
+        # The images' sizes complete (or are checked against) the calibration files'.
+        pictures = (load_image(image_left, name=None), load_image(image_right, name=None))
+        sizes = [(int(p.shape[1]), int(p.shape[0])) for p in pictures]
+    cams = load_cameras(calibration, sizes)
+    cam_l, cam_r, source = cams.left, cams.right, cams.source
+    _check_baseline(resolve_baseline(baseline_mm, cams)[0])
     _check_out_dir(out_dir, overwrite)
     if features is None:
         features = {"detector": detector, "max_features": max_features, "ratio": ratio}
-    m, images, seconds = match_images(image_left, image_right, cam_l, cam_r, features)
+    m, images, seconds = match_images(image_left, image_right, cam_l, cam_r, features, images=pictures)
     timings = {"matching_s": seconds}
     info = {k: plain(v) for k, v in m.info.items()}
     inputs = {"left": str(image_left), "right": str(image_right), "intrinsics": source}
@@ -625,7 +648,7 @@ def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift"
     try:
         return _run(m.points_left, m.points_right, cam_l, cam_r, out_dir=out_dir, baseline_mm=baseline_mm, rng=rng,
                     overwrite=overwrite, inputs=inputs, timings=timings, extra=extra, robust=robust,
-                    scores=m.scores, report=report, images=images)
+                    scores=m.scores, report=report, images=images, cameras=cams)
     except InputError as exc:
         text = str(exc)
         if text.startswith(str(Path(out_dir))):

@@ -21,11 +21,55 @@ from ..errors import InputError
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_DEGENERATE = 0, 1, 2, 3
 
 intrinsics_option = click.option(
-    "--intrinsics", "intrinsics", required=True, type=click.Path(),
-    help="Calibration of the two cameras: OpenCV intrinsics.yml (M1 D1 M2 D2), ROS camera_info, Kalibr or "
-         "stereo_ro JSON (one camera is used for both views).")
+    "--intrinsics", "intrinsics", required=True, multiple=True, type=click.Path(),
+    help="Calibration file, recognised from its content: OpenCV (stereo_calib's intrinsics.yml, calibration "
+         "output; YAML, XML, JSON), ROS camera_info, Kalibr/OpenVINS, EuRoC sensor.yaml, camodocal/VINS, "
+         "ORB-SLAM2/3, mrcal, COLMAP cameras.txt/.bin, Basalt, stereo_ro JSON. Once for a file with both "
+         "cameras (a single-camera file is then used for both views, with a warning), or twice: LEFT, then RIGHT.")
+
+
+def intrinsics_files(intrinsics, *, at_most=2):
+    """The ``--intrinsics`` values as a list of one or two paths (UsageError beyond ``at_most``)."""
+    files = list(intrinsics)
+    if len(files) > at_most:
+        raise click.UsageError(f"--intrinsics given {len(files)} times; at most {at_most}"
+                               + (" (LEFT, then RIGHT)" if at_most == 2 else " (one camera)"))
+    return files
+
+
+class ImageSize(click.ParamType):
+    """``WxH`` (``752x480``), as ``(width, height)``."""
+
+    name = "WxH"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, tuple):
+            return value
+        import re
+
+        m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(value))
+        if m is None or int(m.group(1)) <= 0 or int(m.group(2)) <= 0:
+            self.fail(f"expected WIDTHxHEIGHT in pixels, e.g. 752x480; got {value!r}", param, ctx)
+        return int(m.group(1)), int(m.group(2))
+
+
+image_size_option = click.option(
+    "--image-size", "image_size", type=ImageSize(), multiple=True,
+    help="Image size WxH for calibration files that have none (OpenCV stereo_calib's intrinsics.yml): once for "
+         "both cameras, or twice (left, then right). Checked against a file that has one.")
+
+
+def image_sizes(values):
+    """``--image-size`` values as None, one size, or (left, right)."""
+    values = list(values)
+    if len(values) > 2:
+        raise click.UsageError(f"--image-size given {len(values)} times; at most 2 (left, then right)")
+    return None if not values else (values[0] if len(values) == 1 else values)
 out_option = click.option("--out", "out_dir", type=click.Path(), default=None,
                           help="Output folder (default: <input name>_ro beside the input).")
+FROM_CALIBRATION = "from-calibration"
+
+
 class Length(click.ParamType):
     """A length with its unit, ``120mm``, ``12 cm``, ``0.12m`` or ``4.7in``, converted to millimetres."""
 
@@ -33,7 +77,7 @@ class Length(click.ParamType):
     UNITS_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
 
     def convert(self, value, param, ctx):
-        if isinstance(value, float):
+        if isinstance(value, float) or value == FROM_CALIBRATION:
             return value
         import math
         import re
@@ -57,8 +101,9 @@ def baseline_option(f):
     f = click.option("--baseline-mm", "baseline_number_mm", type=click.FloatRange(min=0.0, min_open=True),
                      default=None, help="The same in millimetres, as a bare number.")(f)
     f = click.option("--baseline", "baseline_length_mm", type=Length(), default=None,
-                     help="Metric baseline length with its unit (120mm, 12cm, 0.12m); extrinsics.yml then has "
-                          "T in mm (else |T| = 1).")(f)
+                     help="Metric baseline length with its unit (120mm, 12cm, 0.12m), or from-calibration: "
+                          "|T| of the calibration's metric pose (ROS P2, Kalibr T_cn_cnm1, ORB-SLAM Camera.bf, "
+                          "an OpenCV T with T_units...); extrinsics.yml then has T in mm (else |T| = 1).")(f)
 
     @functools.wraps(f)
     def wrapper(*args, baseline_length_mm=None, baseline_number_mm=None, **kwargs):
@@ -126,8 +171,10 @@ def run_pipeline(call, verbosity, describe=None):
     usable = result["status"] in ("ok", "near_planar")
     if verbosity >= 0 and usable:
         click.echo((describe or summary)(result))
+        shown = set((result.get("calibration") or {}).get("warnings", []))  # on stdout (calibration_lines)
         for line in result.get("warnings", []):  # a failure says its reason in one line, below
-            click.echo(f"stereo-ro: warning: {line}", err=True)
+            if line not in shown:
+                click.echo(f"stereo-ro: warning: {line}", err=True)
     if not usable:
         click.echo(f"stereo-ro: {result['status']}: {result['message']} (see {result['out_dir']}/result.json)",
                    err=True)
@@ -190,9 +237,17 @@ def opencv_line(cv, what=""):
     return f"opencv: {cv.get('error')}"
 
 
+def calibration_lines(result):
+    """The calibration's warnings (one camera for both views...) and where the baseline came from."""
+    lines = [f"warning: {w}" for w in (result.get("calibration") or {}).get("warnings", [])]
+    if result.get("baseline_mm") is not None and result.get("baseline_source"):
+        lines.append(f"baseline: {result['baseline_mm']:.6g} mm ({result['baseline_source']})")
+    return lines
+
+
 def summary(result):
     """A few lines for the terminal."""
-    lines = pose_lines(result)
+    lines = calibration_lines(result) + pose_lines(result)
     lines.append(f"inliers: {result['inliers']} of {result['matches']}, rms {result['rms_px']:.3g} px, "
                  f"sigma {result['sigma_px']:.3g} px")
     lines.append(opencv_line(result.get("opencv")))

@@ -8,6 +8,7 @@ import click
 
 from .options import (
     baseline_option,
+    intrinsics_files,
     intrinsics_option,
     out_option,
     overwrite_option,
@@ -33,9 +34,13 @@ from .options import (
 def pair(left, right, intrinsics, out_dir, baseline_mm, detector, max_features, overwrite, seed, verbosity):
     """Match LEFT and RIGHT, estimate R, t and write extrinsics.yml and result.json.
 
+    The image sizes complete calibration files that have none and are checked against
+    those that have one.
+
     \b
-    Example:
+    Examples:
         stereo-ro pair left.png right.png --intrinsics intrinsics.yml --baseline 120mm --out run1
+        stereo-ro pair l.png r.png --intrinsics left.yaml --intrinsics right.yaml --baseline from-calibration
 
     Exit status: 0 success, 2 bad input, 3 a degenerate or failed estimate (result.json
     is still written).
@@ -43,6 +48,7 @@ def pair(left, right, intrinsics, out_dir, baseline_mm, detector, max_features, 
     from ..pipeline import solve_pair
 
     out = out_dir if out_dir is not None else str(Path(left).with_suffix("")) + "_ro"
-    run_pipeline(lambda: solve_pair(left, right, intrinsics, out_dir=out, detector=detector,
+    files = intrinsics_files(intrinsics)
+    run_pipeline(lambda: solve_pair(left, right, files, out_dir=out, detector=detector,
                                     max_features=max_features, baseline_mm=baseline_mm, rng=seed,
                                     overwrite=overwrite), verbosity)

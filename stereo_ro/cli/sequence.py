@@ -8,6 +8,7 @@ import click
 
 from .options import (
     ProgressBar,
+    intrinsics_files,
     intrinsics_option,
     jobs_option,
     overwrite_option,
@@ -65,7 +66,8 @@ def sequence(folder, intrinsics, step, out_dir, detector, max_features, jobs, re
 
     out = out_dir if out_dir is not None else str(Path(folder.rstrip("/"))) + "_ro"
     features = {"detector": detector, "max_features": max_features}
+    files = intrinsics_files(intrinsics, at_most=1)
     with ProgressBar(verbosity, "frame pairs") as bar:
-        run_pipeline(lambda: solve_sequence(folder, intrinsics, out, step=step, features=features, seed=seed,
+        run_pipeline(lambda: solve_sequence(folder, files, out, step=step, features=features, seed=seed,
                                             jobs=jobs, resume=resume, overwrite=overwrite, progress=bar),
                      verbosity, describe)

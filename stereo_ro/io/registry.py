@@ -207,18 +207,22 @@ def unknown_message(doc):
         sig = kind.signature
         if not sig:
             continue
-        score, diff = 0.0, []
+        score, diff, used = 0.0, [], set()
         for key in sig:
             if key in present:
                 score += 1.0
+                used.add(key.split(".")[0])
                 continue
             near = _similar(key, [p for p in present if p not in sig])
             if near is not None:
                 score += 0.75
+                used.add(near.split(".")[0])
                 diff.append(f"{near} instead of {key}")
             else:
                 diff.append(f"no {key}")
-        score /= len(sig)
+        # Like a Jaccard index: the file's top-level keys the layout does not explain count against it.
+        unexplained = [p for p in present if "." not in p and p not in used]
+        score /= len(sig) + len(unexplained)
         if score > best_score:
             best, best_score, best_diff = kind, score, diff
     keys = ", ".join([p for p in present if "." not in p][:8]) or "none"
