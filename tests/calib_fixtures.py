@@ -67,11 +67,32 @@ FISH0 = Camera(FK0, FD0, FISH_SIZE, "fisheye")
 FISH1 = Camera(FK1, FD1, FISH_SIZE, "fisheye")
 
 
+def _Kf(fx, fy, cx, cy):
+    return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+
+
+# Double sphere: the Kalibr wiki's example camchain (ds, distortion none, 1440x1080):
+# intrinsics [xi, alpha, fu, fv, pu, pv].
+DS_SIZE = (1440, 1080)
+DS0 = Camera(_Kf(317.552559595926, 316.1745713358917, 724.8551471226007, 546.5708052642561),
+             [-0.19963086018860057, 0.5924590037637837], DS_SIZE, "ds")
+DS1 = Camera(_Kf(318.54033139830346, 317.0520130252999, 712.7496608380312, 557.2224352962965),
+             [-0.19567833352036393, 0.5934771139662725], DS_SIZE, "ds")
+# EUCM: EuRoC-like values of Basalt's eucm calibration, [alpha, beta].
+EUCM0 = Camera(_Kf(460.7648, 459.4051, 365.8937, 249.3350), [0.5903, 1.1275], SIZE, "eucm")
+EUCM1 = Camera(_Kf(459.5520, 458.0912, 379.4508, 255.9412), [0.5884, 1.1401], SIZE, "eucm")
+# Mei (Kalibr omni + radtan): the Kalibr wiki's example cam1, [xi, fu, fv, pu, pv] and [k1, k2, r1, r2].
+OMNI0 = Camera(_Kf(833.006, 830.345, 373.850, 253.749), [0.80065662, -0.33518750, 0.13211436, 0.00055967,
+                                                           0.00057686], SIZE, "omni")
+OMNI1 = Camera(_Kf(829.112, 827.904, 381.127, 249.013), [0.79581432, -0.32904871, 0.12803302, -0.00031562,
+                                                           0.00041279], SIZE, "omni")
+
+
 def project_matches(cam_l, cam_r, R, T, *, n=300, sigma_px=0.3, seed=0, depth=(0.4, 3.0)):
     """Pixel matches of random points seen by both cameras, with Gaussian noise (seeded).
 
-    Points: a random pixel of the left image at a random depth (metres); kept when they
-    project inside the right image.
+    Points: a random pixel of the left image at a random distance along its ray (metres);
+    kept when they project inside the right image.
     """
     rng = np.random.default_rng(seed)
     pl, pr = [], []
@@ -79,7 +100,7 @@ def project_matches(cam_l, cam_r, R, T, *, n=300, sigma_px=0.3, seed=0, depth=(0
         m = 4 * n
         pix = np.c_[rng.uniform(10, cam_l.width - 10, m), rng.uniform(10, cam_l.height - 10, m)]
         rays, _, valid = cam_l.pixels_to_rays(pix, return_valid=True)
-        X = rays[valid] * rng.uniform(*depth, valid.sum())[:, None] / np.maximum(rays[valid][:, 2:], 1e-3)
+        X = rays[valid] * rng.uniform(*depth, valid.sum())[:, None]  # distance along the ray (wide lenses)
         Xr = X @ np.asarray(R).T + np.asarray(T)
         q, ok = cam_r.rays_to_pixels(Xr, return_valid=True)
         inside = ok & (q[:, 0] > 5) & (q[:, 0] < cam_r.width - 5) & (q[:, 1] > 5) & (q[:, 1] < cam_r.height - 5)
@@ -189,9 +210,17 @@ def ros_pair(d, cams=(CAM0, CAM1), model="plumb_bob"):
 
 
 def _kalibr_cam(c, indent="  "):
-    dm = "equidistant" if c.model == "fisheye" else "radtan"
-    return (f"{indent}camera_model: pinhole\n{indent}intrinsics: {_flow([c.fx, c.fy, c.cx, c.cy])}\n"
-            f"{indent}distortion_model: {dm}\n{indent}distortion_coeffs: {_flow(c.dist)}\n"
+    """A Kalibr camera node (Kalibr wiki, supported models: intrinsics [xi, alpha | alpha, beta | xi,] fu fv pu pv)."""
+    pin = [c.fx, c.fy, c.cx, c.cy]
+    if c.model in ("ds", "eucm"):
+        cm, intr, dm, coeffs = c.model, list(c.dist) + pin, "none", []
+    elif c.model == "omni":
+        cm, intr, dm, coeffs = "omni", [c.dist[0]] + pin, "radtan", c.dist[1:]
+    else:
+        cm, intr = "pinhole", pin
+        dm, coeffs = ("equidistant" if c.model == "fisheye" else "radtan"), c.dist
+    return (f"{indent}camera_model: {cm}\n{indent}intrinsics: {_flow(intr)}\n"
+            f"{indent}distortion_model: {dm}\n{indent}distortion_coeffs: {_flow(coeffs)}\n"
             f"{indent}resolution: [{c.width}, {c.height}]\n")
 
 
@@ -239,6 +268,11 @@ def euroc(d, cams=(CAM0, CAM1)):
 
 def _camodocal(c, name):
     k = [float(v) for v in c.dist]
+    if c.model == "omni":
+        return (f"%YAML:1.0\n---\nmodel_type: MEI\ncamera_name: {name}\nimage_width: {c.width}\n"
+                f"image_height: {c.height}\nmirror_parameters:\n   xi: {k[0]!r}\ndistortion_parameters:\n"
+                f"   k1: {k[1]!r}\n   k2: {k[2]!r}\n   p1: {k[3]!r}\n   p2: {k[4]!r}\nprojection_parameters:\n"
+                f"   gamma1: {c.fx!r}\n   gamma2: {c.fy!r}\n   u0: {c.cx!r}\n   v0: {c.cy!r}\n")
     if c.model == "fisheye":
         return (f"%YAML:1.0\n---\nmodel_type: KANNALA_BRANDT\ncamera_name: {name}\nimage_width: {c.width}\n"
                 f"image_height: {c.height}\nprojection_parameters:\n   k2: {k[0]!r}\n   k3: {k[1]!r}\n"
@@ -364,6 +398,10 @@ def basalt(d, cams=(FISH0, FISH1)):
         return {"px": M[0, 3], "py": M[1, 3], "pz": M[2, 3], "qx": qx, "qy": qy, "qz": qz, "qw": qw}
 
     def intr(c):
+        if c.model in ("ds", "eucm"):
+            names = ("xi", "alpha") if c.model == "ds" else ("alpha", "beta")
+            return {"camera_type": c.model, "intrinsics": dict(fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy,
+                                                               **dict(zip(names, map(float, c.dist))))}
         if c.model == "fisheye":
             return {"camera_type": "kb4", "intrinsics": dict(fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy,
                                                              **dict(zip(("k1", "k2", "k3", "k4"), c.dist)))}

@@ -50,6 +50,12 @@ CASES = [
     ("orbslam3_kannala_brandt8", fx.orbslam3, FISH, [], True),
     ("colmap_opencv_fisheye", fx.colmap_text, FISH, [], False),
     ("basalt_kb4", fx.basalt, FISH, [], True),
+    ("kalibr_ds", fx.kalibr_camchain, (fx.DS0, fx.DS1), [], True),
+    ("kalibr_eucm", fx.kalibr_camchain, (fx.EUCM0, fx.EUCM1), [], True),
+    ("kalibr_omni_radtan", fx.kalibr_camchain, (fx.OMNI0, fx.OMNI1), [], True),
+    ("basalt_ds", fx.basalt, (fx.DS0, fx.DS1), [], True),
+    ("basalt_eucm", fx.basalt, (fx.EUCM0, fx.EUCM1), [], True),
+    ("camodocal_mei_x2", fx.camodocal_pair, (fx.OMNI0, fx.OMNI1), [], False),
 ]
 
 
