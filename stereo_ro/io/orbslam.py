@@ -22,12 +22,14 @@ into one's own file with the ORB extractor, viewer and IMU blocks), through ``cv
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from ..errors import InputError
-from ._common import as_matrix
+from ._common import as_matrix, write_text_atomic
 from .model import CameraSpec, PoseSpec, invert_rigid, matrix_from_pose, pose_from_matrix
 from .registry import Kind, as_parsed, register
 
@@ -153,7 +155,7 @@ def write_orbslam3(path, calibration, *, th_depth=40.0):
         ``Stereo.ThDepth`` (ORB-SLAM3's close/far threshold, in baselines).
     """
     from .formats import _metres_or_unit
-    from .opencv_yaml import _write_filestorage
+    from .opencv_yaml import HEADERS
 
     c = calibration
     if c.right is None or c.R is None or c.T is None:
@@ -183,4 +185,19 @@ def write_orbslam3(path, calibration, *, th_depth=40.0):
     items += [("Camera.width", int(c.left.width)), ("Camera.height", int(c.left.height)),
               ("Stereo.ThDepth", float(th_depth)),
               ("Stereo.T_c1_c2", invert_rigid(matrix_from_pose(c.R, T)).astype(np.float32))]
-    _write_filestorage(Path(path), items, "1.0")
+    # cv2.FileStorage reads ORB-SLAM's dotted keys but refuses to write them: it writes each key with
+    # the dot spelled out, and the text is put back (the values, matrices included, are FileStorage's).
+    p = Path(path)
+    if p.suffix.lower() not in (".yml", ".yaml"):
+        raise InputError(f"{p}: the file name must end in .yml or .yaml")
+    fs = cv2.FileStorage(p.name, HEADERS["1.0"] | cv2.FILE_STORAGE_MEMORY)
+    for key, value in items:
+        if key == "#":
+            fs.writeComment(value)
+        else:
+            fs.write(key.replace(".", _DOT), value)
+    text = fs.releaseAndGetString()
+    write_text_atomic(p, re.sub(rf"^(\w+){_DOT}(\w+):", r"\1.\2:", text, flags=re.MULTILINE))
+
+
+_DOT = "_dot_"
