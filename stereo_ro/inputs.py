@@ -118,6 +118,11 @@ def load_cameras(calibration, sizes=None, *, two_views=True):
     right = c.left if shared else c.right
     if shared and two_views:
         where = paths[0] if paths else "the calibration"
+        want = _right_size(sizes)
+        if want is not None and tuple(want) != tuple(c.left.size):
+            raise InputError(f"{where}: one camera ({c.left.size[0]}x{c.left.size[1]}) for both views, but the right "
+                             f"images are {want[0]}x{want[1]}: give the right camera's calibration too "
+                             "(--intrinsics LEFT --intrinsics RIGHT)")
         warnings.append(f"{where}: one camera ({c.kind or c.format or 'calibration'} file) is used for both views; "
                         "give --intrinsics LEFT --intrinsics RIGHT (rig.calibration: [left, right]) if the two "
                         "cameras differ")
@@ -126,6 +131,14 @@ def load_cameras(calibration, sizes=None, *, two_views=True):
     for side, cam in (("left", c.left), ("right", right)):
         check_no_fold_inside(cam, f"{source or 'calibration'}: the {side} camera")
     return CameraInputs(c.left, right, source, c, shared and two_views, warnings)
+
+
+def _right_size(sizes):
+    if sizes is None:
+        return None
+    if len(sizes) == 2 and all(isinstance(v, (int, np.integer)) for v in sizes):
+        return tuple(sizes)
+    return None if sizes[-1] is None else tuple(sizes[-1])
 
 
 def resolve_baseline(baseline_mm, inputs):

@@ -240,3 +240,77 @@ def test_kind_is_recognised_whatever_the_name(tmp_path):
         renamed = tmp_path / f"calibration_{kind}.dat"
         renamed.write_bytes(src.read_bytes())
         assert parse_file(renamed)[0].name == kind
+
+
+# ---------------------------------------------------------------------------
+# Image sizes from the images (pair, calibrate) on the shipped sample rig
+
+from pathlib import Path  # noqa: E402
+
+SAMPLE = Path(__file__).resolve().parents[1] / "stereo_ro" / "sample_data"
+
+
+def _sample_cameras():
+    return read_calibration(SAMPLE / "intrinsics.yml")
+
+
+def _stereo_calib_without_sizes(path, c):
+    import cv2
+
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    for i, cam in ((1, c.left), (2, c.right)):
+        fs.write(f"M{i}", cam.K)
+        fs.write(f"D{i}", cam.dist.reshape(1, -1))
+    fs.release()
+
+
+def _single(path, cam):
+    import cv2
+
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", cam.width)
+    fs.write("image_height", cam.height)
+    fs.write("camera_matrix", cam.K)
+    fs.write("distortion_coefficients", cam.dist.reshape(-1, 1))
+    fs.release()
+
+
+def test_pair_takes_each_camera_s_size_from_its_image(tmp_path):
+    """stereo_calib's intrinsics.yml (no size) on the sample pair: 640x480 left, 800x600 right."""
+    c = _sample_cameras()
+    _stereo_calib_without_sizes(tmp_path / "intrinsics.yml", c)
+    r = run("pair", SAMPLE / "left" / "pair_01.png", SAMPLE / "right" / "pair_01.png", "--intrinsics",
+            tmp_path / "intrinsics.yml", "--out", tmp_path / "run")
+    assert r.exit_code == 0, (r.output, r.stderr)
+    res = json.loads((tmp_path / "run" / "result.json").read_text())
+    assert res["status"] == "ok"
+    assert "size=(640, 480)" in res["cameras"]["left"] and "size=(800, 600)" in res["cameras"]["right"]
+
+
+def test_pair_with_one_camera_whose_size_is_not_the_right_image_s_names_both_sizes(tmp_path):
+    c = _sample_cameras()
+    _single(tmp_path / "left_only.yml", c.left)
+    r = run("pair", SAMPLE / "left" / "pair_01.png", SAMPLE / "right" / "pair_01.png", "--intrinsics",
+            tmp_path / "left_only.yml", "--out", tmp_path / "run")
+    line = _one_line(r)
+    assert "left_only.yml" in line and "640x480" in line and "800x600" in line
+    assert not (tmp_path / "run").exists()
+
+
+def test_calibrate_with_two_calibration_files_in_the_rig_config(tmp_path):
+    """rig.calibration: [left.yml, right.yml], two single-camera files: the sample rig's pose."""
+    c = _sample_cameras()
+    _single(tmp_path / "left.yml", c.left)
+    _single(tmp_path / "right.yml", c.right)
+    cfg = tmp_path / "rig.yaml"
+    cfg.write_text(f"version: 1\nrig:\n  calibration: [left.yml, right.yml]\nimages:\n  left: {SAMPLE / 'left'}\n"
+                   f"  right: {SAMPLE / 'right'}\n  pairing: same_names\noutput:\n  formats: [opencv]\n")
+    r = run("calibrate", cfg, "--out", tmp_path / "out")
+    assert r.exit_code == 0, (r.output, r.stderr)
+    res = json.loads((tmp_path / "out" / "result.json").read_text())
+    truth = json.loads((SAMPLE / "truth.json").read_text())
+    assert res["status"] == "ok" and not res["calibration"]["shared_camera"]
+    assert [Path(p).name for p in res["calibration"]["files"]] == ["left.yml", "right.yml"]
+    R_true = np.asarray(truth["R"])
+    rot = np.rad2deg(rotation_angle(np.asarray(res["R"]), R_true))
+    assert rot < 5 * res["rotation_sigma_deg"], (rot, res["rotation_sigma_deg"])
