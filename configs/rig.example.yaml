@@ -36,4 +36,4 @@ solver:                       # the pooled solve over every pair's inliers
 output:
   extrinsics: chessboard_calib/extrinsics.yml   # also sets the default output folder
   header: "1.0"               # "1.0": %YAML:1.0 (every OpenCV); "1.2": %YAML 1.2 (OpenCV 5)
-  formats: [opencv, json]     # opencv, ros, kalibr, json
+  formats: [opencv, json]     # opencv, ros, kalibr, json, orbslam3, mrcal, colmap, basalt

@@ -46,7 +46,8 @@ from .pipeline import (
 
 __all__ = ["RIG_FILES", "SEQUENCE_FILES", "calibrate_rig", "solve_sequence"]
 
-RIG_FILES = ("extrinsics.yml", "calibration.json", "camchain.yaml", "left.yaml", "right.yaml", "report.html",
+RIG_FILES = ("extrinsics.yml", "calibration.json", "camchain.yaml", "left.yaml", "right.yaml", "orbslam3.yaml",
+             "left.cameramodel", "right.cameramodel", "cameras.txt", "basalt_calibration.json", "report.html",
              "result.json")
 SEQUENCE_FILES = ("sequence.csv", "sequence.json", "report.html", "result.json")
 # Pair statuses whose inliers go into the pooled solve: low parallax leaves a pair's own
@@ -248,8 +249,8 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
         first = pairing.pairs[0]
         sizes = (image_size(first.left), image_size(first.right))
     cams = load_cameras(cfg.load_calibration(sizes))
-    _check_metric_formats(cfg)
     cam_l, cam_r = cams.left, cams.right
+    _check_output_formats(cfg, cam_l, cam_r)
     ext_name = cfg.output["extrinsics"].name if cfg.output.get("extrinsics") is not None else "extrinsics.yml"
     if out_dir is None:
         out_dir = (cfg.output["extrinsics"].parent if cfg.output.get("extrinsics") is not None
@@ -345,12 +346,28 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
     return result
 
 
-def _check_metric_formats(cfg):
-    """InputError before any work when output.formats asks for a metric format without a baseline."""
-    metric = [f for f in cfg.output.get("formats", []) if f in ("ros", "kalibr")]
+def _check_output_formats(cfg, cam_l, cam_r):
+    """InputError before any work when output.formats cannot be written for these cameras.
+
+    A metric format without a baseline, or cameras a format cannot hold (Kalibr's radtan has no k3,
+    ORB-SLAM3's PinHole no k4..k6): every format asked for is written once, with a stand-in pose,
+    into a temporary folder.
+    """
+    import tempfile
+    from types import SimpleNamespace
+
+    metric = [f for f in cfg.output.get("formats", []) if f in ("ros", "kalibr", "orbslam3", "basalt")]
     if metric and cfg.baseline_mm is None:
         raise InputError(f"{cfg.path}: output.formats {', '.join(metric)} need a metric baseline (their readers take "
                          "|T| = 1 as 1 metre); set rig.baseline_mm or drop them")
+    stand_in = SimpleNamespace(R=np.eye(3), t=np.array([-1.0, 0.0, 0.0]), rotation_sigma_deg=float("nan"),
+                               baseline_sigma_deg=float("nan"))
+    with tempfile.TemporaryDirectory() as d:
+        try:
+            _write_calibration_files(Path(d), "extrinsics.yml", stand_in, cam_l, cam_r, cfg)
+        except InputError as exc:
+            text = str(exc).replace(str(Path(d)) + "/", "")
+            raise InputError(f"{cfg.path}: output.formats: {text}") from None
 
 
 def _write_calibration_files(tmp, ext_name, solution, cam_l, cam_r, cfg):
@@ -382,6 +399,26 @@ def _write_calibration_files(tmp, ext_name, solution, cam_l, cam_r, cfg):
     if "ros" in formats:
         write_ros_camera_info(tmp / "left.yaml", tmp / "right.yaml", calib)
         files += ["left.yaml", "right.yaml"]
+    if "orbslam3" in formats:
+        from .io.orbslam import write_orbslam3
+
+        write_orbslam3(tmp / "orbslam3.yaml", calib)
+        files.append("orbslam3.yaml")
+    if "mrcal" in formats:
+        from .io.mrcal import write_mrcal
+
+        write_mrcal(tmp / "left.cameramodel", tmp / "right.cameramodel", calib)
+        files += ["left.cameramodel", "right.cameramodel"]
+    if "colmap" in formats:
+        from .io.colmap import write_colmap_cameras
+
+        write_colmap_cameras(tmp / "cameras.txt", calib)
+        files.append("cameras.txt")
+    if "basalt" in formats:
+        from .io.basalt import write_basalt
+
+        write_basalt(tmp / "basalt_calibration.json", calib)
+        files.append("basalt_calibration.json")
     return files
 
 

@@ -15,7 +15,7 @@ Layout (``configs/rig.example.yaml``, ``configs/README.md``)::
     robust:    {threshold_px, confidence, max_samples, seed}
     solver:    {starts, max_starts, start_strategy: random|group|hemisphere, weighting: exact|paper|none}
     pooling:   {flag_probability: (0, 1), max_flagged_fraction: [0, 1)}
-    output:    {extrinsics: PATH.yml, header: "1.0"|"1.2", formats: [opencv, ros, kalibr, json]}
+    output:    {extrinsics: PATH.yml, header: "1.0"|"1.2", formats: [opencv, ros, kalibr, json, orbslam3, mrcal, colmap, basalt]}
 
 A CAMERA given inline is ``{K: [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dist: [k1, k2, p1, p2, ...],
 size: [W, H], model: pinhole|fisheye}``; ``rig`` names either ``calibration`` or both cameras.
@@ -44,7 +44,7 @@ PRESETS = {
     "orb": {"detector": "orb", "max_features": 5000, "ratio": 0.8, "mutual": True, "matcher": "bf"},
     "akaze": {"detector": "akaze", "max_features": 8000, "ratio": 0.8, "mutual": True, "matcher": "bf"},
 }
-OUTPUT_FORMATS = ("opencv", "ros", "kalibr", "json")
+OUTPUT_FORMATS = ("opencv", "ros", "kalibr", "json", "orbslam3", "mrcal", "colmap", "basalt")
 
 
 def _string(v):

@@ -314,3 +314,34 @@ def test_calibrate_with_two_calibration_files_in_the_rig_config(tmp_path):
     R_true = np.asarray(truth["R"])
     rot = np.rad2deg(rotation_angle(np.asarray(res["R"]), R_true))
     assert rot < 5 * res["rotation_sigma_deg"], (rot, res["rotation_sigma_deg"])
+
+
+def test_calibrate_writes_every_onward_format_and_they_read_back(tmp_path):
+    """output.formats with the new writers: each file read back gives the pooled pose and the metric
+    baseline; a format the cameras cannot be written in (Kalibr: the right camera's 8 coefficients)
+    is refused before any pair is solved."""
+    cfg = tmp_path / "rig.yaml"
+    base = (f"version: 1\nrig:\n  calibration: {SAMPLE / 'intrinsics.yml'}\n  baseline_mm: 403.6\nimages:\n"
+            f"  left: {SAMPLE / 'left'}\n  right: {SAMPLE / 'right'}\n  pairing: same_names\n")
+    cfg.write_text(base + "output:\n  formats: [opencv, kalibr]\n")
+    line = _one_line(run("calibrate", cfg, "--out", tmp_path / "refused"))
+    assert "output.formats" in line and "camchain.yaml" in line and "k3" in line
+    assert not (tmp_path / "refused").exists()
+    cfg.write_text(base + "output:\n  formats: [opencv, json, ros, mrcal, colmap, basalt]\n")
+    r = run("calibrate", cfg, "--out", tmp_path / "out")
+    assert r.exit_code == 0, (r.output, r.stderr)
+    out = tmp_path / "out"
+    res = json.loads((out / "result.json").read_text())
+    for name in ("left.cameramodel", "right.cameramodel", "cameras.txt", "basalt_calibration.json", "left.yaml"):
+        assert name in res["files"], name
+    ref = _sample_cameras()
+    R = np.asarray(res["R"])
+    for files in ([out / "left.yaml", out / "right.yaml"], [out / "left.cameramodel", out / "right.cameramodel"],
+                  [out / "basalt_calibration.json"], [out / "calibration.json"]):
+        c = read_calibration(files)
+        np.testing.assert_allclose(c.R, R, atol=1e-9)
+        assert np.linalg.norm(c.T_in("mm")) == pytest.approx(403.6, rel=1e-9)
+        np.testing.assert_allclose(c.right.K, ref.right.K, atol=1e-12)
+    colmap = read_calibration(out / "cameras.txt")
+    np.testing.assert_allclose(colmap.left.K, ref.left.K, atol=1e-12)
+    np.testing.assert_allclose(colmap.right.dist, ref.right.dist, atol=1e-15)

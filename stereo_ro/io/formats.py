@@ -52,7 +52,8 @@ __all__ = ["Calibration", "read_calibration", "detect_format", "read_ros_camera_
            "write_ros_camera_info", "RosCameraInfo", "read_kalibr", "write_kalibr", "read_json", "write_json",
            "FORMATS"]
 
-FORMATS = ("opencv", "ros", "kalibr", "json")
+# Format families read (Calibration.format); stereo_ro.io.registry.KINDS has each layout.
+FORMATS = ("opencv", "ros", "kalibr", "json", "euroc", "camodocal", "vins", "orbslam", "mrcal", "colmap", "basalt")
 JSON_FORMAT = "stereo_ro.calibration"
 
 
