@@ -32,6 +32,7 @@ import numpy as np
 from .batch import PAIRS_FOLDER, run_pairs
 from .errors import InputError
 from .inputs import image_size, load_cameras
+from .io.model import MissingImageSize
 from .pipeline import (
     USABLE_STATUSES,
     commit_folder,
@@ -242,13 +243,18 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
     cfg = config if isinstance(config, RigConfig) else load_rig_config(config)
     if cfg.images is None:
         raise InputError(f"{cfg.path}: images: required section missing for calibrate (left, right, pairing)")
-    pairing = pair_images(cfg.images["left"], cfg.images.get("right"), cfg.images.get("pairing", "auto"))
-    sizes = cfg.image_size
-    if sizes is None and cfg.calibration is not None and pairing.pairs:
-        # Files without an image size (stereo_calib's intrinsics.yml) take the first pair's.
+    pairing = None
+    try:
+        calibration = cfg.load_calibration()
+    except MissingImageSize:
+        # A file without an image size (stereo_calib's intrinsics.yml): the first pair's images give it
+        # (every pair's images are checked against their cameras when matched).
+        pairing = pair_images(cfg.images["left"], cfg.images.get("right"), cfg.images.get("pairing", "auto"))
+        if not pairing.pairs:
+            raise
         first = pairing.pairs[0]
-        sizes = (image_size(first.left), image_size(first.right))
-    cams = load_cameras(cfg.load_calibration(sizes))
+        calibration = cfg.load_calibration((image_size(first.left), image_size(first.right)))
+    cams = load_cameras(calibration)
     cam_l, cam_r = cams.left, cams.right
     _check_output_formats(cfg, cam_l, cam_r)
     ext_name = cfg.output["extrinsics"].name if cfg.output.get("extrinsics") is not None else "extrinsics.yml"
@@ -257,6 +263,8 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
                    else cfg.path.parent / f"{cfg.path.stem}_ro")
     names = tuple(dict.fromkeys((ext_name,) + RIG_FILES))
     out = _check_out(out_dir, overwrite, resume, names)
+    if pairing is None:
+        pairing = pair_images(cfg.images["left"], cfg.images.get("right"), cfg.images.get("pairing", "auto"))
     robust = dict(cfg.robust)
     seed = robust.pop("rng", 0)
     out.mkdir(exist_ok=True)
@@ -362,7 +370,11 @@ def _check_output_formats(cfg, cam_l, cam_r):
                          "|T| = 1 as 1 metre); set rig.baseline_mm or drop them")
     stand_in = SimpleNamespace(R=np.eye(3), t=np.array([-1.0, 0.0, 0.0]), rotation_sigma_deg=float("nan"),
                                baseline_sigma_deg=float("nan"))
-    with tempfile.TemporaryDirectory() as d:
+    try:
+        folder = tempfile.TemporaryDirectory()
+    except OSError:
+        return  # no temporary folder: the formats are checked when they are written
+    with folder as d:
         try:
             _write_calibration_files(Path(d), "extrinsics.yml", stand_in, cam_l, cam_r, cfg)
         except InputError as exc:

@@ -120,9 +120,11 @@ def load_cameras(calibration, sizes=None, *, two_views=True):
         where = paths[0] if paths else "the calibration"
         want = _right_size(sizes)
         if want is not None and tuple(want) != tuple(c.left.size):
-            raise InputError(f"{where}: one camera ({c.left.size[0]}x{c.left.size[1]}) for both views, but the right "
-                             f"images are {want[0]}x{want[1]}: give the right camera's calibration too "
-                             "(--intrinsics LEFT --intrinsics RIGHT)")
+            from .io.model import ImageSizeMismatch
+
+            raise ImageSizeMismatch(f"{where}: one camera ({c.left.size[0]}x{c.left.size[1]}) for both views, but "
+                                    f"the right images are {want[0]}x{want[1]}: give the right camera's calibration "
+                                    "too (--intrinsics LEFT --intrinsics RIGHT)", c.left.size, want, 1)
         warnings.append(f"{where}: one camera ({c.kind or c.format or 'calibration'} file) is used for both views; "
                         "give --intrinsics LEFT --intrinsics RIGHT (rig.calibration: [left, right]) if the two "
                         "cameras differ")

@@ -632,7 +632,15 @@ def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift"
         # The images' sizes complete (or are checked against) the calibration files'.
         pictures = (load_image(image_left, name=None), load_image(image_right, name=None))
         sizes = [(int(p.shape[1]), int(p.shape[0])) for p in pictures]
-    cams = load_cameras(calibration, sizes)
+    from .io.model import ImageSizeMismatch
+
+    try:
+        cams = load_cameras(calibration, sizes)
+    except ImageSizeMismatch as exc:
+        image = (image_left, image_right)[exc.side]
+        w, h = exc.image_size
+        raise InputError(f"{image}: image is {w}x{h} but the intrinsics say {exc.file_size[0]}x{exc.file_size[1]} "
+                         f"({exc})") from None
     cam_l, cam_r, source = cams.left, cams.right, cams.source
     _check_baseline(resolve_baseline(baseline_mm, cams)[0])
     _check_out_dir(out_dir, overwrite)

@@ -243,7 +243,7 @@ def test_camera_bad_distortion_and_size():
     with pytest.raises(InputError, match="dist: the fisheye model takes 4"):
         Camera(K, [0.1, 0.2, 0.3, 0.4, 0.5], SIZE, "fisheye")
     with pytest.raises(InputError, match="model: expected one of"):
-        Camera(K, [], SIZE, "omni")
+        Camera(K, [], SIZE, "scaramuzza")
     for size in [(0, 480), (-640, 480), (640.5, 480), (640,), (np.nan, 480), "640x480"]:
         with pytest.raises(InputError, match="size"):
             Camera(K, [], size)

@@ -842,7 +842,7 @@ def test_nan_inf_and_bad_focal_lengths_in_a_config(rig, tmp_path, text, pattern)
     ("rig: {calibration: intrinsics.yml, lens: wide}\n", 2, "rig.lens: unknown key"),
     ("rig: {calibration: intrinsics.yml}\nfeatures: {detecter: sift}\n", 3, "did you mean 'detector'?"),
     ("rig: {calibration: intrinsics.yml}\nrobust: {max_samples: many}\n", 3, "robust.max_samples: expected an integer"),
-    ("rig: {calibration: [intrinsics.yml]}\n", 2, "rig.calibration: expected a non-empty string"),
+    ("rig: {calibration: [a.yml, b.yml, c.yml]}\n", 2, "rig.calibration: expected a path or a list of one or two"),
     ("rig: {calibration: intrinsics.yml}\nimages: left\n", 3, "images: expected a mapping"),
     ("rig:\n\tcalibration: intrinsics.yml\n", 3, "malformed YAML (found character '\\t'"),
     ("rig: {calibration: intrinsics.yml}\nrig: {calibration: other.yml}\n", 3, "rig: repeated key (first on line 2)"),

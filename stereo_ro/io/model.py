@@ -22,7 +22,19 @@ from ..errors import InputError
 from ._common import check_rotation
 
 __all__ = ["CameraSpec", "PoseSpec", "Parsed", "pose_from_matrix", "matrix_from_pose", "invert_rigid",
-           "relative_pose", "size_text"]
+           "relative_pose", "size_text", "ImageSizeMismatch", "MissingImageSize"]
+
+
+class ImageSizeMismatch(InputError):
+    """The file's image size is not the images' (``file_size``, ``image_size``; ``side`` 0 left, 1 right)."""
+
+    def __init__(self, text, file_size, image_size, side=0):
+        super().__init__(text)
+        self.file_size, self.image_size, self.side = tuple(file_size), tuple(image_size), side
+
+
+class MissingImageSize(InputError):
+    """A camera without an image size in its file, and none given."""
 
 
 def size_text(size):
@@ -54,7 +66,7 @@ class CameraSpec:
     size: tuple | None
     name: str = ""
 
-    def camera(self, path, size=None, what=None):
+    def camera(self, path, size=None, what=None, side=0):
         """The :class:`Camera`, its size from the file or ``size`` (checked against each other).
 
         Raises
@@ -65,11 +77,11 @@ class CameraSpec:
         """
         label = what or self.name or "camera"
         if self.size is not None and size is not None and tuple(map(int, size)) != tuple(map(int, self.size)):
-            raise InputError(f"{path}: {label} is calibrated for {size_text(self.size)} images, but the images "
-                             f"are {size_text(size)}")
+            raise ImageSizeMismatch(f"{path}: {label} is calibrated for {size_text(self.size)} images, but the "
+                                    f"images are {size_text(size)}", self.size, size, side)
         chosen = self.size if self.size is not None else size
         if chosen is None:
-            raise InputError(f"{path}: {label} has no image size in the file; give it (size=(width, height) "
+            raise MissingImageSize(f"{path}: {label} has no image size in the file; give it (size=(width, height) "
                              "in Python, --image-size WxH for solve, rig.image_size in a rig config; pair, "
                              "calibrate and sequence take it from the images)")
         try:

@@ -300,7 +300,7 @@ def read_calibration_files(paths, sizes=None):
         parsed = parsed_list[0]
         want = _sizes(sizes, len(parsed.cameras))
         names = ("the left camera", "the right camera") if len(parsed.cameras) == 2 else ("the camera",)
-        cams = [spec.camera(parsed.path, want[i], spec.name or names[i]) for i, spec in enumerate(parsed.cameras)]
+        cams = [spec.camera(parsed.path, want[i], spec.name or names[i], i) for i, spec in enumerate(parsed.cameras)]
         pose = parsed.pose
         if pose is not None:
             pose = PoseSpec(pose.R, pose.T, pose.units, f"{parsed.path.name}: {pose.source}")
@@ -312,7 +312,7 @@ def read_calibration_files(paths, sizes=None):
             raise InputError(f"{parsed.path}: holds {len(parsed.cameras)} cameras ({kind.label}); give it once "
                              "(--intrinsics FILE), not as one of two files")
         spec = parsed.cameras[0]
-        cams.append(spec.camera(parsed.path, want[i], ("the left camera", "the right camera")[i]))
+        cams.append(spec.camera(parsed.path, want[i], ("the left camera", "the right camera")[i], i))
     pose = _pair_pose(parsed_list, kinds)
     return _calibration(parsed_list, kinds, cams, pose, notes)
 
