@@ -413,3 +413,21 @@ def basalt(d, cams=(FISH0, FISH1)):
                        "cam_time_offset_ns": 0}}
     (d / "calibration.json").write_text(json.dumps(data, indent=4, default=float))
     return [d / "calibration.json"]
+
+
+def colmap_rig(d, cams=(CAM0, CAM1)):
+    """COLMAP's rig_config.json (colmap rig_configurator) with the cameras' models and parameters."""
+    import json
+
+    from stereo_ro import quaternion
+
+    model = "OPENCV_FISHEYE" if cams[0].model == "fisheye" else "OPENCV"
+    q = quaternion.canonical(quaternion.from_matrix(R_TRUE))
+    rig = [{"cameras": [
+        {"image_prefix": "cam0/data/", "ref_sensor": True, "camera_model_name": model,
+         "camera_params": [float(v) for v in colmap_params(cams[0])]},
+        {"image_prefix": "cam1/data/", "camera_model_name": model,
+         "camera_params": [float(v) for v in colmap_params(cams[1])],
+         "cam_from_rig_rotation": [float(v) for v in q], "cam_from_rig_translation": [float(v) for v in T_TRUE]}]}]
+    (d / "rig_config.json").write_text(json.dumps(rig, indent=2))
+    return [d / "rig_config.json"]

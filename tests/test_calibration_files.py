@@ -44,6 +44,7 @@ CASES = [
     ("mrcal_x2", fx.mrcal_pair, PIN, [], True),
     ("colmap_text", fx.colmap_text, PIN, [], False),
     ("colmap_bin", fx.colmap_bin, PIN, [], False),
+    ("colmap_rig_config", fx.colmap_rig, PIN, ["--image-size", "752x480"], "pose without unit"),
     ("kalibr_equidistant", fx.kalibr_camchain, FISH, [], True),
     ("ros_equidistant", lambda d, c: fx.ros_pair(d, c, model="equidistant"), FISH, [], True),
     ("camodocal_kannala_brandt_x2", fx.camodocal_pair, FISH, [], False),
@@ -78,7 +79,11 @@ def test_every_format_is_read_with_its_cameras_and_pose(tmp_path, name, write, c
     c = read_calibration(files, size=size)
     _same(c.left, cams[0])
     _same(c.right, cams[1])
-    if metric:
+    if metric == "pose without unit":  # COLMAP's rig: R and T, no unit
+        assert c.T_units is None and c.T_source
+        np.testing.assert_allclose(c.R, fx.R_TRUE, atol=1e-12)
+        np.testing.assert_allclose(c.T, fx.T_TRUE, atol=1e-15)
+    elif metric:
         assert c.T_units == "m" and c.T_source
         # float32 in ORB-SLAM3's Stereo.T_c1_c2, 12 digits elsewhere
         tol = 2e-7 if "orbslam3" in name else 1e-9
@@ -97,7 +102,7 @@ def test_solve_recovers_the_pose_from_every_format(tmp_path, name, write, cams, 
     args = ["solve", tmp_path / "m.csv", "--out", tmp_path / "run", *extra]
     for f in files:
         args += ["--intrinsics", f]
-    if metric:
+    if metric is True:
         args += ["--baseline", "from-calibration"]
     r = run(*args)
     assert r.exit_code == 0, (r.output, r.stderr)
@@ -109,7 +114,7 @@ def test_solve_recovers_the_pose_from_every_format(tmp_path, name, write, cams, 
     assert res["rotation_sigma_deg"] < 0.5 and res["baseline_sigma_deg"] < 0.5, res
     assert rot < 5 * res["rotation_sigma_deg"], (rot, res["rotation_sigma_deg"])
     assert base < 5 * res["baseline_sigma_deg"], (base, res["baseline_sigma_deg"])
-    if metric:
+    if metric is True:
         assert res["baseline_mm"] == pytest.approx(fx.BASELINE_MM, rel=1e-5)
         assert res["baseline_source"] and "mm" in res["baseline_source"]
         assert f"baseline: {res['baseline_mm']:.6g} mm (" in r.output

@@ -282,3 +282,28 @@ def test_convention_mrcal_splined_models_are_refused(tmp_path):
     with pytest.raises(InputError, match=r"splined\.cameramodel: lensmodel LENSMODEL_SPLINED_STEREOGRAPHIC.* is a "
                                          r"splined model; stereo_ro reads LENSMODEL_PINHOLE and LENSMODEL_OPENCV4/5/8/12"):
         read_calibration(p)
+
+
+def test_convention_colmap_rig_config_cam_from_rig_is_the_pose(tmp_path):
+    """COLMAP's documentation (rig support, rig_config.json): the ref_sensor is the rig frame and
+    cam_from_rig_rotation [w, x, y, z], cam_from_rig_translation take rig (left) coordinates into the
+    other camera: our R, T directly; COLMAP gives them no unit, and the file no image size."""
+    from stereo_ro import quaternion
+
+    q = quaternion.canonical(quaternion.from_matrix(fx.R_TRUE))
+    rig = [{"cameras": [
+        {"image_prefix": "cam0/data/", "ref_sensor": True, "camera_model_name": "OPENCV",
+         "camera_params": fx.colmap_params(fx.CAM0)},
+        {"image_prefix": "cam1/data/", "camera_model_name": "OPENCV", "camera_params": fx.colmap_params(fx.CAM1),
+         "cam_from_rig_rotation": list(map(float, q)), "cam_from_rig_translation": list(map(float, fx.T_TRUE))}]}]
+    p = tmp_path / "rig_config.json"
+    p.write_text(json.dumps(rig, indent=2))
+    c = read_calibration(p, size=fx.SIZE)
+    assert c.kind == "colmap_rig" and c.T_units is None
+    np.testing.assert_allclose(c.R, fx.R_TRUE, atol=1e-12)
+    np.testing.assert_allclose(c.T, fx.T_TRUE, atol=1e-15)
+    np.testing.assert_allclose(c.right.K, fx.CAM1.K, atol=1e-12)
+    from stereo_ro.errors import InputError
+
+    with pytest.raises(InputError, match=r"rig_config\.json: camera 0 .* has no image size|no image size"):
+        read_calibration(p)

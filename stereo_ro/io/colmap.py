@@ -27,7 +27,10 @@ pixel's centre is (0.5, 0.5); COLMAP's documentation, "Cameras"), OpenCV at the 
 centre: ``cx_opencv = cx_colmap - 0.5`` (and ``cy``). The readers and the writer convert.
 
 A list of one camera is one camera for both views; of two, the left (the smaller id) and the
-right. COLMAP files hold no stereo pose.
+right. COLMAP camera lists hold no stereo pose; its rig configuration (``rig_config.json`` of
+``colmap rig_configurator``: the reference sensor and ``cam_from_rig_rotation`` ``[w, x, y, z]``,
+``cam_from_rig_translation`` of the other camera, which are ``R`` and ``T`` directly; no unit) is
+read when its cameras carry ``camera_model_name`` and ``camera_params``.
 """
 
 from __future__ import annotations
@@ -144,6 +147,61 @@ def _parse_binary(doc):
     return _parsed(doc.path, _binary_rows(doc.path, doc.raw), "colmap_bin")
 
 
+def _is_rig(doc):
+    d = doc.data
+    return (doc.syntax == "json_list" and isinstance(d, list) and bool(d) and isinstance(d[0], dict)
+            and isinstance(d[0].get("cameras"), list))
+
+
+def _quat_wxyz(path, q, where):
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
+        raise InputError(f"{path}: {where} must be a quaternion [w, x, y, z]")
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def _parse_rig(doc):
+    """COLMAP's rig_config.json (``colmap rig_configurator``): the first rig's first two cameras.
+
+    The reference sensor is the rig frame, so the other camera's ``cam_from_rig_rotation``
+    (``[w, x, y, z]``) and ``cam_from_rig_translation`` are ``R`` and ``T`` directly; COLMAP gives
+    the translation no unit. The cameras need ``camera_model_name`` and ``camera_params`` (COLMAP
+    pixels); the file has no image size.
+    """
+    from .model import PoseSpec
+
+    p, rigs = doc.path, doc.data
+    cams = rigs[0]["cameras"]
+    notes = [f"{p.name}: {len(rigs)} rigs; the first is used"] if len(rigs) > 1 else []
+    if len(cams) < 2:
+        raise InputError(f"{p}: the rig has {len(cams)} camera; a stereo pair needs two")
+    if len(cams) > 2:
+        notes.append(f"{p.name}: {len(cams)} cameras in the rig; the first two are used")
+    ref = [i for i, c in enumerate(cams[:2]) if c.get("ref_sensor")]
+    if ref not in ([0], []):
+        raise InputError(f"{p}: the first camera must be the rig's ref_sensor (the left one)")
+    specs = []
+    for i, c in enumerate(cams[:2]):
+        if not c.get("camera_model_name") or c.get("camera_params") is None:
+            raise InputError(f"{p}: camera {i} ({c.get('image_prefix', '?')}) has no camera_model_name and "
+                             "camera_params: give the cameras (e.g. cameras.txt) with --intrinsics instead")
+        spec = colmap_spec(p, i + 1, c["camera_model_name"], 1, 1, c["camera_params"])
+        spec.size, spec.name = None, f"camera {i} ({c.get('image_prefix', '')})"
+        specs.append(spec)
+    other = cams[1]
+    if "cam_from_rig_rotation" not in other or "cam_from_rig_translation" not in other:
+        raise InputError(f"{p}: camera 1 has no cam_from_rig_rotation / cam_from_rig_translation")
+    R = _quat_wxyz(p, other["cam_from_rig_rotation"], "cam_from_rig_rotation")
+    T = np.asarray(other["cam_from_rig_translation"], dtype=np.float64)
+    if T.shape != (3,) or not np.all(np.isfinite(T)):
+        raise InputError(f"{p}: cam_from_rig_translation must be 3 numbers")
+    return as_parsed("colmap_rig", p, specs, PoseSpec(R, T, None, "cameras[1] cam_from_rig (no unit)"), notes=notes)
+
+
+register(Kind("colmap_rig", "COLMAP rig_config.json", "colmap", (), _is_rig, _parse_rig))
 register(Kind("colmap_text", "COLMAP cameras.txt", "colmap", (), _is_text, _parse_text))
 register(Kind("colmap_bin", "COLMAP cameras.bin", "colmap", (), _is_binary, _parse_binary))
 

@@ -51,6 +51,7 @@ class Document:
     def __init__(self, path):
         p = check_readable(path)
         self.path = p
+        self.data = None
         self.raw = p.read_bytes()
         try:
             self.text = self.raw.decode("utf-8")
@@ -84,6 +85,13 @@ class Document:
             if not isinstance(data, dict):
                 raise InputError(f"{self.path}: expected a JSON object at the top level, got {type(data).__name__}")
             return "json", data
+        if body.startswith("["):  # a JSON list: COLMAP's rig configuration
+            try:
+                data = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise InputError(f"{self.path}: line {exc.lineno}: malformed JSON ({exc.msg})") from None
+            self.data = data
+            return "json_list", None
         if body.startswith("<?xml") or body.startswith("<opencv_storage"):
             return "filestorage", self._filestorage()
         if _looks_like_colmap_text(text):
