@@ -350,3 +350,26 @@ def test_calibrate_writes_every_onward_format_and_they_read_back(tmp_path):
     colmap = read_calibration(out / "cameras.txt")
     np.testing.assert_allclose(colmap.left.K, ref.left.K, atol=1e-12)
     np.testing.assert_allclose(colmap.right.dist, ref.right.dist, atol=1e-15)
+
+
+def test_calibrate_with_one_single_camera_file_warns_on_stdout(tmp_path):
+    """The sample's left images paired with themselves (no baseline: the estimate fails, exit 3):
+    the warning is still on stdout, in result.json and in the report."""
+    c = _sample_cameras()
+    _single(tmp_path / "left.yml", c.left)
+    cfg = tmp_path / "rig.yaml"
+    cfg.write_text(f"version: 1\nrig:\n  calibration: left.yml\nimages:\n  left: {SAMPLE / 'left'}\n"
+                   f"  right: {SAMPLE / 'left'}\n  pairing: same_names\noutput:\n  formats: [opencv]\n")
+    r = run("calibrate", cfg, "--out", tmp_path / "out")
+    assert r.exit_code == 3, (r.output, r.stderr)
+    res = json.loads((tmp_path / "out" / "result.json").read_text())
+    (warning,) = res["calibration"]["warnings"]
+    assert "used for both views" in warning and warning in res["warnings"]
+    assert f"warning: {warning}" in r.output
+    assert "used for both views" in (tmp_path / "out" / "report.html").read_text()
+
+
+def test_sequence_takes_one_calibration_file(tmp_path):
+    files = fx.opencv_single(tmp_path)
+    r = run("sequence", SAMPLE / "left", "--intrinsics", files[0], "--intrinsics", files[1], "--out", tmp_path / "s")
+    assert r.exit_code == 2 and "at most 1 (one camera)" in r.output + r.stderr

@@ -6,6 +6,7 @@ import click
 
 from .options import (
     ProgressBar,
+    calibration_lines,
     jobs_option,
     opencv_line,
     overwrite_option,
@@ -18,7 +19,7 @@ from .options import (
 
 def describe(result):
     """Terminal lines: the pooled pose, its uncertainty, the pairs used and flagged."""
-    lines = pose_lines(result)
+    lines = calibration_lines(result) + pose_lines(result)
     lines.append(f"pairs: {len(result['pairs_used'])} of {len(result['pairs'])} pooled, {result['inliers']} inlier "
                  f"rays, rms {result['rms_px']:.3g} px")
     if result.get("pairs_flagged"):

@@ -176,6 +176,9 @@ def run_pipeline(call, verbosity, describe=None):
             if line not in shown:
                 click.echo(f"stereo-ro: warning: {line}", err=True)
     if not usable:
+        if verbosity >= 0:  # what the calibration assumed is said whatever the estimate gave
+            for line in calibration_lines(result):
+                click.echo(line)
         click.echo(f"stereo-ro: {result['status']}: {result['message']} (see {result['out_dir']}/result.json)",
                    err=True)
         raise SystemExit(EXIT_DEGENERATE)
