@@ -36,7 +36,6 @@ from .io.model import MissingImageSize
 from .pipeline import (
     USABLE_STATUSES,
     commit_folder,
-    load_calibration,
     load_run_matches,
     make_temporary_folder,
     opencv_comparison,

@@ -17,8 +17,6 @@ VINS-Fusion configuration
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from ..errors import InputError
