@@ -31,10 +31,11 @@ import numpy as np
 
 from .batch import PAIRS_FOLDER, run_pairs
 from .errors import InputError
+from .inputs import image_size, load_cameras
+from .io.model import MissingImageSize
 from .pipeline import (
     USABLE_STATUSES,
     commit_folder,
-    load_calibration,
     load_run_matches,
     make_temporary_folder,
     opencv_comparison,
@@ -45,7 +46,8 @@ from .pipeline import (
 
 __all__ = ["RIG_FILES", "SEQUENCE_FILES", "calibrate_rig", "solve_sequence"]
 
-RIG_FILES = ("extrinsics.yml", "calibration.json", "camchain.yaml", "left.yaml", "right.yaml", "report.html",
+RIG_FILES = ("extrinsics.yml", "calibration.json", "camchain.yaml", "left.yaml", "right.yaml", "orbslam3.yaml",
+             "left.cameramodel", "right.cameramodel", "cameras.txt", "basalt_calibration.json", "report.html",
              "result.json")
 SEQUENCE_FILES = ("sequence.csv", "sequence.json", "report.html", "result.json")
 # Pair statuses whose inliers go into the pooled solve: low parallax leaves a pair's own
@@ -240,15 +242,28 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
     cfg = config if isinstance(config, RigConfig) else load_rig_config(config)
     if cfg.images is None:
         raise InputError(f"{cfg.path}: images: required section missing for calibrate (left, right, pairing)")
-    calibration = cfg.load_calibration()
-    cam_l, cam_r, _ = load_calibration(calibration)
+    pairing = None
+    try:
+        calibration = cfg.load_calibration()
+    except MissingImageSize:
+        # A file without an image size (stereo_calib's intrinsics.yml): the first pair's images give it
+        # (every pair's images are checked against their cameras when matched).
+        pairing = pair_images(cfg.images["left"], cfg.images.get("right"), cfg.images.get("pairing", "auto"))
+        if not pairing.pairs:
+            raise
+        first = pairing.pairs[0]
+        calibration = cfg.load_calibration((image_size(first.left), image_size(first.right)))
+    cams = load_cameras(calibration)
+    cam_l, cam_r = cams.left, cams.right
+    _check_output_formats(cfg, cam_l, cam_r)
     ext_name = cfg.output["extrinsics"].name if cfg.output.get("extrinsics") is not None else "extrinsics.yml"
     if out_dir is None:
         out_dir = (cfg.output["extrinsics"].parent if cfg.output.get("extrinsics") is not None
                    else cfg.path.parent / f"{cfg.path.stem}_ro")
     names = tuple(dict.fromkeys((ext_name,) + RIG_FILES))
     out = _check_out(out_dir, overwrite, resume, names)
-    pairing = pair_images(cfg.images["left"], cfg.images.get("right"), cfg.images.get("pairing", "auto"))
+    if pairing is None:
+        pairing = pair_images(cfg.images["left"], cfg.images.get("right"), cfg.images.get("pairing", "auto"))
     robust = dict(cfg.robust)
     seed = robust.pop("rng", 0)
     out.mkdir(exist_ok=True)
@@ -260,7 +275,7 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
     timings = {"pairs_s": time.perf_counter() - t1}
     _all_failed(outcomes)
 
-    warnings = []
+    warnings = list(cams.warnings)
     if pairing.unpaired_left or pairing.unpaired_right:
         warnings.append(f"unpaired images: {pairing.describe()}")
     for o in outcomes:
@@ -275,7 +290,8 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
               "pairing": {"rule": pairing.rule, "pairs": len(pairing.pairs),
                           "unpaired_left": [str(p) for p in pairing.unpaired_left],
                           "unpaired_right": [str(p) for p in pairing.unpaired_right]},
-              "baseline_mm": cfg.baseline_mm, "T_units": "unit" if cfg.baseline_mm is None else "mm"}
+              "baseline_mm": cfg.baseline_mm, "T_units": "unit" if cfg.baseline_mm is None else "mm",
+              "calibration": cams.record()}
     pooled = None
     if not obs:
         record.update(status="failed", ok=False, message=f"no usable pair among {len(outcomes)}: nothing to pool",
@@ -337,6 +353,34 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
     return result
 
 
+def _check_output_formats(cfg, cam_l, cam_r):
+    """InputError before any work when output.formats cannot be written for these cameras.
+
+    A metric format without a baseline, or cameras a format cannot hold (Kalibr's radtan has no k3,
+    ORB-SLAM3's PinHole no k4..k6): every format asked for is written once, with a stand-in pose,
+    into a temporary folder.
+    """
+    import tempfile
+    from types import SimpleNamespace
+
+    metric = [f for f in cfg.output.get("formats", []) if f in ("ros", "kalibr", "orbslam3", "basalt")]
+    if metric and cfg.baseline_mm is None:
+        raise InputError(f"{cfg.path}: output.formats {', '.join(metric)} need a metric baseline (their readers take "
+                         "|T| = 1 as 1 metre); set rig.baseline_mm or drop them")
+    stand_in = SimpleNamespace(R=np.eye(3), t=np.array([-1.0, 0.0, 0.0]), rotation_sigma_deg=float("nan"),
+                               baseline_sigma_deg=float("nan"))
+    try:
+        folder = tempfile.TemporaryDirectory()
+    except OSError:
+        return  # no temporary folder: the formats are checked when they are written
+    with folder as d:
+        try:
+            _write_calibration_files(Path(d), "extrinsics.yml", stand_in, cam_l, cam_r, cfg)
+        except InputError as exc:
+            text = str(exc).replace(str(Path(d)) + "/", "")
+            raise InputError(f"{cfg.path}: output.formats: {text}") from None
+
+
 def _write_calibration_files(tmp, ext_name, solution, cam_l, cam_r, cfg):
     """The pooled pose in the formats of ``output.formats``; returns the names written."""
     from .io import (
@@ -366,6 +410,26 @@ def _write_calibration_files(tmp, ext_name, solution, cam_l, cam_r, cfg):
     if "ros" in formats:
         write_ros_camera_info(tmp / "left.yaml", tmp / "right.yaml", calib)
         files += ["left.yaml", "right.yaml"]
+    if "orbslam3" in formats:
+        from .io.orbslam import write_orbslam3
+
+        write_orbslam3(tmp / "orbslam3.yaml", calib)
+        files.append("orbslam3.yaml")
+    if "mrcal" in formats:
+        from .io.mrcal import write_mrcal
+
+        write_mrcal(tmp / "left.cameramodel", tmp / "right.cameramodel", calib)
+        files += ["left.cameramodel", "right.cameramodel"]
+    if "colmap" in formats:
+        from .io.colmap import write_colmap_cameras
+
+        write_colmap_cameras(tmp / "cameras.txt", calib)
+        files.append("cameras.txt")
+    if "basalt" in formats:
+        from .io.basalt import write_basalt
+
+        write_basalt(tmp / "basalt_calibration.json", calib)
+        files.append("basalt_calibration.json")
     return files
 
 
@@ -433,9 +497,11 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
     from .pairing import sequence_frames
 
     t0 = time.perf_counter()
-    cam, _, source = load_calibration(calibration)
-    out = _check_out(out_dir, overwrite, resume, SEQUENCE_FILES)
     pairs = sequence_frames(folder, step)
+    # One moving camera: the left camera of a two-camera file, no warning; the size from the frames.
+    cams = load_cameras(calibration, (image_size(pairs[0].left), None) if pairs else None, two_views=False)
+    cam, source = cams.left, cams.source
+    out = _check_out(out_dir, overwrite, resume, SEQUENCE_FILES)
     out.mkdir(exist_ok=True)
     _start_over(out, overwrite, resume)
     outcomes = run_pairs(pairs, (cam, cam), out, features=features, robust=robust, seed=seed, jobs=jobs,
