@@ -23,7 +23,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import InputError
+from .errors import InputError, RunCutShort
 
 __all__ = ["PAIRS_FOLDER", "PairOutcome", "run_pairs"]
 
@@ -75,6 +75,8 @@ def _solve_one(name, left, right, cameras, out_dir, features, robust, baseline_m
         return name, record, None
     except InputError as exc:
         return name, None, " ".join(str(exc).split())
+    except MemoryError:
+        return name, None, f"{left}: out of memory on this pair (--resume tries it again)"
     except Exception as exc:  # noqa: BLE001  (a bug met by one pair must not end a long job)
         text = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
         return name, None, f"{left}: internal error of stereo_ro on this pair ({text}); please report it"
@@ -94,7 +96,29 @@ def _read_existing(out_dir):
     return record
 
 
-def _init_worker(filters=None):
+def die_with_parent(parent_pid):
+    """Ask Linux to SIGKILL this process when its parent dies (``PR_SET_PDEATHSIG``).
+
+    A worker whose parent was killed (SIGKILL, the OOM killer) would otherwise wait forever
+    on the pool's pipe, holding its memory and the resource tracker's pipe. Elsewhere (no
+    prctl) this does nothing. If the parent is already gone, exit now.
+    """
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):  # pragma: no cover  (not Linux)
+        return
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os._exit(1)  # the parent died before the request was made
+
+
+def _init_worker(filters=None, parent_pid=None):
+    die_with_parent(parent_pid)
+    # SIGTERM keeps its default in the workers: the pool breaks, and the parent, which got
+    # the same SIGTERM (a process group, a service stop), reports it as such.
     # Ctrl-C is the parent's: it stops handing out pairs and waits for the running ones (each
     # finishes whole). A worker interrupted as well would print a traceback, break the pool
     # and leave its pair half done. (The parent also spawns the workers with SIGINT ignored,
@@ -149,7 +173,9 @@ def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_m
     try:
         root.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise InputError(f"{root}: cannot create the folder ({exc.strerror or exc})") from None
+        from .pipeline import write_error
+
+        raise write_error(root, exc) from None
     outcomes = {}
     todo = []
     for p in pairs:
@@ -184,9 +210,9 @@ def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_m
             if p.name not in outcomes:
                 remove_temporaries(root / p.name)
         if isinstance(exc, BrokenProcessPool):
-            raise InputError(f"{root}: a worker process ended abruptly (killed, e.g. out of memory) with "
-                             f"{len(pairs) - len(outcomes)} of {len(pairs)} pairs unfinished; the finished "
-                             "pairs are kept (--resume completes the run)") from None
+            raise RunCutShort(f"{root}: a worker process ended abruptly (killed, e.g. out of memory) with "
+                              f"{len(pairs) - len(outcomes)} of {len(pairs)} pairs unfinished; the finished "
+                              "pairs are kept (--resume completes the run)") from None
         raise
     return [outcomes[p.name] for p in pairs]
 
@@ -212,19 +238,19 @@ def _solve_all(todo, args, jobs, finish):
 
 
 def _stop_pool(pool):
-    """Cancel the pairs not started and wait for the running ones; a second Ctrl-C kills them."""
+    """Cancel the pairs not started and wait for the running ones; a second Ctrl-C (or SIGTERM) kills them."""
     try:
         pool.shutdown(wait=True, cancel_futures=True)
     except KeyboardInterrupt:
         for proc in list((getattr(pool, "_processes", None) or {}).values()):
-            proc.terminate()
+            proc.kill()
         pool.shutdown(wait=True, cancel_futures=True)
         raise
 
 
 def _run_pool(todo, args, jobs, context, finish):
     pool = ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=context, initializer=_init_worker,
-                               initargs=(list(warnings.filters),))
+                               initargs=(list(warnings.filters), os.getpid()))
     futures = []
     try:
         # The workers start with SIGINT ignored (inherited through spawn's exec); submit()

@@ -41,6 +41,7 @@ from .pipeline import (
     plain,
     remove_temporaries,
     versions,
+    write_error,
 )
 
 __all__ = ["RIG_FILES", "SEQUENCE_FILES", "calibrate_rig", "solve_sequence"]
@@ -196,7 +197,7 @@ def _finish(out, files, write):
         write(tmp)
         commit_folder(tmp, out, names=files)
     except OSError as exc:
-        raise InputError(f"{out}: cannot write the results ({exc.strerror or exc})") from None
+        raise write_error(out, exc) from None
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)

@@ -29,3 +29,33 @@ class ExitCode(enum.IntEnum):
     CUT_SHORT = 4  # cut short by the environment; --resume completes the run
     SIGINT = 130
     SIGTERM = 143
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread by the command line's handler.
+
+    A subclass of KeyboardInterrupt so that every clean-up written for Ctrl-C (the pool's
+    shutdown, the temporary folders) runs for it too; the command line exits with
+    :attr:`ExitCode.SIGTERM` instead of :attr:`ExitCode.SIGINT`.
+    """
+
+
+# The exit status of a run whose estimate ended with a status; a status not listed (a new one)
+# is a failed estimate: exit 3, never 0 by accident. Add a status here, nowhere else.
+STATUS_EXIT = {
+    "ok": ExitCode.OK,
+    "near_planar": ExitCode.OK,
+    "pure_rotation": ExitCode.ESTIMATE_FAILED,
+    "low_parallax": ExitCode.ESTIMATE_FAILED,
+    "ambiguous_twisted_pair": ExitCode.ESTIMATE_FAILED,
+    "too_few_inliers": ExitCode.ESTIMATE_FAILED,
+    "too_few_matches": ExitCode.ESTIMATE_FAILED,
+    "identical_views": ExitCode.ESTIMATE_FAILED,
+    "failed": ExitCode.ESTIMATE_FAILED,
+    "degenerate_pairs": ExitCode.ESTIMATE_FAILED,
+}
+
+
+def exit_code_for_status(status):
+    """The :class:`ExitCode` of a finished run whose result has ``status``."""
+    return STATUS_EXIT.get(status, ExitCode.ESTIMATE_FAILED)

@@ -24,6 +24,7 @@ dict and in ``result.json`` (callers decide, the CLI exits with 3).
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -36,11 +37,12 @@ from pathlib import Path
 import numpy as np
 
 from .camera import Camera, estimate_from_pixels
-from .errors import InputError
+from .errors import InputError, RunCutShort
 
 __all__ = [
     "OUTPUT_FILES",
     "check_no_fold_inside",
+    "write_error",
     "USABLE_STATUSES",
     "commit_folder",
     "load_calibration",
@@ -107,6 +109,17 @@ def check_no_fold_inside(cam, what):
         raise InputError(f"{what}: its distortion {np.round(cam.dist, 6).tolist()} folds inside the {w}x{h} image "
                          f"(no ray beyond {cam.valid_angle_deg:.1f} deg off axis, e.g. at pixel ({u:g}, {v:g})): "
                          "a calibration that cannot be undistorted")
+
+
+# errno values that mean the environment ran out (a full disk, a quota): the run was cut short
+# (exit 4), the input is fine. Other write errors (permissions, a read-only folder) are bad input.
+EXHAUSTED_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.ENOMEM})
+
+
+def write_error(out, exc):
+    """The error to raise for an OSError met while writing into ``out``: RunCutShort or InputError."""
+    text = f"{out}: cannot write the results ({exc.strerror or exc})"
+    return RunCutShort(text) if getattr(exc, "errno", None) in EXHAUSTED_ERRNOS else InputError(text)
 
 
 def _check_baseline(baseline_mm):
@@ -321,7 +334,7 @@ def make_temporary_folder(out):
     try:
         tmp = Path(tempfile.mkdtemp(dir=out_parent, prefix=_temporary_prefix(out)))
     except OSError as exc:
-        raise InputError(f"{out}: cannot write the results ({exc.strerror or exc})") from None
+        raise write_error(out, exc) from None
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o777 & ~umask)  # mkdtemp's 0700 would become out_dir's mode on rename
@@ -440,7 +453,7 @@ def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, 
             os.fsync(f.fileno())
         commit_folder(tmp, out)
     except OSError as exc:
-        raise InputError(f"{out}: cannot write the results ({exc.strerror or exc})") from None
+        raise write_error(out, exc) from None
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)

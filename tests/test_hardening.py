@@ -136,7 +136,7 @@ def _enospc(*args, **kwargs):
 
 @pytest.mark.parametrize("where", ["fsync", "savez", "open_result", "rename", "replace"])
 def test_full_disk_while_writing_a_run(synthetic, tmp_path, monkeypatch, where):
-    """A full disk at each step of writing: exit 2, one line, no results and no temporary left."""
+    """A full disk at each step of writing: exit 4 (cut short), one line, no results and no temporary left."""
     d = synthetic[0]
     import stereo_ro.pipeline as pipeline
 
@@ -171,7 +171,7 @@ def test_full_disk_while_writing_a_run(synthetic, tmp_path, monkeypatch, where):
         assert r.exit_code == 0, r.stderr
         assert (out / "result.json").is_file() and not hidden(out)
         return
-    assert_error(r, out, pattern="No space left on device")
+    assert_error(r, out, code=4, pattern="No space left on device")
     assert not out.exists(), sorted(out.iterdir())
     assert not hidden(out), hidden(out)
 
@@ -183,7 +183,7 @@ def test_full_disk_on_overwrite_keeps_the_earlier_run_whole(synthetic, tmp_path,
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     monkeypatch.setattr(os, "replace", _enospc)  # the first move into the folder fails
     r, _ = solve(d, tmp_path, None, None, "--overwrite", "--seed", "1")
-    assert_error(r, out, pattern="No space left on device")
+    assert_error(r, out, code=4, pattern="No space left on device")
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert not hidden(out)
 
@@ -201,7 +201,7 @@ def test_full_disk_midway_through_an_overwrite_leaves_no_mark_of_a_complete_run(
 
     monkeypatch.setattr(os, "replace", fake_replace)
     r, _ = solve(d, tmp_path, None, None, "--overwrite", "--seed", "1")
-    assert_error(r, out, pattern="No space left on device")
+    assert_error(r, out, code=4, pattern="No space left on device")
     # the new files were moved in, then taken out again; the old result.json (the mark) is gone
     assert sorted(p.name for p in out.iterdir()) == []
     assert not hidden(out)
@@ -240,7 +240,7 @@ def test_a_really_full_disk(synthetic, tiny_disk, keep_kib):
         rec = json.loads((out / "result.json").read_text())
         assert (out / "extrinsics.yml").stat().st_size > 500 and rec["status"] == "ok"
     else:
-        assert_error(r, out, pattern="No space left on device")
+        assert_error(r, out, code=4, pattern="No space left on device")
         assert not out.exists()
     assert not hidden(out)
 
@@ -303,7 +303,7 @@ def test_a_full_disk_in_calibrate_keeps_the_pairs_for_resume(tmp_path, monkeypat
 
     monkeypatch.setattr(calibrate, "_write_json", full)
     r = run("calibrate", d / "rig.yaml", "--out", out)
-    assert_error(r, out, pattern="No space left on device")
+    assert_error(r, out, code=4, pattern="No space left on device")
     assert sorted(p.name for p in out.iterdir()) == ["pairs"]  # no top-level file, the pairs whole
     for p in (out / "pairs").iterdir():
         assert (p / "result.json").is_file()
@@ -447,7 +447,7 @@ def _pool_workers(pid):
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="finds the workers through /proc")
 def test_a_worker_killed_mid_job(tmp_path):
-    """SIGKILL of a worker (what the OOM killer does): one line, exit 2, no debris, --resume completes."""
+    """SIGKILL of a worker (what the OOM killer does): one line, exit 4 (cut short), no debris, --resume completes."""
     d = make_rig(tmp_path / "rig", 6)
     out = tmp_path / "cal"
     proc = _cli("calibrate", d / "rig.yaml", "--out", out, "--jobs", 2, start_new_session=True)
@@ -465,7 +465,7 @@ def test_a_worker_killed_mid_job(tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
             proc.communicate()
     lines = stderr.decode().strip().splitlines()
-    assert proc.returncode == 2, (proc.returncode, lines)
+    assert proc.returncode == 4, (proc.returncode, lines)
     assert len(lines) == 1 and lines[0].startswith(f"stereo-ro: error: {out / 'pairs'}: a worker process ended "
                                                    "abruptly"), lines
     assert not (out / "result.json").exists() and not hidden(out), hidden(out)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from .options import (
+    RESUMABLE,
     ProgressBar,
     jobs_option,
     opencv_line,
@@ -56,4 +57,4 @@ def calibrate(config, out_dir, jobs, resume, overwrite, verbosity):
 
     with ProgressBar(verbosity, "pairs") as bar:
         run_pipeline(lambda: calibrate_rig(config, out_dir, jobs=jobs, resume=resume, overwrite=overwrite,
-                                           progress=bar), verbosity, describe)
+                                           progress=bar), verbosity, describe, RESUMABLE)

@@ -1,13 +1,16 @@
 """Options shared by the ``stereo-ro`` commands, and the one place that turns errors into exit codes.
 
-Exit codes: 0 success; 2 bad input (one line ``stereo-ro: error: <file>: <problem>`` on
-stderr, the traceback only with ``-v``); 3 the estimate failed or is degenerate (one line with
-the status and the reason; ``result.json`` is still written); 1 a bug of stereo_ro (one line,
-the traceback with ``-v``); 130 interrupted (Ctrl-C).
+The exit statuses are :class:`stereo_ro.errors.ExitCode` (README, "Exit status"): 0 success; 2 bad
+input (one line ``stereo-ro: error: <file>: <problem>`` on stderr, the traceback only with ``-v``);
+3 the estimate failed or is degenerate (one line with the status and the reason; ``result.json``
+is still written; :func:`stereo_ro.errors.exit_code_for_status`); 4 cut short by the environment
+(a worker killed, out of memory, a full disk: finished pairs are kept); 1 a bug of stereo_ro (one
+line, the traceback with ``-v``); 130 Ctrl-C, 143 SIGTERM.
 """
 
 from __future__ import annotations
 
+import errno
 import functools
 import logging
 import sys
@@ -16,9 +19,17 @@ import warnings
 
 import click
 
-from ..errors import InputError
+from ..errors import ExitCode, InputError, RunCutShort, Terminated, exit_code_for_status
 
-EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_DEGENERATE = 0, 1, 2, 3
+# errno values that mean the environment ran out (the input is fine): exit 4, not 2.
+EXHAUSTED_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.ENOMEM, errno.EFBIG}
+
+
+def one_line(text, limit=None):
+    """``text`` on one line (whitespace runs collapsed), cut to ``limit`` characters."""
+    text = " ".join(str(text).split())
+    return text if limit is None or len(text) <= limit else text[: limit - 3] + "..."
+
 
 intrinsics_option = click.option(
     "--intrinsics", "intrinsics", required=True, type=click.Path(),
@@ -69,7 +80,8 @@ def baseline_option(f):
 
     return wrapper
 overwrite_option = click.option("--overwrite", is_flag=True, help="Replace the results of an earlier run.")
-seed_option = click.option("--seed", type=int, default=0, show_default=True, help="Seed of the robust search.")
+SEED = click.IntRange(0, 2**32 - 1)  # NumPy seeds are non-negative 32-bit words
+seed_option = click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the robust search.")
 
 
 def verbosity_options(f):
@@ -92,11 +104,22 @@ resume_option = click.option("--resume", is_flag=True,
                              help="Keep the pairs an earlier (interrupted) run finished; solve the rest.")
 
 
-def run_pipeline(call, verbosity, describe=None):
-    """Run ``call()``; InputError/OSError exit 2 with one line, a degenerate status exits 3.
+RESUMABLE = "finished pairs are kept (--resume completes the run)"
 
-    ``describe(result)`` gives the lines printed on success (default :func:`summary`).
+
+def guarded(call, verbosity, interrupted="nothing was written"):
+    """``call()`` with every failure turned into one stderr line and its :class:`ExitCode`.
+
+    InputError and unreadable files exit 2; RunCutShort, MemoryError and a full disk exit 4;
+    Ctrl-C 130 and SIGTERM 143 (the line ends with ``interrupted``: what is left, e.g.
+    :data:`RESUMABLE`); anything else is a bug of stereo_ro, exit 1. ``-v`` adds the traceback.
     """
+    def fail(code, text, with_traceback=True):
+        if verbosity > 0 and with_traceback:
+            click.echo(traceback.format_exc(), err=True, nl=False)
+        click.echo(f"stereo-ro: {text}", err=True)
+        raise SystemExit(int(code)) from None
+
     try:
         with warnings.catch_warnings():
             if verbosity <= 0:
@@ -104,34 +127,42 @@ def run_pipeline(call, verbosity, describe=None):
                 # -v: the status and the one error line say what went wrong. The pool's
                 # workers take this filter over (stereo_ro.batch).
                 warnings.simplefilter("ignore", RuntimeWarning)
-            result = call()
-    except (InputError, OSError) as exc:
-        if verbosity > 0:
-            click.echo(traceback.format_exc(), err=True, nl=False)
-        if isinstance(exc, InputError):
-            text = " ".join(str(exc).split())
-        else:
-            text = f"{exc.filename}: {exc.strerror}" if exc.filename else (exc.strerror or str(exc))
-        click.echo(f"stereo-ro: error: {text}", err=True)
-        raise SystemExit(EXIT_INPUT) from None
-    except KeyboardInterrupt:
-        click.echo("stereo-ro: interrupted; finished pairs are kept (--resume completes the run)", err=True)
-        raise SystemExit(130) from None
+            return call()
+    except KeyboardInterrupt as exc:
+        term = isinstance(exc, Terminated)
+        what = "terminated (SIGTERM)" if term else "interrupted"
+        fail(ExitCode.SIGTERM if term else ExitCode.SIGINT, f"{what}; {interrupted}", with_traceback=False)
+    except RunCutShort as exc:
+        fail(ExitCode.CUT_SHORT, f"error: {one_line(exc)}")
+    except MemoryError:
+        kept = "; finished pairs are kept (--resume completes the run)" if interrupted == RESUMABLE else ""
+        fail(ExitCode.CUT_SHORT, f"error: out of memory{kept}")
+    except InputError as exc:
+        fail(ExitCode.BAD_INPUT, f"error: {one_line(exc)}")
+    except OSError as exc:
+        text = f"{exc.filename}: {exc.strerror}" if exc.filename else (exc.strerror or str(exc))
+        code = ExitCode.CUT_SHORT if exc.errno in EXHAUSTED_ERRNOS else ExitCode.BAD_INPUT
+        fail(code, f"error: {one_line(text, 300)}")
     except Exception as exc:  # noqa: BLE001  (a bug: one line, the traceback with -v)
-        if verbosity > 0:
-            click.echo(traceback.format_exc(), err=True, nl=False)
-        text = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
-        click.echo(f"stereo-ro: internal error: {text} (run with -v for the traceback; please report it)", err=True)
-        raise SystemExit(EXIT_INTERNAL) from None
-    usable = result["status"] in ("ok", "near_planar")
-    if verbosity >= 0 and usable:
+        text = one_line(f"{type(exc).__name__}: {exc}", 300)
+        fail(ExitCode.BUG, f"internal error: {text} (run with -v for the traceback; please report it)")
+
+
+def run_pipeline(call, verbosity, describe=None, interrupted="nothing was written"):
+    """Run ``call()`` through :func:`guarded`; a result whose status is not usable exits 3.
+
+    ``describe(result)`` gives the lines printed on success (default :func:`summary`).
+    """
+    result = guarded(call, verbosity, interrupted)
+    code = exit_code_for_status(result["status"])
+    if verbosity >= 0 and code == ExitCode.OK:
         click.echo((describe or summary)(result))
         for line in result.get("warnings", []):  # a failure says its reason in one line, below
             click.echo(f"stereo-ro: warning: {line}", err=True)
-    if not usable:
-        click.echo(f"stereo-ro: {result['status']}: {result['message']} (see {result['out_dir']}/result.json)",
-                   err=True)
-        raise SystemExit(EXIT_DEGENERATE)
+    if code != ExitCode.OK:
+        click.echo(f"stereo-ro: {result['status']}: {one_line(result['message'], 500)} "
+                   f"(see {result['out_dir']}/result.json)", err=True)
+        raise SystemExit(int(code))
     return result
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from .options import (
+    RESUMABLE,
     ProgressBar,
     intrinsics_option,
     jobs_option,
@@ -68,4 +69,4 @@ def sequence(folder, intrinsics, step, out_dir, detector, max_features, jobs, re
     with ProgressBar(verbosity, "frame pairs") as bar:
         run_pipeline(lambda: solve_sequence(folder, intrinsics, out, step=step, features=features, seed=seed,
                                             jobs=jobs, resume=resume, overwrite=overwrite, progress=bar),
-                     verbosity, describe)
+                     verbosity, describe, RESUMABLE)
