@@ -32,7 +32,9 @@ from pathlib import Path
 import yaml
 
 from .errors import InputError
+from .io import bounded_yaml
 from .io._common import read_text
+from .io.strict import image_size, numeric_array, short
 from .pairing import PAIRINGS
 
 __all__ = ["RigConfig", "load_rig_config", "PRESETS", "SCHEMA", "PAIRINGS"]
@@ -53,7 +55,7 @@ def _string(v):
 
 def _choice(*options):
     def check(v):
-        return None if v in options else f"expected one of {', '.join(map(repr, options))}, got {v!r}"
+        return None if v in options else f"expected one of {', '.join(map(repr, options))}, got {_short(v)}"
     return check
 
 
@@ -70,49 +72,50 @@ def _number(lo=None, hi=None, lo_open=True, hi_open=False, integer=False):
         bad = (lo is not None and (v <= lo if lo_open else v < lo)) or \
               (hi is not None and (v >= hi if hi_open else v > hi))
         if bad:
+            if integer and hi is None and lo is not None:
+                return f"expected an integer >= {lo + 1 if lo_open else lo}, got {_short(v)}"
             left = "(" if lo_open else "["
             right = ")" if hi_open else "]"
             rng = f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
-            return f"expected {kind} in {rng}, got {v!r}"
+            return f"expected {kind} in {rng}, got {_short(v)}"
         return None
     return check
 
 
 def _short(v, limit=40):
-    """``repr(v)``, shortened for one error line."""
-    text = repr(v)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+    """``repr(v)``, shortened for one error line (never the whole of a huge value)."""
+    return short(v, limit)
 
 
 def _bool(v):
-    return None if isinstance(v, bool) else f"expected true or false, got {v!r}"
+    return None if isinstance(v, bool) else f"expected true or false, got {_short(v)}"
 
 
 def _size(v):
     if isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) and x > 0
                                                    for x in v):
         return None
-    return f"expected [width, height] (two positive integers), got {v!r}"
+    return f"expected [width, height] (two positive integers), got {_short(v)}"
 
 
 def _detector(v):
     from .features import available_detectors
 
     names = available_detectors() + ("chessboard",)
-    return None if v in names else f"expected a detector of this OpenCV ({', '.join(names)}), got {v!r}"
+    return None if v in names else f"expected a detector of this OpenCV ({', '.join(names)}), got {_short(v)}"
 
 
 def _pattern(v):
     if isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) and x >= 2
                                                    for x in v):
         return None
-    return f"expected [columns, rows] of inner corners (two integers >= 2), got {v!r}"
+    return f"expected [columns, rows] of inner corners (two integers >= 2), got {_short(v)}"
 
 
 def _formats(v):
     if isinstance(v, list) and v and all(x in OUTPUT_FORMATS for x in v) and len(set(v)) == len(v):
         return None
-    return f"expected a list of distinct formats from {', '.join(OUTPUT_FORMATS)}, got {v!r}"
+    return f"expected a list of distinct formats from {', '.join(OUTPUT_FORMATS)}, got {_short(v)}"
 
 
 
@@ -124,8 +127,11 @@ def _camera(v):
     from .camera import Camera
     from .errors import InputError as _InputError
 
-    try:
-        Camera(v["K"], v.get("dist", []), tuple(v["size"]), v.get("model", "pinhole"))
+    try:  # strings or booleans where numbers belong are refused, naming the field
+        K = numeric_array("K", v["K"])  # the shape is checked by Camera
+        dist = numeric_array("dist", v.get("dist", [])).ravel()
+        size = image_size("size", v["size"])
+        Camera(K, dist, size, v.get("model", "pinhole"))
     except (_InputError, TypeError, ValueError, OverflowError) as exc:
         return str(exc)
     return None
@@ -134,7 +140,7 @@ def _camera(v):
 def _yml(v):
     if _string(v):
         return _string(v)
-    return None if v.endswith((".yml", ".yaml")) else f"expected a .yml or .yaml path, got {v!r}"
+    return None if v.endswith((".yml", ".yaml")) else f"expected a .yml or .yaml path, got {_short(v)}"
 
 
 # section -> key -> (check, required)
@@ -147,7 +153,8 @@ SCHEMA = {
                  "mutual": (_bool, False), "matcher": (_choice("bf", "flann"), False),
                  "pattern_size": (_pattern, False)},
     "robust": {"threshold_px": (_number(0.0), False), "confidence": (_number(0.0, 1.0, hi_open=True), False),
-               "max_samples": (_number(0, integer=True), False), "seed": (_number(-1, integer=True), False)},
+               "max_samples": (_number(0, integer=True), False),
+               "seed": (_number(0, 2**32 - 1, lo_open=False, integer=True), False)},
     "solver": {"starts": (_number(0, integer=True), False), "max_starts": (_number(0, integer=True), False),
                "start_strategy": (_choice("random", "group", "hemisphere"), False),
                "weighting": (_choice("exact", "paper", "none"), False)},
@@ -231,14 +238,7 @@ def _pairs(path, node, where):
 
 def _construct(path, node, where):
     """The Python value of a node, with the safe constructor (InputError for unsafe tags)."""
-    loader = yaml.SafeLoader("")
-    try:
-        return loader.construct_object(node, deep=True)
-    except yaml.YAMLError as exc:
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise InputError(f"{path}:{_line(node)}: {where}: {problem}") from None
-    finally:
-        loader.dispose()
+    return bounded_yaml.construct(path, node, where)
 
 
 def _unknown(path, line, where, key, known):
@@ -279,14 +279,8 @@ def load_rig_config(path):
         section or key, a wrong type or range, a missing required key, an unknown version.
     """
     p = Path(path)
-    text = read_text(p)
-    try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        line = mark.line + 1 if mark is not None else 1
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise InputError(f"{p}:{line}: malformed YAML ({problem})") from None
+    text = read_text(p, what="rig configuration")
+    root = bounded_yaml.compose(p, text, opencv_directive=False)  # 1 MiB, 10^4 nodes with aliases expanded
     if root is None:
         raise InputError(f"{p}:1: file is empty")
     _refuse_python_tag(p, root, "")
@@ -299,7 +293,7 @@ def load_rig_config(path):
         if section == "version":
             v = _construct(p, node, "version")
             if v != 1 or isinstance(v, bool):
-                raise InputError(f"{p}:{line}: version: expected 1, got {v!r}")
+                raise InputError(f"{p}:{line}: version: expected 1, got {_short(v)}")
             version_seen = True
             continue
         if section not in SCHEMA:

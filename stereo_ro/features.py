@@ -267,7 +267,8 @@ def load_image(path, name="image"):
     if p.is_dir():
         raise InputError(f"{where}: a folder, not an image file")
     if not p.is_file():
-        raise InputError(f"{where}: no such file")
+        raise InputError(f"{where}: " + ("not a regular file (a FIFO, socket or device), not an image file"
+                                         if p.exists() else "no such file"))
     try:
         data = p.read_bytes()
     except OSError as exc:
@@ -712,8 +713,18 @@ def load_matches(path, *, min_rows=MIN_MATCHES):
     if p.is_dir():
         raise InputError(f"{p}: a folder, not a matches file")
     if not p.is_file():
-        raise InputError(f"{p}: no such file")
+        raise InputError(f"{p}: " + ("not a regular file (a FIFO, socket or device), not a matches file"
+                                     if p.exists() else "no such file"))
     if p.suffix.lower() == ".npz":
+        try:
+            with open(p, "rb") as f:
+                magic = f.read(4)
+        except OSError as exc:
+            raise InputError(f"{p}: cannot read the file ({exc.strerror or exc})") from None
+        if magic != b"PK\x03\x04":  # np.load would try it as a pickle and say so
+            raise InputError(f"{p}: not an .npz file (no zip header"
+                             + (", the file is empty)" if not magic else "); a text matches file needs a .csv or "
+                                ".txt name"))
         try:
             with np.load(p, allow_pickle=False) as z:
                 keys = set(z.files)

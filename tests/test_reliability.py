@@ -158,3 +158,221 @@ def test_sigterm_is_a_clean_shutdown_and_workers_die_with_their_parent(tmp_path)
     r = run("calibrate", d / "rig.yaml", "--out", out, "--resume", "-q")
     assert r.exit_code == 0, r.stderr
     assert json.loads((out / "result.json").read_text())["status"] == "ok"
+
+
+# ---------------------------------------------------------------------------
+# Resources: the bounded YAML loader, the 1 MiB caps
+
+from hypothesis import HealthCheck, example, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from stereo_ro.config import load_rig_config  # noqa: E402
+from stereo_ro.errors import InputError  # noqa: E402
+from stereo_ro.features import load_matches  # noqa: E402
+from stereo_ro.io import read_calibration  # noqa: E402
+from stereo_ro.io.bounded_yaml import MAX_FILE_BYTES, MAX_NODES, expanded_size  # noqa: E402
+
+HYPOTHESIS = {"deadline": None, "derandomize": True, "suppress_health_check": [HealthCheck.too_slow]}
+GOOD_CAMERA = "{K: [[500, 0, 320], [0, 500, 240], [0, 0, 1]], dist: [0, 0, 0, 0, 0], size: [640, 480]}"
+
+
+def _bomb(levels=9, width=9, anchor="a"):
+    """A "billion laughs" document: ``width ** levels`` values once its aliases are expanded."""
+    lines = [f"{anchor}0: &{anchor}0 [x, x, x, x, x, x, x, x, x]"]
+    for k in range(1, levels):
+        lines.append(f"{anchor}{k}: &{anchor}{k} [" + ", ".join([f"*{anchor}{k - 1}"] * width) + "]")
+    return lines
+
+
+def _one_line_input_error(call, path):
+    with pytest.raises(InputError) as info:
+        call()
+    text = str(info.value)
+    assert "\n" not in text and str(path) in text and len(text) < 600, text
+    return text
+
+
+def test_an_alias_bomb_is_refused_fast_in_configs_and_calibrations(tmp_path):
+    # in a config value (119 s and 5.9 GB before), under output.formats (a MemoryError traceback)
+    bomb = _bomb()
+    cfg = tmp_path / "rig.yaml"
+    cfg.write_text("version: 1\nrig:\n  calibration: c.yml\nx_anchors:\n" + "".join(f"  {ln}\n" for ln in bomb))
+    t0 = time.perf_counter()
+    text = _one_line_input_error(lambda: load_rig_config(cfg), cfg)
+    assert "expands to more than" in text
+    for where in ("  calibration: *a8\n", "output:\n  formats: *a8\n"):
+        cfg.write_text("version: 1\n" + "\n".join(bomb) + "\nrig:\n" + ("" if "calibration" not in where else where)
+                       + ("  calibration: c.yml\n" + where if "formats" in where else ""))
+        text = _one_line_input_error(lambda: load_rig_config(cfg), cfg)
+        assert "expands to more than" in text, text
+    cal = tmp_path / "left.yaml"  # a ROS camera_info with a bomb in it
+    cal.write_text("\n".join(bomb) + "\nimage_width: 640\nimage_height: 480\ncamera_matrix: {rows: 3, cols: 3, "
+                   "data: [500, 0, 320, 0, 500, 240, 0, 0, 1]}\ndistortion_coefficients: *a8\n")
+    assert "expands to more than" in _one_line_input_error(lambda: read_calibration(cal), cal)
+    assert time.perf_counter() - t0 < 60  # a sanity bound only (the bomb took minutes): not a benchmark
+    r = run("calibrate", cfg)
+    assert "expands to more than" in one_error_line(r)
+
+
+def test_a_small_alias_stays_legal_and_a_recursive_one_is_refused(tmp_path):
+    cfg = tmp_path / "rig.yaml"
+    cfg.write_text(f"version: 1\ncams:\n  x: &cam {GOOD_CAMERA}\n"
+                   "rig:\n  left: *cam\n  right: *cam\n")
+    with pytest.raises(InputError, match="cams: unknown key"):  # the anchor's section is not a known one
+        load_rig_config(cfg)
+    cfg.write_text(f"version: 1\nrig:\n  left: &cam {GOOD_CAMERA}\n  right: *cam\n")
+    c = load_rig_config(cfg)
+    assert c.cameras["left"] == c.cameras["right"]
+    cfg.write_text("version: 1\nrig: &r\n  calibration: c.yml\n  left: [*r]\n")
+    _one_line_input_error(lambda: load_rig_config(cfg), cfg)
+
+
+def test_expanded_size_counts_aliases_without_expanding_them():
+    import yaml
+
+    node = yaml.compose("\n".join(_bomb(levels=20)) + "\n")  # 9^20 values: counted in microseconds
+    assert expanded_size(node, MAX_NODES) == MAX_NODES + 1
+    # the mapping, its two keys, and the sequence of two counted once per reference
+    assert expanded_size(yaml.compose("a: &x [1, 2]\nb: *x\n"), MAX_NODES) == 1 + 2 + 2 * 3
+
+
+def test_configs_and_calibrations_are_capped_at_1_mib(tmp_path):
+    big = "# " + "x" * 100 + "\n"
+    for name, call in (("rig.yaml", load_rig_config), ("left.yaml", read_calibration),
+                       ("intrinsics.yml", read_calibration)):
+        path = tmp_path / name
+        path.write_text("version: 1\n" + big * (MAX_FILE_BYTES // len(big) + 1))
+        assert "at most 1048576 bytes" in _one_line_input_error(lambda: call(path), path)
+
+
+# ---------------------------------------------------------------------------
+# Silently wrong: strict numeric types, an incomplete calibration
+
+
+def _opencv_file(path, *, width="640", d1=True):
+    import cv2
+
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    for i in (1, 2):
+        fs.write(f"M{i}", K)
+        if d1 or i == 2:
+            fs.write(f"D{i}", np.array([[-0.1, 0.01, 0, 0, 0]]))
+        fs.write(f"image_width{i}", width if i == 1 else 640)
+        fs.write(f"image_height{i}", 480)
+    fs.release()
+    return path
+
+
+@pytest.mark.parametrize("name, text, key", [
+    ("rig.yaml", "version: 1\nrig:\n  left: {K: [['500', 0, 320], [0, 500, 240], [0, 0, 1]], size: [640, 480]}\n"
+                 f"  right: {GOOD_CAMERA}\n", "K"),
+    ("rig.yaml", "version: 1\nrig:\n  left: {K: [[500, 0, 320], [0, 500, 240], [0, 0, 1]], size: [true, 480]}\n"
+                 f"  right: {GOOD_CAMERA}\n", "size"),
+    ("rig.yaml", "version: 1\nrig:\n  calibration: c.yml\n  image_size: ['640', '480']\n", "image_size"),
+    ("rig.yaml", "version: 1\nrig:\n  calibration: c.yml\nrobust:\n  max_samples: true\n", "max_samples"),
+    ("left.yaml", "image_width: 640\nimage_height: 480\ncamera_matrix: {rows: 3, cols: 3, data: ['500', 0, 320, "
+                  "0, 500, 240, 0, 0, 1]}\ndistortion_coefficients: {rows: 1, cols: 5, data: [0, 0, 0, 0, 0]}\n",
+     "camera_matrix"),
+    ("left.yaml", "image_width: true\nimage_height: 480\ncamera_matrix: {rows: 3, cols: 3, data: [500, 0, 320, "
+                  "0, 500, 240, 0, 0, 1]}\ndistortion_coefficients: {rows: 1, cols: 5, data: [0, 0, 0, 0, 0]}\n",
+     "image_width"),
+    ("calib.json", json.dumps({"format": "stereo_ro.calibration", "version": 1, "left": {
+        "model": "pinhole", "K": [[500, 0, 320], [0, 500, 240], [0, 0, 1]], "dist": [0, 0, 0, 0, 0],
+        "size": ["640", "480"]}}), "size"),
+    ("camchain.yaml", "cam0: {camera_model: pinhole, intrinsics: [500, 500, 320, '240'], distortion_model: radtan, "
+                      "distortion_coeffs: [0, 0, 0, 0], resolution: [640, 480]}\n", "intrinsics"),
+])
+def test_strings_and_booleans_where_numbers_belong_are_refused_naming_the_key(tmp_path, name, text, key):
+    path = tmp_path / name
+    path.write_text(text)
+    call = load_rig_config if name == "rig.yaml" else read_calibration
+    msg = _one_line_input_error(lambda: call(path), path)
+    assert key in msg, msg
+
+
+def test_opencv_string_image_width_and_missing_d1_through_the_cli(tmp_path):
+    matches = tmp_path / "m.csv"
+    matches.write_text("x_left,y_left,x_right,y_right\n" + "".join(f"{k},{k % 7},{k + 1},{k % 5}\n"
+                                                                    for k in range(20)))
+    for path, key in ((_opencv_file(tmp_path / "a.yml", width="640"), "image_width1"),
+                      (_opencv_file(tmp_path / "b.yml", width=640, d1=False), "D1")):
+        line = one_error_line(run("solve", matches, "--intrinsics", path, "--out", tmp_path / "out"))
+        assert str(path) in line and key in line, line
+        assert not (tmp_path / "out").exists()
+
+
+def test_seed_out_of_range_in_a_config_says_what_is_allowed(tmp_path):
+    cfg = tmp_path / "rig.yaml"
+    cfg.write_text("version: 1\nrig:\n  calibration: c.yml\nrobust:\n  seed: -1\n")
+    assert "expected an integer in [0, 4294967295], got -1" in _one_line_input_error(lambda: load_rig_config(cfg), cfg)
+
+
+# ---------------------------------------------------------------------------
+# Misleading messages: FIFOs, devices, a text file named .npz
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo") or not Path("/dev/zero").exists(), reason="POSIX FIFOs and /dev/zero")
+def test_fifos_and_devices_are_named_as_such_and_never_read(tmp_path):
+    from stereo_ro.features import load_image
+
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)  # reading it would block forever: the checks never open it
+    for path in (fifo, Path("/dev/zero")):
+        for call in (load_matches, lambda p: load_image(p, name=None), read_calibration, load_rig_config):
+            assert "not a regular file" in _one_line_input_error(lambda: call(path), path)
+
+
+def test_a_text_file_named_npz(tmp_path):
+    path = tmp_path / "m.npz"
+    path.write_text("x_left,y_left,x_right,y_right\n1,2,3,4\n")
+    msg = _one_line_input_error(lambda: load_matches(path), path)
+    assert "not an .npz file" in msg and "pickled" not in msg
+
+
+# ---------------------------------------------------------------------------
+# Fuzzing every loader in-process: an InputError of one line, never another exception
+
+YAML_PIECES = st.sampled_from(["version: 1\n", "rig:\n", "  calibration: c.yml\n", f"  left: &c {GOOD_CAMERA}\n",
+                               "  right: *c\n", "  image_size: [640, 480]\n", "features:\n", "  ratio: 0.7\n",
+                               "  max_features: '8000'\n", "robust:\n", "  seed: -1\n", "  seed: true\n",
+                               "output:\n", "  formats: [opencv, json]\n", "  formats: *c\n", "a: &a [x, x, x]\n",
+                               "b: &b [*a, *a, *a, *a]\n", "c: [*b, *b, *b, *b, *b]\n", "  K: [['1', 2]]\n",
+                               "x: *nothing\n", "\t\n", "- 1\n", "{", "!!python/object:os.system\n", "%YAML:1.0\n",
+                               "camera_matrix: {rows: 3, cols: 3, data: [1, 0, 0, 0, 1, 0, 0, 0, 1]}\n",
+                               "image_width: 640\n", "image_height: '480'\n", "cam0: {intrinsics: [1, 1, 1, 1]}\n",
+                               "distortion_coefficients: {rows: 1, cols: 5, data: [0, 0, 0, 0, 0]}\n"])
+
+
+@settings(max_examples=150, **HYPOTHESIS)
+@given(pieces=st.lists(YAML_PIECES, max_size=12), which=st.sampled_from(["config", "calibration"]))
+@example(pieces=["version: 1\n", "rig:\n", "  calibration: c.yml\n", "a: &a [x, x, x]\n", "b: &b [*a, *a, *a, *a]\n"],
+         which="config")
+def test_fuzzed_yaml_gives_one_input_error_line_or_a_result(tmp_path_factory, pieces, which):
+    d = tmp_path_factory.mktemp("fuzz")
+    path = d / ("rig.yaml" if which == "config" else "calib.yaml")
+    path.write_text("".join(pieces))
+    try:
+        (load_rig_config if which == "config" else lambda p: read_calibration(p, size=(640, 480)))(path)
+    except InputError as exc:
+        assert "\n" not in str(exc) and str(path) in str(exc) and len(str(exc)) < 1000, str(exc)
+
+
+ROW = st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.integers(-5, 2000).map(str),
+                         st.sampled_from(["", "x", "1e999", "true", "#", '"1"'])), min_size=0, max_size=6)
+
+
+@settings(max_examples=150, **HYPOTHESIS)
+@given(header=st.sampled_from(["x_left,y_left,x_right,y_right\n", "x_left y_left x_right y_right\n", "", "# c\n"]),
+       rows=st.lists(ROW, max_size=12), sep=st.sampled_from([",", " ", "\t"]),
+       suffix=st.sampled_from([".csv", ".txt", ".npz", ""]))
+def test_fuzzed_matches_files_give_one_input_error_line_or_matches(tmp_path_factory, header, rows, sep, suffix):
+    path = tmp_path_factory.mktemp("fuzz") / f"m{suffix}"
+    path.write_text(header + "".join(sep.join(r) + "\n" for r in rows))
+    try:
+        m = load_matches(path)
+    except InputError as exc:
+        assert "\n" not in str(exc) and str(path) in str(exc), str(exc)
+        return
+    assert m.points_left.shape == m.points_right.shape and len(m.points_left) >= 5
+    assert np.all(np.isfinite(m.points_left)) and np.all(np.isfinite(m.points_right))

@@ -22,22 +22,18 @@ def check_readable(path):
     if not p.exists():
         raise InputError(f"{p}: file not found")
     if not p.is_file():
-        raise InputError(f"{p}: not a regular file")
+        kind = "a folder" if p.is_dir() else "a FIFO, socket or device"
+        raise InputError(f"{p}: not a regular file ({kind})")
     if p.stat().st_size == 0:
         raise InputError(f"{p}: file is empty")
     return p
 
 
-def read_text(path):
-    """Text of a readable file (UTF-8), InputError otherwise."""
-    p = check_readable(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise InputError(f"{p}: not a UTF-8 text file") from None
-    if not text.strip():
-        raise InputError(f"{p}: file is empty")
-    return text
+def read_text(path, what="calibration or configuration file"):
+    """Text of a readable UTF-8 file of at most 1 MiB (:mod:`.bounded_yaml`), InputError otherwise."""
+    from .bounded_yaml import read_bounded_text
+
+    return read_bounded_text(path, what=what)
 
 
 @contextmanager
@@ -89,17 +85,14 @@ def convert_length(T, from_units, to_units):
 
 
 def as_matrix(path, key, value, shape):
-    """``value`` as a float array of ``shape`` (a total size that matches), or InputError."""
-    try:
-        a = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{path}: {key} is not numeric") from None
-    if a.size != int(np.prod(shape)):
-        raise InputError(f"{path}: {key} has {a.size} values, expected {int(np.prod(shape))} ({shape})")
-    a = a.reshape(shape)
-    if not np.all(np.isfinite(a)):
-        raise InputError(f"{path}: {key} contains NaN or inf")
-    return a
+    """``value`` as a float array of ``shape`` (a total size that matches), or InputError.
+
+    Strict (:func:`.strict.numeric_array`): a string or a boolean where a number belongs is
+    refused, naming the key.
+    """
+    from .strict import numeric_array
+
+    return numeric_array(f"{path}: {key}", value, shape)
 
 
 def check_rotation(path, key, R):

@@ -46,7 +46,9 @@ import yaml
 from ..camera import Camera
 from ..errors import InputError
 from ._common import T_UNITS, as_matrix, check_rotation, convert_length, read_text, write_text_atomic
+from . import bounded_yaml
 from .opencv_yaml import CONVENTION, read_filestorage, read_opencv_cameras, rectify
+from .strict import image_size, integer, numeric_array, short
 
 __all__ = ["Calibration", "read_calibration", "detect_format", "read_ros_camera_info", "read_ros_pair",
            "write_ros_camera_info", "RosCameraInfo", "read_kalibr", "write_kalibr", "read_json", "write_json",
@@ -96,46 +98,9 @@ class Calibration:
 # Detection and the common reader
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that refuses a key repeated in a mapping (PyYAML keeps the last)."""
-
-
-def _unique_mapping(loader, node, deep=False):
-    seen = {}
-    for key_node, _ in node.value:
-        if key_node.tag == "tag:yaml.org,2002:merge":
-            continue
-        key = loader.construct_object(key_node, deep=deep)
-        try:
-            first = seen.get(key)
-        except TypeError:  # an unhashable key: the constructor reports it
-            continue
-        if first is not None:
-            raise yaml.constructor.ConstructorError(
-                None, None, f"repeated key {key!r} (first on line {first})", key_node.start_mark)
-        seen[key] = key_node.start_mark.line + 1
-    return loader.construct_mapping(node, deep=deep)
-
-
-_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _unique_mapping)
-
-
 def _yaml_load(path, text):
-    """Safe load of a YAML text (no tags evaluated, no repeated keys), accepting OpenCV's ``%YAML:1.0`` line."""
-    lines = text.splitlines()
-    if lines and lines[0].strip().startswith("%YAML:"):
-        # the directive (YAML 1.0 syntax) carries nothing else; an empty line keeps the line numbers
-        text = "\n".join([""] + lines[1:]) + "\n"
-    try:
-        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader subclass)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise InputError(f"{path}:{where}: malformed YAML ({problem})") from None
-    if not isinstance(data, dict):
-        raise InputError(f"{path}: expected a YAML mapping at the top level, got {type(data).__name__}")
-    return data
+    """Safe, bounded load of a YAML mapping (:mod:`.bounded_yaml`), accepting OpenCV's ``%YAML:1.0`` line."""
+    return bounded_yaml.load_mapping(path, text)
 
 
 def _classify(path, text):
@@ -243,12 +208,13 @@ def _ros_matrix(path, data, key, shape, required=True):
 
 def _ros_from_data(path, data):
     for key in ("image_width", "image_height"):
-        if not isinstance(data.get(key), int):
+        if key not in data:
             raise InputError(f"{path}: ROS camera_info needs an integer {key}")
+        integer(f"{path}: {key}", data[key], minimum=1)
     K = _ros_matrix(path, data, "camera_matrix", (3, 3))
     model_name = data.get("distortion_model", "plumb_bob")
-    if model_name not in _ROS_MODELS:
-        raise InputError(f"{path}: distortion_model {model_name!r} is not one of {tuple(_ROS_MODELS)}")
+    if not isinstance(model_name, str) or model_name not in _ROS_MODELS:
+        raise InputError(f"{path}: distortion_model {short(model_name)} is not one of {tuple(_ROS_MODELS)}")
     model, counts = _ROS_MODELS[model_name]
     D = _ros_matrix(path, data, "distortion_coefficients", None)
     if D.size not in counts and not (D.size == 0):
@@ -263,7 +229,7 @@ def _ros_from_data(path, data):
     P = np.c_[K, np.zeros(3)] if P is None else P
     units = data.get("stereo_ro_T_units", "m")
     if units not in T_UNITS:
-        raise InputError(f"{path}: stereo_ro_T_units must be one of {T_UNITS}, got {units!r}")
+        raise InputError(f"{path}: stereo_ro_T_units must be one of {T_UNITS}, got {short(units)}")
     return RosCameraInfo(cam, R_rect, P, str(data.get("camera_name", "")), units)
 
 
@@ -296,7 +262,7 @@ def read_ros_pair(path_left, path_right):
     """
     a, b = read_ros_camera_info(path_left), read_ros_camera_info(path_right)
     if a.T_units != b.T_units:
-        raise InputError(f"{path_right}: stereo_ro_T_units {b.T_units!r} differs from {path_left}'s {a.T_units!r}")
+        raise InputError(f"{path_right}: stereo_ro_T_units {short(b.T_units)} differs from {path_left}'s {short(a.T_units)}")
     Kp = b.P[:, :3]
     if abs(np.linalg.det(Kp)) < 1e-12:
         raise InputError(f"{path_right}: projection_matrix has a singular left 3x3 block")
@@ -384,7 +350,7 @@ def _kalibr_camera(path, key, node):
     if not isinstance(node, dict):
         raise InputError(f"{path}: {key} must be a mapping")
     if node.get("camera_model", "pinhole") != "pinhole":
-        raise InputError(f"{path}: {key}/camera_model {node.get('camera_model')!r} is not supported (pinhole only)")
+        raise InputError(f"{path}: {key}/camera_model {short(node.get('camera_model'))} is not supported (pinhole only)")
     fu, fv, pu, pv = as_matrix(path, f"{key}/intrinsics", node.get("intrinsics", []), (4,))
     dm = node.get("distortion_model", "radtan")
     coeffs = as_matrix(path, f"{key}/distortion_coeffs", node.get("distortion_coeffs", [0, 0, 0, 0]), (4,))
@@ -395,10 +361,8 @@ def _kalibr_camera(path, key, node):
     elif dm == "none":
         model, coeffs = "pinhole", np.zeros(4)
     else:
-        raise InputError(f"{path}: {key}/distortion_model {dm!r} is not supported (radtan, equidistant, none)")
-    res = node.get("resolution")
-    if not (isinstance(res, list) and len(res) == 2 and all(isinstance(v, int) for v in res)):
-        raise InputError(f"{path}: {key}/resolution must be [width, height], got {res!r}")
+        raise InputError(f"{path}: {key}/distortion_model {short(dm)} is not supported (radtan, equidistant, none)")
+    res = image_size(f"{path}: {key}/resolution", node.get("resolution"))
     try:
         return Camera([[fu, 0, pu], [0, fv, pv], [0, 0, 1]], coeffs, tuple(res), model)
     except InputError as exc:
@@ -418,7 +382,7 @@ def _kalibr_from_data(path, data):
     R = check_rotation(path, "cam1/T_cn_cnm1 rotation", M[:3, :3])
     units = data["cam1"].get("stereo_ro_T_units", "m")
     if units not in T_UNITS:
-        raise InputError(f"{path}: cam1/stereo_ro_T_units must be one of {T_UNITS}, got {units!r}")
+        raise InputError(f"{path}: cam1/stereo_ro_T_units must be one of {T_UNITS}, got {short(units)}")
     return Calibration(left, right, R, M[:3, 3].copy(), units, "kalibr", path)
 
 
@@ -525,8 +489,11 @@ def write_json(path, calibration, *, extra=None):
 def _json_camera(path, key, node):
     if not isinstance(node, dict):
         raise InputError(f"{path}: {key} must be an object with model, K, dist, size")
+    K = numeric_array(f"{path}: {key}.K", node.get("K"), (3, 3))
+    dist = None if node.get("dist") is None else numeric_array(f"{path}: {key}.dist", node["dist"]).ravel()
+    size = image_size(f"{path}: {key}.size", node.get("size"))
     try:
-        return Camera(node.get("K"), node.get("dist"), node.get("size"), node.get("model", "pinhole"))
+        return Camera(K, dist, size, node.get("model", "pinhole"))
     except InputError as exc:
         raise InputError(f"{path}: {key}: {exc}") from None
 
@@ -541,7 +508,7 @@ def _json_from_data(path, data):
         T = as_matrix(path, "T", data["T"], (3,))
     units = data.get("T_units")
     if units is not None and units not in T_UNITS:
-        raise InputError(f"{path}: T_units must be one of {T_UNITS}, got {units!r}")
+        raise InputError(f"{path}: T_units must be one of {T_UNITS}, got {short(units)}")
     return Calibration(left, right, R, T, units, "json", path, dict(data.get("extra") or {}))
 
 

@@ -38,6 +38,7 @@ import numpy as np
 from ..camera import Camera
 from ..errors import InputError
 from ._common import T_UNITS, as_matrix, atomic_path, check_readable, check_rotation
+from .strict import integer, numeric_array, short
 
 __all__ = ["write_extrinsics", "write_intrinsics", "read_extrinsics", "read_opencv_cameras", "rectify",
            "Extrinsics", "HEADERS", "CONVENTION"]
@@ -86,8 +87,14 @@ def _fs_write(fs, key, value):
 
 
 def open_filestorage(path):
-    """A ``cv2.FileStorage`` open for reading, or InputError naming the file."""
+    """A ``cv2.FileStorage`` open for reading, or InputError naming the file (at most 1 MiB)."""
+    from .bounded_yaml import MAX_FILE_BYTES
+
     p = check_readable(path)
+    size = p.stat().st_size
+    if size > MAX_FILE_BYTES:
+        raise InputError(f"{p}: {size} bytes; a calibration file may have at most {MAX_FILE_BYTES} bytes "
+                         "(refused unread)")
     if p.suffix.lower() not in (".yml", ".yaml", ".xml", ".json"):
         raise InputError(f"{p}: cv2.FileStorage needs a .yml, .yaml, .xml or .json name")
     try:
@@ -174,7 +181,7 @@ def read_filestorage(path):
 def _write_filestorage(path, items, header):
     """Write ``items`` (list of ("#", comment) or (key, value)) atomically with FileStorage."""
     if header not in HEADERS:
-        raise InputError(f"header: expected one of {tuple(HEADERS)}, got {header!r}")
+        raise InputError(f"header: expected one of {tuple(HEADERS)}, got {short(header)}")
     p = Path(path)
     if p.suffix.lower() not in (".yml", ".yaml"):
         raise InputError(f"{p}: the file name must end in .yml or .yaml")
@@ -325,7 +332,7 @@ def write_extrinsics(path, result, camera_left, camera_right, *, baseline_mm=Non
         T, units = t_unit, "unit"
     else:
         if not np.isfinite(baseline_mm) or baseline_mm <= 0:
-            raise InputError(f"baseline_mm: expected a positive length, got {baseline_mm!r}")
+            raise InputError(f"baseline_mm: expected a positive length, got {short(baseline_mm)}")
         T, units = t_unit * float(baseline_mm), "mm"
     from .. import quaternion
 
@@ -425,29 +432,34 @@ def read_extrinsics(path):
     R, T = _pose_from_fields(p, fields)
     units = fields.get("T_units")
     if units is not None and units not in T_UNITS:
-        raise InputError(f"{p}: T_units must be one of {T_UNITS}, got {units!r}")
+        raise InputError(f"{p}: T_units must be one of {T_UNITS}, got {short(units)}")
     rest = {k: v for k, v in fields.items() if k not in ("R", "T", "T_units")}
     return Extrinsics(R=R, T=T, T_units=units, fields=rest, path=p)
 
 
 def _size_from(path, fields, suffix, size):
-    w, h = fields.get(f"image_width{suffix}"), fields.get(f"image_height{suffix}")
-    if w is None and suffix:
-        w, h = fields.get("image_width"), fields.get("image_height")
+    keys = (f"image_width{suffix}", f"image_height{suffix}")
+    if fields.get(keys[0]) is None and suffix:
+        keys = ("image_width", "image_height")
+    w, h = fields.get(keys[0]), fields.get(keys[1])
     if w is not None and h is not None:
-        return (int(w), int(h))
+        return (integer(f"{path}: {keys[0]}", w, minimum=1), integer(f"{path}: {keys[1]}", h, minimum=1))
     if size is not None:
         return tuple(size)
-    raise InputError(f"{path}: no image size in the file (image_width/image_height); pass size=(width, height)")
+    raise InputError(f"{path}: no image size in the file (image_width{suffix}/image_height{suffix}); give it "
+                     "with rig.image_size in a rig configuration (read_calibration(path, size=(w, h)) in Python)")
 
 
-def _camera(path, key, K, D, size, model):
+def _camera(path, key, K, D, size, model, d_key):
     K = as_matrix(path, key, K, (3, 3))
-    if D is not None:
-        try:
-            D = np.asarray(D, dtype=np.float64).ravel()
-        except (TypeError, ValueError):
-            raise InputError(f"{path}: the distortion coefficients of {key} are not numeric") from None
+    if D is None:
+        # FORMATS.md: an incomplete file is an error. A camera without its distortion would be
+        # solved as distortion-free, silently (26 degrees off on a real lens).
+        raise InputError(f"{path}: {key} has no distortion coefficients ({d_key} missing); an incomplete "
+                         f"calibration (write {d_key}: [0, 0, 0, 0, 0] for a lens without distortion)")
+    D = numeric_array(f"{path}: {d_key}", D).ravel()
+    if not isinstance(model, str):
+        raise InputError(f"{path}: the model of {key} must be a string, got {short(model)}")
     try:
         return Camera(K, D, size, model)
     except InputError as exc:
@@ -489,12 +501,15 @@ def read_opencv_cameras(path, *, size=None, fields=None):
             cams = []
             for i, k in ((1, kl), (2, kr)):
                 model = f.get(f"model{i}", "pinhole")
-                cams.append(_camera(p, k, f[k], f.get(f"D{i}"), _size_from(p, f, str(i), size), model))
+                cams.append(_camera(p, k, f[k], f.get(f"D{i}"), _size_from(p, f, str(i), size), model, f"D{i}"))
             break
     if cams is None and "camera_matrix" in f:
-        model = "fisheye" if int(f.get("fisheye_model", 0) or 0) else "pinhole"
+        fisheye = f.get("fisheye_model", 0)
+        if fisheye is None:
+            fisheye = 0
+        model = "fisheye" if integer(f"{p}: fisheye_model", fisheye) else "pinhole"
         cams = [_camera(p, "camera_matrix", f["camera_matrix"], f.get("distortion_coefficients"),
-                        _size_from(p, f, "", size), model), None]
+                        _size_from(p, f, "", size), model, "distortion_coefficients"), None]
     if cams is None:
         raise InputError(f"{p}: no camera in the file (expected M1/M2, K1/K2 or camera_matrix; "
                          f"found {', '.join(sorted(f)) or 'no keys'})")
