@@ -142,7 +142,7 @@ MAX_OUTSIDE_FRACTION = 0.1
 IMAGE_MARGIN_PX = 1.0
 
 
-def _check_in_image(points_left, points_right, cam_l, cam_r):
+def _check_in_image(points_left, points_right, cam_l, cam_r, total=None):
     """Warnings for matches outside their camera's image; InputError when many are.
 
     The camera model is defined there too (see ``Camera.pixels_to_rays``), and a few such
@@ -174,9 +174,61 @@ def _check_in_image(points_left, points_right, cam_l, cam_r):
     both = np.concatenate([np.asarray(points_left, np.float64), np.asarray(points_right, np.float64)], axis=1)
     distinct = len(np.unique(both, axis=0))
     if distinct < MIN_DISTINCT:
-        raise InputError(f"only {distinct} distinct matches among {len(both)} (need {MIN_DISTINCT}): "
+        raise InputError(f"only {distinct} distinct matches among {total or len(both)} (need {MIN_DISTINCT}): "
                          "no pose can be estimated from repeated matches")
     return warnings
+
+
+# Views whose matches move less than this (px, at the 95th percentile) are one view twice:
+# no baseline can be seen, whatever the cameras say (the same image as left and right).
+IDENTICAL_VIEWS_PX = 0.5
+
+
+def drop_duplicate_matches(points_left, points_right, scores=None):
+    """Exact repeats of a match (the same four coordinates) removed, the first kept.
+
+    A row repeated k times weighs k times in the fit and shrinks the reported sigmas by
+    sqrt(k) without adding information. Returns ``(points_left, points_right, scores,
+    dropped)``; malformed input is returned as it is (the estimate names it).
+    """
+    try:
+        pl = np.asarray(points_left, dtype=np.float64)
+        pr = np.asarray(points_right, dtype=np.float64)
+    except (TypeError, ValueError):
+        return points_left, points_right, scores, 0
+    if pl.ndim != 2 or pl.shape[1:] != (2,) or pr.shape != pl.shape or not len(pl):
+        return points_left, points_right, scores, 0
+    _, first = np.unique(np.concatenate([pl, pr], axis=1), axis=0, return_index=True)
+    if len(first) == len(pl):
+        return pl, pr, scores, 0
+    keep = np.sort(first)
+    sc = None if scores is None else np.asarray(scores, dtype=np.float64)[keep]
+    return pl[keep], pr[keep], sc, len(pl) - len(keep)
+
+
+def identical_views(points_left, points_right):
+    """``(True, p95_px)`` when the matches hardly move between the views (:data:`IDENTICAL_VIEWS_PX`)."""
+    try:
+        d = np.linalg.norm(np.asarray(points_left, float) - np.asarray(points_right, float), axis=1)
+    except (TypeError, ValueError):
+        return False, None
+    if len(d) < MIN_DISTINCT or not np.all(np.isfinite(d)):
+        return False, None
+    p95 = float(np.percentile(d, 95))
+    return p95 < IDENTICAL_VIEWS_PX, p95
+
+
+class _NoEstimate:
+    """What ``_run`` records for valid input that no estimate was made from (status, message)."""
+
+    def __init__(self, status, message, n):
+        nan3 = np.full(3, np.nan)
+        self.status, self.message = status, message
+        self.R, self.t, self.q = np.full((3, 3), np.nan), nan3, np.full(4, np.nan)
+        self.inliers = np.zeros(n, bool)
+        self.rms_px = self.sigma_px = self.threshold_px = np.nan
+        self.rotation_sigma_deg = self.baseline_sigma_deg = np.nan
+        self.diagnostics = {}
 
 
 def _check_out_dir(out_dir, overwrite):
@@ -393,33 +445,59 @@ def _pair_report(tmp, record, pl, pr, inliers, cam_l, cam_r, images):
 
 
 def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, timings, extra=None,
-         robust=None, scores=None, report=True, images=(None, None)):
+         robust=None, scores=None, report=True, images=(None, None), few_matches=None, write_unusable=False):
+    """Estimate and write one run. ``few_matches``: the message of a valid pair of images with
+    fewer than MIN_MATCHES matches (a ``too_few_matches`` result, exit 3, instead of an InputError)."""
     from .io import write_extrinsics
 
     t0 = time.perf_counter()
     baseline_mm = _check_baseline(baseline_mm)
     out = _check_out_dir(out_dir, overwrite)
-    warnings = _check_in_image(pl, pr, cam_l, cam_r)
+    given = len(pl) if hasattr(pl, "__len__") else None
+    pl, pr, scores, dropped = drop_duplicate_matches(pl, pr, scores)
+    warnings = []
+    if dropped:
+        warnings.append(f"{dropped} repeated match rows dropped (an exact repeat counts once; it would shrink "
+                        "the sigmas without adding information)")
     options = dict(robust or {})
     options.setdefault("rng", rng)
-    result = estimate_from_pixels(pl, pr, cam_l, cam_r, **options)
+    same, p95 = identical_views(pl, pr) if few_matches is None else (False, None)
+    if few_matches is not None:
+        result = _NoEstimate("too_few_matches", few_matches, len(pl))
+    elif same:
+        warnings += _check_in_image(pl, pr, cam_l, cam_r, given)
+        result = _NoEstimate("identical_views", f"the two views are one view: 95% of the {len(pl)} matches move "
+                             f"at most {p95:.2g} px between them (the same image twice?); no baseline can be "
+                             "seen", len(pl))
+    else:
+        warnings += _check_in_image(pl, pr, cam_l, cam_r, given)
+        result = estimate_from_pixels(pl, pr, cam_l, cam_r, **options)
     timings["estimate_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
-    opencv = _opencv_record(result, pl, pr, cam_l, cam_r)
+    if isinstance(result, _NoEstimate):
+        opencv = {"ok": False, "error": f"not run: {result.status}"}
+    else:
+        opencv = _opencv_record(result, pl, pr, cam_l, cam_r)
     timings["opencv_s"] = time.perf_counter() - t1
     timings["stereo_ro"] = result.diagnostics.get("timings", {})
 
     has_pose = bool(np.all(np.isfinite(result.R)) and np.all(np.isfinite(result.t)))
+    write_pose = has_pose and (result.status in USABLE_STATUSES or write_unusable)
     if not has_pose:
         warnings.append(f"extrinsics.yml not written: status {result.status} has no baseline direction")
+    elif not write_pose:
+        # every OpenCV reader would use the file; its status key is read by nobody
+        warnings.append(f"extrinsics.yml not written: status {result.status} is not a usable estimate "
+                        "(--write-unusable writes it anyway)")
     elif result.status not in USABLE_STATUSES:
-        warnings.append(f"status {result.status}: the pose in extrinsics.yml is not to be trusted")
+        warnings.append(f"status {result.status}: the pose in extrinsics.yml is not to be trusted "
+                        "(written because of --write-unusable)")
     record = {
         "format": "stereo_ro.result", "version": 1,
         "convention": "X_right = R @ X_left + t, |t| = 1; q = (w, x, y, z); baseline b = -t",
         "status": result.status, "message": result.message, "ok": result.status in USABLE_STATUSES,
         "R": result.R, "t": result.t, "q": result.q,
-        "inliers": int(np.sum(result.inliers)), "matches": len(pl),
+        "inliers": int(np.sum(result.inliers)), "matches": len(pl), "repeated_matches_dropped": dropped,
         "rms_px": result.rms_px, "sigma_px": result.sigma_px, "threshold_px": result.threshold_px,
         "rotation_sigma_deg": result.rotation_sigma_deg, "baseline_sigma_deg": result.baseline_sigma_deg,
         "baseline_mm": baseline_mm, "T_units": "unit" if baseline_mm is None else "mm",
@@ -433,7 +511,7 @@ def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, 
     remove_temporaries(out)
     tmp = make_temporary_folder(out)
     try:
-        if has_pose:
+        if write_pose:
             write_extrinsics(tmp / "extrinsics.yml", result, cam_l, cam_r, baseline_mm=baseline_mm)
             record["files"].append("extrinsics.yml")
         _write_matches(tmp / "matches.npz", pl, pr, result.inliers, scores)
@@ -467,7 +545,7 @@ def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, 
 
 
 def solve_matches(points_left, points_right, calibration, *, out_dir, baseline_mm=None, rng=0, overwrite=False,
-                  inputs=None):
+                  inputs=None, write_unusable=False):
     """Relative orientation of matched pixels, written into ``out_dir``.
 
     Parameters
@@ -486,6 +564,9 @@ def solve_matches(points_left, points_right, calibration, *, out_dir, baseline_m
         Replace the results of an earlier run in ``out_dir``.
     inputs : dict, optional
         Provenance recorded in ``result.json`` (file names).
+    write_unusable : bool
+        Write ``extrinsics.yml`` for a pose whose status is not usable too (by default only
+        ``result.json`` and the report say what was found).
 
     Returns
     -------
@@ -505,10 +586,11 @@ def solve_matches(points_left, points_right, calibration, *, out_dir, baseline_m
     if source is not None:
         info.setdefault("intrinsics", source)
     return _run(points_left, points_right, cam_l, cam_r, out_dir=out_dir, baseline_mm=baseline_mm, rng=rng,
-                overwrite=overwrite, inputs=info, timings=timings)
+                overwrite=overwrite, inputs=info, timings=timings, write_unusable=write_unusable)
 
 
-def solve_matches_file(matches, calibration, *, out_dir, baseline_mm=None, rng=0, overwrite=False):
+def solve_matches_file(matches, calibration, *, out_dir, baseline_mm=None, rng=0, overwrite=False,
+                       write_unusable=False):
     """:func:`solve_matches` on a matches file (:func:`stereo_ro.features.load_matches`).
 
     InputError messages of the estimate name the file.
@@ -522,7 +604,7 @@ def solve_matches_file(matches, calibration, *, out_dir, baseline_mm=None, rng=0
     try:
         return solve_matches(m.points_left, m.points_right, (cam_l, cam_r), out_dir=out_dir,
                              baseline_mm=baseline_mm, rng=rng, overwrite=overwrite,
-                             inputs={"matches": str(matches), "intrinsics": source})
+                             inputs={"matches": str(matches), "intrinsics": source}, write_unusable=write_unusable)
     except InputError as exc:
         text = str(exc)
         if text.startswith((str(Path(out_dir)), "baseline_mm")):
@@ -530,7 +612,7 @@ def solve_matches_file(matches, calibration, *, out_dir, baseline_mm=None, rng=0
         raise InputError(f"{matches}: {text}") from None
 
 
-def match_images(image_left, image_right, cam_l, cam_r, features=None):
+def match_images(image_left, image_right, cam_l, cam_r, features=None, allow_few=False):
     """Read two images, check them against their cameras and match them.
 
     Parameters
@@ -542,6 +624,9 @@ def match_images(image_left, image_right, cam_l, cam_r, features=None):
         ``max_features``, ``ratio``, ``mutual``, ``matcher``); ``detector="chessboard"``
         with ``pattern_size`` finds the inner corners of a chessboard instead
         (:func:`stereo_ro.features.chessboard_correspondences`).
+    allow_few : bool
+        Return fewer than 5 matches (a valid pair without enough texture: the caller
+        records a ``too_few_matches`` result) instead of raising.
 
     Returns
     -------
@@ -585,13 +670,27 @@ def match_images(image_left, image_right, cam_l, cam_r, features=None):
         raise InputError(text if text.startswith((str(image_left), str(image_right)))
                          else f"{image_left}: {text}") from None
     seconds = time.perf_counter() - t0
-    if len(m) < MIN_MATCHES:
+    if len(m) < MIN_MATCHES and not allow_few:
         raise InputError(f"{image_left}: only {len(m)} matches with {image_right} (need {MIN_MATCHES})")
     return m, tuple(images), seconds
 
 
+def _few_matches_message(m, image_left, image_right):
+    """Why a valid pair of images gave fewer than MIN_MATCHES matches, in one line."""
+    from .features import MIN_MATCHES
+
+    kps = m.info.get("keypoints")
+    if kps is not None and min(kps) == 0:
+        which = [str(p) for p, k in zip((image_left, image_right), kps) if k == 0]
+        return (f"no features found in {' and '.join(which)} (a uniform or featureless image?); "
+                f"{len(m)} matches, need {MIN_MATCHES}")
+    found = f" ({kps[0]} and {kps[1]} keypoints)" if kps is not None else ""
+    return f"only {len(m)} matches between the images{found}, need {MIN_MATCHES}: too little shared texture"
+
+
 def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift", max_features=8000, ratio=0.8,
-               features=None, robust=None, baseline_mm=None, rng=0, overwrite=False, report=True, name=None):
+               features=None, robust=None, baseline_mm=None, rng=0, overwrite=False, report=True, name=None,
+               write_unusable=False):
     """Match two images (:func:`match_images`) and solve as :func:`solve_matches`.
 
     Parameters
@@ -610,6 +709,8 @@ def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift"
         Also write ``report.html``.
     name : str, optional
         The pair's name in the record and the report.
+    write_unusable : bool
+        As for :func:`solve_matches`.
 
     Returns
     -------
@@ -628,7 +729,10 @@ def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift"
     _check_out_dir(out_dir, overwrite)
     if features is None:
         features = {"detector": detector, "max_features": max_features, "ratio": ratio}
-    m, images, seconds = match_images(image_left, image_right, cam_l, cam_r, features)
+    from .features import MIN_MATCHES
+
+    m, images, seconds = match_images(image_left, image_right, cam_l, cam_r, features, allow_few=True)
+    few = _few_matches_message(m, image_left, image_right) if len(m) < MIN_MATCHES else None
     timings = {"matching_s": seconds}
     info = {k: plain(v) for k, v in m.info.items()}
     inputs = {"left": str(image_left), "right": str(image_right), "intrinsics": source}
@@ -638,7 +742,7 @@ def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift"
     try:
         return _run(m.points_left, m.points_right, cam_l, cam_r, out_dir=out_dir, baseline_mm=baseline_mm, rng=rng,
                     overwrite=overwrite, inputs=inputs, timings=timings, extra=extra, robust=robust,
-                    scores=m.scores, report=report, images=images)
+                    scores=m.scores, report=report, images=images, few_matches=few, write_unusable=write_unusable)
     except InputError as exc:
         text = str(exc)
         if text.startswith(str(Path(out_dir))):

@@ -762,9 +762,9 @@ def _opencv_intrinsics(path, K, dist=(0, 0, 0, 0, 0), size=(1280, 960)):
 
 
 @pytest.mark.parametrize("K, dist, pattern", [
-    ([[np.nan, 0, 640], [0, 800, 480], [0, 0, 1]], None, "M1 contains NaN or inf"),
-    ([[800, 0, np.inf], [0, 800, 480], [0, 0, 1]], None, "M1 contains NaN or inf"),
-    (None, [np.nan, 0, 0, 0, 0], "dist: contains NaN or inf"),
+    ([[np.nan, 0, 640], [0, 800, 480], [0, 0, 1]], None, "M1: contains NaN or inf"),
+    ([[800, 0, np.inf], [0, 800, 480], [0, 0, 1]], None, "M1: contains NaN or inf"),
+    (None, [np.nan, 0, 0, 0, 0], "D1: contains NaN or inf"),
     ([[-800, 0, 640], [0, 800, 480], [0, 0, 1]], None, "focal lengths must be positive"),
     ([[0, 0, 640], [0, 800, 480], [0, 0, 1]], None, "focal lengths must be positive"),
     ([[800, 0, 640], [0, -1e-3, 480], [0, 0, 1]], None, "focal lengths must be positive"),

@@ -376,3 +376,59 @@ def test_fuzzed_matches_files_give_one_input_error_line_or_matches(tmp_path_fact
         return
     assert m.points_left.shape == m.points_right.shape and len(m.points_left) >= 5
     assert np.all(np.isfinite(m.points_left)) and np.all(np.isfinite(m.points_right))
+
+
+# ---------------------------------------------------------------------------
+# Valid input, failed estimate: exit 3 with result.json; repeated rows; one view twice
+
+
+@pytest.fixture(scope="module")
+def small_rig(tmp_path_factory):
+    return make_rig(tmp_path_factory.mktemp("rig"), 2)
+
+
+def test_a_uniform_grey_image_is_a_failed_estimate_exit_3(small_rig, tmp_path):
+    import cv2
+
+    grey = tmp_path / "grey.png"
+    cv2.imwrite(str(grey), np.full((240, 320), 128, np.uint8))
+    out = tmp_path / "run"
+    r = run("pair", grey, small_rig / "right" / "p00.png", "--intrinsics", small_rig / "intrinsics.yml", "--out", out)
+    line = one_error_line(r, ExitCode.ESTIMATE_FAILED)
+    assert line.startswith("stereo-ro: too_few_matches: no features found in ") and str(grey) in line, line
+    record = json.loads((out / "result.json").read_text())
+    assert record["status"] == "too_few_matches" and not record["ok"] and record["features"]["keypoints"][0] == 0
+    assert "extrinsics.yml" not in record["files"] and not (out / "extrinsics.yml").exists()
+
+
+def test_the_same_image_twice_is_identical_views_exit_3(small_rig, tmp_path):
+    left = small_rig / "left" / "p00.png"
+    out = tmp_path / "run"
+    r = run("pair", left, left, "--intrinsics", small_rig / "intrinsics.yml", "--out", out, "--max-features", 1500)
+    assert one_error_line(r, ExitCode.ESTIMATE_FAILED).startswith("stereo-ro: identical_views: ")
+    record = json.loads((out / "result.json").read_text())
+    assert record["status"] == "identical_views" and record["t"] == [None, None, None]
+    assert not (out / "extrinsics.yml").exists()
+
+
+def test_repeated_match_rows_are_dropped_counted_and_change_nothing(tmp_path):
+    from stereo_ro.camera import Camera
+    from stereo_ro.features import Matches, save_matches
+    from stereo_ro.io import write_intrinsics
+    from stereo_ro.scene import make_scene
+
+    s = make_scene("general", n=80, sigma_px=1.0, rng=5)
+    cam_l, cam_r = Camera(s.K_left, np.zeros(5), s.size_left), Camera(s.K_right, np.zeros(5), s.size_right)
+    write_intrinsics(tmp_path / "i.yml", cam_l, cam_r)
+    save_matches(tmp_path / "once.csv", Matches(s.pixels_left, s.pixels_right, np.zeros(80)))
+    rep = np.repeat(np.arange(80), 10)  # every row ten times (sigmas would shrink by sqrt(10))
+    save_matches(tmp_path / "ten.csv", Matches(s.pixels_left[rep], s.pixels_right[rep], np.zeros(800)))
+    records = []
+    for name in ("once", "ten"):
+        r = run("solve", tmp_path / f"{name}.csv", "--intrinsics", tmp_path / "i.yml", "--out", tmp_path / name, "-q")
+        assert r.exit_code == 0, r.stderr
+        records.append(json.loads((tmp_path / name / "result.json").read_text()))
+    once, ten = records
+    assert once["repeated_matches_dropped"] == 0 and ten["repeated_matches_dropped"] == 720
+    assert ten["matches"] == once["matches"] == 80 and any("720 repeated match rows dropped" in w for w in ten["warnings"])
+    assert ten["rotation_sigma_deg"] == once["rotation_sigma_deg"] and ten["R"] == once["R"]

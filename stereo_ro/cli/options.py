@@ -80,6 +80,10 @@ def baseline_option(f):
 
     return wrapper
 overwrite_option = click.option("--overwrite", is_flag=True, help="Replace the results of an earlier run.")
+write_unusable_option = click.option(
+    "--write-unusable", is_flag=True,
+    help="Write extrinsics.yml for a degenerate or failed estimate too (exit 3 still); by default only "
+         "result.json and the report say what was found, so that no OpenCV reader uses such a pose.")
 SEED = click.IntRange(0, 2**32 - 1)  # NumPy seeds are non-negative 32-bit words
 seed_option = click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the robust search.")
 

@@ -13,6 +13,7 @@ from .options import (
     overwrite_option,
     run_pipeline,
     seed_option,
+    write_unusable_option,
     verbosity_options,
 )
 
@@ -28,9 +29,11 @@ from .options import (
 @click.option("--max-features", type=click.IntRange(5, None), default=8000, show_default=True,
               help="Keypoints kept per image.")
 @overwrite_option
+@write_unusable_option
 @seed_option
 @verbosity_options
-def pair(left, right, intrinsics, out_dir, baseline_mm, detector, max_features, overwrite, seed, verbosity):
+def pair(left, right, intrinsics, out_dir, baseline_mm, detector, max_features, overwrite, write_unusable, seed,
+         verbosity):
     """Match LEFT and RIGHT, estimate R, t and write extrinsics.yml and result.json.
 
     \b
@@ -45,4 +48,4 @@ def pair(left, right, intrinsics, out_dir, baseline_mm, detector, max_features, 
     out = out_dir if out_dir is not None else str(Path(left).with_suffix("")) + "_ro"
     run_pipeline(lambda: solve_pair(left, right, intrinsics, out_dir=out, detector=detector,
                                     max_features=max_features, baseline_mm=baseline_mm, rng=seed,
-                                    overwrite=overwrite), verbosity)
+                                    overwrite=overwrite, write_unusable=write_unusable), verbosity)

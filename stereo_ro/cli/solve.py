@@ -13,6 +13,7 @@ from .options import (
     overwrite_option,
     run_pipeline,
     seed_option,
+    write_unusable_option,
     verbosity_options,
 )
 
@@ -23,9 +24,10 @@ from .options import (
 @out_option
 @baseline_option
 @overwrite_option
+@write_unusable_option
 @seed_option
 @verbosity_options
-def solve(matches, intrinsics, out_dir, baseline_mm, overwrite, seed, verbosity):
+def solve(matches, intrinsics, out_dir, baseline_mm, overwrite, write_unusable, seed, verbosity):
     """Estimate R, t of the right camera from MATCHES and write extrinsics.yml and result.json.
 
     MATCHES is a CSV with the header x_left,y_left,x_right,y_right (a score column is
@@ -42,4 +44,4 @@ def solve(matches, intrinsics, out_dir, baseline_mm, overwrite, seed, verbosity)
 
     out = out_dir if out_dir is not None else str(Path(matches).with_suffix("")) + "_ro"
     run_pipeline(lambda: solve_matches_file(matches, intrinsics, out_dir=out, baseline_mm=baseline_mm, rng=seed,
-                                            overwrite=overwrite), verbosity)
+                                            overwrite=overwrite, write_unusable=write_unusable), verbosity)
