@@ -61,7 +61,7 @@ class PairOutcome:
         return "input_error" if self.record is None else self.record["status"]
 
 
-def _solve_one(name, left, right, cameras, out_dir, features, robust, baseline_mm, seed, overwrite):
+def _solve_one(name, left, right, cameras, out_dir, features, robust, baseline_mm, seed, overwrite, fingerprint=None):
     """One pair in a worker: the record, or the error as one line of text (never raises an Exception).
 
     Any other exception than InputError is a bug of stereo_ro met by this pair; it becomes the
@@ -71,7 +71,8 @@ def _solve_one(name, left, right, cameras, out_dir, features, robust, baseline_m
 
     try:
         record = solve_pair(left, right, cameras, out_dir=out_dir, features=features, robust=robust,
-                            baseline_mm=baseline_mm, rng=seed, overwrite=overwrite, report=False, name=name)
+                            baseline_mm=baseline_mm, rng=seed, overwrite=overwrite, report=False, name=name,
+                            fingerprint=fingerprint)
         return name, record, None
     except InputError as exc:
         return name, None, " ".join(str(exc).split())
@@ -115,6 +116,48 @@ def die_with_parent(parent_pid):
         os._exit(1)  # the parent died before the request was made
 
 
+def pair_fingerprint(p, cameras, features, robust, baseline_mm, seed, command):
+    """The fingerprint (:func:`stereo_ro.runstate.fingerprint`) of one pair's result.
+
+    An image that cannot be read has no digest (None): the pair fails on its own, as before.
+    """
+    from .runstate import file_digest, fingerprint
+
+    inputs = {}
+    for side, path in (("left", p.left), ("right", p.right)):
+        try:
+            inputs[side] = file_digest(path)
+        except InputError:
+            inputs[side] = None
+    return fingerprint(command, inputs, cameras, {"features": dict(features or {}), "robust": dict(robust or {}),
+                                                  "baseline_mm": baseline_mm, "seed": seed})
+
+
+def foreign_pairs(root, names):
+    """Pair folders under ``root`` that are not among ``names`` (another run's, another command's)."""
+    try:
+        return sorted(d.name for d in Path(root).iterdir()
+                      if d.is_dir() and not d.name.startswith(".") and d.name not in names)
+    except OSError:
+        return []
+
+
+def check_resumable(root, mismatched, foreign=()):
+    """InputError naming the finished pairs whose fingerprint differs from this run's, or foreign ones."""
+    if foreign:
+        shown = ", ".join(foreign[:4]) + (f" and {len(foreign) - 4} more" if len(foreign) > 4 else "")
+        raise InputError(f"{root}: --resume refused: {len(foreign)} pair folder(s) are not pairs of this run "
+                         f"({shown}: another run's or another command's); --resume --overwrite or --overwrite "
+                         "removes them")
+    if not mismatched:
+        return
+    shown = "; ".join(f"{name}: {', '.join(diff[:4])}" for name, diff in mismatched[:3])
+    more = f" and {len(mismatched) - 3} more" if len(mismatched) > 3 else ""
+    raise InputError(f"{root}: --resume refused: {len(mismatched)} finished pair(s) were made from other inputs, "
+                     f"options or by another command ({shown}{more}); --resume --overwrite redoes those pairs, "
+                     "--overwrite starts over")
+
+
 def _init_worker(filters=None, parent_pid=None):
     die_with_parent(parent_pid)
     # SIGTERM keeps its default in the workers: the pool breaks, and the parent, which got
@@ -137,7 +180,7 @@ def _init_worker(filters=None, parent_pid=None):
 
 
 def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_mm=None, seed=0, jobs=1,
-              resume=False, overwrite=False, progress=None):
+              resume=False, overwrite=False, progress=None, command="pairs"):
     """Solve every pair into ``out_dir/pairs/<name>/``.
 
     Parameters
@@ -154,10 +197,15 @@ def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_m
     jobs : int
         Worker processes; 1 runs in this process.
     resume : bool
-        Keep pairs whose ``result.json`` exists.
+        Keep pairs whose ``result.json`` exists and whose fingerprint (inputs' content,
+        cameras, options, command, version: :func:`pair_fingerprint`) is this run's; a
+        finished pair with another fingerprint is an InputError naming it (with
+        ``overwrite`` too: that pair is solved again).
     overwrite : bool
         Replace pairs whose results exist (without it and without ``resume``, an existing
         pair result is an input error of that pair).
+    command : str
+        Recorded in the fingerprints (a folder of another command is not resumed).
     progress : callable, optional
         ``progress(outcome, done, total)`` after each pair, in completion order (resumed
         pairs first).
@@ -177,10 +225,20 @@ def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_m
 
         raise write_error(root, exc) from None
     outcomes = {}
-    todo = []
+    todo, mismatched = [], []
+    prints = {p.name: pair_fingerprint(p, cameras, features, robust, baseline_mm, seed, command) for p in pairs}
     for p in pairs:
         folder = root / p.name
         existing = _read_existing(folder) if resume else None
+        if existing is not None:
+            from .runstate import differences
+
+            diff = differences(existing.get("fingerprint"), prints[p.name])
+            if diff and not overwrite:
+                mismatched.append((p.name, diff))
+                continue
+            if diff:
+                existing = None  # --resume --overwrite: this pair is solved again
         if existing is not None:
             outcomes[p.name] = PairOutcome(p.name, folder, existing, resumed=True, left=str(p.left),
                                            right=str(p.right))
@@ -188,8 +246,10 @@ def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_m
                 progress(outcomes[p.name], len(outcomes), len(pairs))
         else:
             todo.append(p)
+    foreign = foreign_pairs(root, set(prints)) if resume and not overwrite else ()
+    check_resumable(root, mismatched, foreign)
     args = {p.name: (p.name, str(p.left), str(p.right), tuple(cameras), str(root / p.name), features, robust,
-                     baseline_mm, seed, overwrite or resume) for p in todo}
+                     baseline_mm, seed, overwrite or resume, prints[p.name]) for p in todo}
     by_name = {p.name: p for p in todo}
 
     def finish(name, record, error):

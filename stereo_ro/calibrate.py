@@ -31,6 +31,7 @@ import numpy as np
 
 from .batch import PAIRS_FOLDER, run_pairs
 from .errors import InputError
+from .runstate import OutputLock
 from .pipeline import (
     USABLE_STATUSES,
     commit_folder,
@@ -71,6 +72,55 @@ def _check_out(out, overwrite, resume, names):
             raise InputError(f"{out}: already holds results ({', '.join(present)}); "
                              "use --overwrite to replace them or --resume to complete them")
     return out
+
+
+def run_fingerprint(command, pairs, cameras, options):
+    """The fingerprint of a multi-pair run's top level: options, cameras, the pairs by name.
+
+    The images' content is in each pair's own fingerprint (:func:`stereo_ro.batch.pair_fingerprint`).
+    """
+    import hashlib
+
+    from .runstate import fingerprint
+
+    names = "\n".join(p.name for p in pairs)
+    return fingerprint(command, {"pairs": hashlib.sha256(names.encode()).hexdigest()}, cameras, options)
+
+
+def check_resume_top(out, fmt, fp, resume, overwrite):
+    """On ``--resume``: refuse a folder of another command, or a finished run with another fingerprint.
+
+    With ``--overwrite`` too, a finished run with other options is recomputed (its matching
+    pairs kept); a folder of another command is refused either way (its pairs are not ours).
+    """
+    from .runstate import differences
+
+    path = Path(out) / "result.json"
+    if not resume or not path.is_file():
+        return
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return  # unreadable: the run is done again
+    if not isinstance(record, dict):
+        return
+    if record.get("format") != fmt:
+        raise InputError(f"{out}: --resume refused: the folder holds the results of another command "
+                         f"({plain(record.get('format'))!s:.60}, not {fmt}); give another --out")
+    diff = differences(record.get("fingerprint"), fp)
+    if diff and not overwrite:
+        raise InputError(f"{out}: --resume refused: its finished run was made with other inputs or options "
+                         f"({', '.join(diff[:6])}); --resume --overwrite redoes what differs, --overwrite starts over")
+
+
+def remove_if_empty(out, created):
+    """After a run that wrote nothing: remove an empty ``pairs/``, and ``out`` when this run made it."""
+    for folder, mine in ((Path(out) / PAIRS_FOLDER, True), (Path(out), created)):
+        try:
+            if mine and folder.is_dir() and not any(folder.iterdir()):
+                folder.rmdir()
+        except OSError:
+            pass
 
 
 def _all_failed(outcomes):
@@ -249,93 +299,108 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
                    else cfg.path.parent / f"{cfg.path.stem}_ro")
     names = tuple(dict.fromkeys((ext_name,) + RIG_FILES))
     out = _check_out(out_dir, overwrite, resume, names)
-    pairing = pair_images(cfg.images["left"], cfg.images.get("right"), cfg.images.get("pairing", "auto"))
-    robust = dict(cfg.robust)
-    seed = robust.pop("rng", 0)
-    out.mkdir(exist_ok=True)
-    _start_over(out, overwrite, resume)
-    t1 = time.perf_counter()
-    outcomes = run_pairs(pairing.pairs, (cam_l, cam_r), out, features=cfg.features, robust=robust,
-                         baseline_mm=cfg.baseline_mm, seed=seed, jobs=jobs, resume=resume, overwrite=overwrite,
-                         progress=progress)
-    timings = {"pairs_s": time.perf_counter() - t1}
-    _all_failed(outcomes)
+    with OutputLock(out) as lock:  # a second run on this folder refuses at once
+        out = _check_out(out, overwrite, resume, names)  # under the lock
+        pairing = pair_images(cfg.images["left"], cfg.images.get("right"), cfg.images.get("pairing", "auto"))
+        robust = dict(cfg.robust)
+        seed = robust.pop("rng", 0)
+        fp = run_fingerprint("calibrate", pairing.pairs, (cam_l, cam_r), {
+            "features": cfg.features, "robust": robust, "seed": seed, "baseline_mm": cfg.baseline_mm,
+            "solver": cfg.solver, "pooling": cfg.pooling,
+            "output": {"extrinsics": ext_name, "header": cfg.output.get("header"),
+                       "formats": cfg.output.get("formats")}})
+        check_resume_top(out, "stereo_ro.rig_result", fp, resume, overwrite)
+        created = not out.exists()
+        out.mkdir(exist_ok=True)
+        t1 = time.perf_counter()
+        try:
+            _start_over(out, overwrite, resume)
+            outcomes = run_pairs(pairing.pairs, (cam_l, cam_r), out, features=cfg.features, robust=robust,
+                                 baseline_mm=cfg.baseline_mm, seed=seed, jobs=jobs, resume=resume,
+                                 overwrite=overwrite, progress=progress, command="calibrate")
+            _all_failed(outcomes)
+        except BaseException:
+            remove_if_empty(out, created)
+            raise
+        timings = {"pairs_s": time.perf_counter() - t1}
 
-    warnings = []
-    if pairing.unpaired_left or pairing.unpaired_right:
-        warnings.append(f"unpaired images: {pairing.describe()}")
-    for o in outcomes:
-        if o.record is None:
-            warnings.append(f"pair {o.name}: {o.error}")
-        elif o.record["status"] not in USABLE_STATUSES:
-            warnings.append(f"pair {o.name}: {o.record['status']}: {o.record['message']}")
+        warnings = []
+        if pairing.unpaired_left or pairing.unpaired_right:
+            warnings.append(f"unpaired images: {pairing.describe()}")
+        for o in outcomes:
+            if o.record is None:
+                warnings.append(f"pair {o.name}: {o.error}")
+            elif o.record["status"] not in USABLE_STATUSES:
+                warnings.append(f"pair {o.name}: {o.record['status']}: {o.record['message']}")
 
-    t2 = time.perf_counter()
-    obs, points = _observations(outcomes, cam_l, cam_r)
-    record = {"format": "stereo_ro.rig_result", "version": 1, "convention": CONVENTION, "config": str(cfg.path),
-              "pairing": {"rule": pairing.rule, "pairs": len(pairing.pairs),
-                          "unpaired_left": [str(p) for p in pairing.unpaired_left],
-                          "unpaired_right": [str(p) for p in pairing.unpaired_right]},
-              "baseline_mm": cfg.baseline_mm, "T_units": "unit" if cfg.baseline_mm is None else "mm"}
-    pooled = None
-    if not obs:
-        record.update(status="failed", ok=False, message=f"no usable pair among {len(outcomes)}: nothing to pool",
-                      R=None, t=None, q=None)
-    else:
-        from .rig import pool_pairs
-
-        pooled = pool_pairs(obs, rng=seed, **cfg.pooling, **cfg.solver)
-        s = pooled.solution
-        used = set(pooled.used)
-        flagged = {f["name"]: f["reason"] for f in pooled.flagged}
-        for f in pooled.flagged:
-            warnings.append(f"pair {f['name']} left out: {f['reason']}")
-        n_used = len(pooled.used)
-        record.update(
-            status="ok", ok=True,
-            message=(f"pooled {n_used} of {len(outcomes)} pairs ({pooled.rays} inlier rays)"
-                     + (f"; {len(pooled.flagged)} flagged" if pooled.flagged else "")),
-            R=s.R, t=s.t, q=s.q, inliers=pooled.rays, rms_px=s.rms_px,
-            rotation_sigma_deg=s.rotation_sigma_deg, baseline_sigma_deg=s.baseline_sigma_deg,
-            noise_scale=s.noise_scale, pairs_used=pooled.used, pairs_flagged=pooled.flagged,
-            pair_tests=pooled.pairs, flag_threshold_chi2=pooled.threshold, flag_noise_scale2=pooled.noise_scale2)
-        pl = np.concatenate([p[0] for o, p in zip(obs, points) if o.name in used])
-        pr = np.concatenate([p[1] for o, p in zip(obs, points) if o.name in used])
-        inl = np.concatenate([p[2] for o, p in zip(obs, points) if o.name in used])
-        t3 = time.perf_counter()
-        record["opencv"] = opencv_comparison(s.R, s.t, pl, pr, cam_l, cam_r, inliers=inl)
-        timings["opencv_s"] = time.perf_counter() - t3
-    flagged = {f["name"]: f["reason"] for f in (pooled.flagged if pooled else [])}
-    record["pairs"] = [dict(_pair_summary(o), used=pooled is not None and o.name in pooled.used,
-                            flagged=o.name in flagged) for o in outcomes]
-    timings["pooling_s"] = time.perf_counter() - t2 - timings.get("opencv_s", 0.0)
-    record["warnings"] = warnings
-    record["versions"] = versions()
-    record["timings"] = timings
-
-    def write(tmp):
-        files = []
-        if pooled is not None:
-            files += _write_calibration_files(tmp, ext_name, pooled.solution, cam_l, cam_r, cfg)
-        t4 = time.perf_counter()
-        problem = _write_report(tmp, lambda: _views(outcomes, cam_l, cam_r, flagged), plain(record),
-                                f"stereo_ro rig calibration: {cfg.path.name}", warnings, str(cfg.path))
-        timings["report_s"] = time.perf_counter() - t4
-        if problem:
-            warnings.append(problem)
+        t2 = time.perf_counter()
+        obs, points = _observations(outcomes, cam_l, cam_r)
+        record = {"format": "stereo_ro.rig_result", "version": 1, "convention": CONVENTION, "config": str(cfg.path),
+                  "pairing": {"rule": pairing.rule, "pairs": len(pairing.pairs),
+                              "unpaired_left": [str(p) for p in pairing.unpaired_left],
+                              "unpaired_right": [str(p) for p in pairing.unpaired_right]},
+                  "baseline_mm": cfg.baseline_mm, "T_units": "unit" if cfg.baseline_mm is None else "mm",
+              "fingerprint": fp}
+        pooled = None
+        if not obs:
+            record.update(status="failed", ok=False, message=f"no usable pair among {len(outcomes)}: nothing to pool",
+                          R=None, t=None, q=None)
         else:
-            files.append("report.html")
-        files.append("result.json")
-        record["files"] = files
-        timings["total_s"] = time.perf_counter() - t0
-        _write_json(tmp / "result.json", record)
+            from .rig import pool_pairs
 
-    if overwrite:
-        _drop_stale_pairs(out, pairing.pairs)
-    _finish(out, names, write)
-    result = plain(record)
-    result["out_dir"] = str(out)
-    return result
+            pooled = pool_pairs(obs, rng=seed, **cfg.pooling, **cfg.solver)
+            s = pooled.solution
+            used = set(pooled.used)
+            flagged = {f["name"]: f["reason"] for f in pooled.flagged}
+            for f in pooled.flagged:
+                warnings.append(f"pair {f['name']} left out: {f['reason']}")
+            n_used = len(pooled.used)
+            record.update(
+                status="ok", ok=True,
+                message=(f"pooled {n_used} of {len(outcomes)} pairs ({pooled.rays} inlier rays)"
+                         + (f"; {len(pooled.flagged)} flagged" if pooled.flagged else "")),
+                R=s.R, t=s.t, q=s.q, inliers=pooled.rays, rms_px=s.rms_px,
+                rotation_sigma_deg=s.rotation_sigma_deg, baseline_sigma_deg=s.baseline_sigma_deg,
+                noise_scale=s.noise_scale, pairs_used=pooled.used, pairs_flagged=pooled.flagged,
+                pair_tests=pooled.pairs, flag_threshold_chi2=pooled.threshold, flag_noise_scale2=pooled.noise_scale2)
+            pl = np.concatenate([p[0] for o, p in zip(obs, points) if o.name in used])
+            pr = np.concatenate([p[1] for o, p in zip(obs, points) if o.name in used])
+            inl = np.concatenate([p[2] for o, p in zip(obs, points) if o.name in used])
+            t3 = time.perf_counter()
+            record["opencv"] = opencv_comparison(s.R, s.t, pl, pr, cam_l, cam_r, inliers=inl)
+            timings["opencv_s"] = time.perf_counter() - t3
+        flagged = {f["name"]: f["reason"] for f in (pooled.flagged if pooled else [])}
+        record["pairs"] = [dict(_pair_summary(o), used=pooled is not None and o.name in pooled.used,
+                                flagged=o.name in flagged) for o in outcomes]
+        timings["pooling_s"] = time.perf_counter() - t2 - timings.get("opencv_s", 0.0)
+        record["warnings"] = warnings
+        record["versions"] = versions()
+        record["timings"] = timings
+
+        def write(tmp):
+            files = []
+            if pooled is not None:
+                files += _write_calibration_files(tmp, ext_name, pooled.solution, cam_l, cam_r, cfg)
+            t4 = time.perf_counter()
+            problem = _write_report(tmp, lambda: _views(outcomes, cam_l, cam_r, flagged), plain(record),
+                                    f"stereo_ro rig calibration: {cfg.path.name}", warnings, str(cfg.path))
+            timings["report_s"] = time.perf_counter() - t4
+            if problem:
+                warnings.append(problem)
+            else:
+                files.append("report.html")
+            files.append("result.json")
+            record["files"] = files
+            timings["total_s"] = time.perf_counter() - t0
+            _write_json(tmp / "result.json", record)
+
+        if overwrite:
+            _drop_stale_pairs(out, pairing.pairs)
+        lock.check()  # still this run's folder
+        _finish(out, names, write)
+        result = plain(record)
+        result["out_dir"] = str(out)
+        return result
 
 
 def _write_calibration_files(tmp, ext_name, solution, cam_l, cam_r, cfg):
@@ -436,42 +501,53 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
     t0 = time.perf_counter()
     cam, _, source = load_calibration(calibration)
     out = _check_out(out_dir, overwrite, resume, SEQUENCE_FILES)
-    pairs = sequence_frames(folder, step)
-    out.mkdir(exist_ok=True)
-    _start_over(out, overwrite, resume)
-    outcomes = run_pairs(pairs, (cam, cam), out, features=features, robust=robust, seed=seed, jobs=jobs,
-                         resume=resume, overwrite=overwrite, progress=progress)
-    _all_failed(outcomes)
-    rows = [_sequence_row(o) for o in outcomes]
-    bad = [r for r in rows if r["status"] not in USABLE_STATUSES]
-    warnings = [f"pair {r['pair']}: {r['status']}: {r['message']}" for r in bad]
-    record = {"format": "stereo_ro.sequence_result", "version": 1,
-              "convention": "X_b = R @ X_a + t for frame a -> frame b (a before b), |t| = 1; q = (w, x, y, z)",
-              "folder": str(folder), "step": step, "intrinsics": source,
-              "status": "ok" if not bad else "degenerate_pairs", "ok": not bad,
-              "message": (f"{len(rows)} frame pairs, all usable" if not bad else
-                          f"{len(bad)} of {len(rows)} frame pairs degenerate or failed (see sequence.csv)"),
-              "rows": rows, "warnings": warnings, "versions": versions()}
+    with OutputLock(out) as lock:  # a second run on this folder refuses at once
+        out = _check_out(out, overwrite, resume, SEQUENCE_FILES)  # under the lock
+        pairs = sequence_frames(folder, step)
+        fp = run_fingerprint("sequence", pairs, (cam, cam), {"features": features or {}, "robust": robust or {},
+                                                             "seed": seed, "step": step})
+        check_resume_top(out, "stereo_ro.sequence_result", fp, resume, overwrite)
+        created = not out.exists()
+        out.mkdir(exist_ok=True)
+        try:
+            _start_over(out, overwrite, resume)
+            outcomes = run_pairs(pairs, (cam, cam), out, features=features, robust=robust, seed=seed, jobs=jobs,
+                                 resume=resume, overwrite=overwrite, progress=progress, command="sequence")
+            _all_failed(outcomes)
+        except BaseException:
+            remove_if_empty(out, created)
+            raise
+        rows = [_sequence_row(o) for o in outcomes]
+        bad = [r for r in rows if r["status"] not in USABLE_STATUSES]
+        warnings = [f"pair {r['pair']}: {r['status']}: {r['message']}" for r in bad]
+        record = {"format": "stereo_ro.sequence_result", "version": 1,
+                  "convention": "X_b = R @ X_a + t for frame a -> frame b (a before b), |t| = 1; q = (w, x, y, z)",
+                  "folder": str(folder), "step": step, "intrinsics": source,
+                  "status": "ok" if not bad else "degenerate_pairs", "ok": not bad,
+                  "message": (f"{len(rows)} frame pairs, all usable" if not bad else
+                              f"{len(bad)} of {len(rows)} frame pairs degenerate or failed (see sequence.csv)"),
+                  "rows": rows, "warnings": warnings, "versions": versions(), "fingerprint": fp}
 
-    def write(tmp):
-        (tmp / "sequence.csv").write_text(_csv_text(rows), encoding="utf-8")
-        _write_json(tmp / "sequence.json", {"convention": record["convention"], "columns": list(SEQUENCE_COLUMNS),
-                                            "rows": rows})
-        files = ["sequence.csv", "sequence.json"]
-        problem = _write_report(tmp, lambda: _views(outcomes, cam, cam, {}), None,
-                                f"stereo_ro sequence: {folder} (step {step})", warnings, None)
-        if problem:
-            warnings.append(problem)
-        else:
-            files.append("report.html")
-        record["files"] = files + ["result.json"]
-        record["timings"] = {"total_s": time.perf_counter() - t0}
-        _write_json(tmp / "result.json", record)
+        def write(tmp):
+            (tmp / "sequence.csv").write_text(_csv_text(rows), encoding="utf-8")
+            _write_json(tmp / "sequence.json", {"convention": record["convention"], "columns": list(SEQUENCE_COLUMNS),
+                                                "rows": rows})
+            files = ["sequence.csv", "sequence.json"]
+            problem = _write_report(tmp, lambda: _views(outcomes, cam, cam, {}), None,
+                                    f"stereo_ro sequence: {folder} (step {step})", warnings, None)
+            if problem:
+                warnings.append(problem)
+            else:
+                files.append("report.html")
+            record["files"] = files + ["result.json"]
+            record["timings"] = {"total_s": time.perf_counter() - t0}
+            _write_json(tmp / "result.json", record)
 
-    if overwrite:
-        _drop_stale_pairs(out, pairs)
-    _finish(out, SEQUENCE_FILES, write)
-    result = plain(record)
-    result["out_dir"] = str(out)
-    return result
+        if overwrite:
+            _drop_stale_pairs(out, pairs)
+        lock.check()  # still this run's folder
+        _finish(out, SEQUENCE_FILES, write)
+        result = plain(record)
+        result["out_dir"] = str(out)
+        return result
 

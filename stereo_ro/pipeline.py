@@ -690,7 +690,7 @@ def _few_matches_message(m, image_left, image_right):
 
 def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift", max_features=8000, ratio=0.8,
                features=None, robust=None, baseline_mm=None, rng=0, overwrite=False, report=True, name=None,
-               write_unusable=False):
+               write_unusable=False, fingerprint=None):
     """Match two images (:func:`match_images`) and solve as :func:`solve_matches`.
 
     Parameters
@@ -711,6 +711,8 @@ def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift"
         The pair's name in the record and the report.
     write_unusable : bool
         As for :func:`solve_matches`.
+    fingerprint : dict, optional
+        What the result depends on (:mod:`stereo_ro.runstate`), recorded in ``result.json``.
 
     Returns
     -------
@@ -739,6 +741,8 @@ def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift"
     extra = {"features": info}
     if name is not None:
         extra["name"] = name
+    if fingerprint is not None:
+        extra["fingerprint"] = fingerprint
     try:
         return _run(m.points_left, m.points_right, cam_l, cam_r, out_dir=out_dir, baseline_mm=baseline_mm, rng=rng,
                     overwrite=overwrite, inputs=inputs, timings=timings, extra=extra, robust=robust,

@@ -432,3 +432,84 @@ def test_repeated_match_rows_are_dropped_counted_and_change_nothing(tmp_path):
     assert once["repeated_matches_dropped"] == 0 and ten["repeated_matches_dropped"] == 720
     assert ten["matches"] == once["matches"] == 80 and any("720 repeated match rows dropped" in w for w in ten["warnings"])
     assert ten["rotation_sigma_deg"] == once["rotation_sigma_deg"] and ten["R"] == once["R"]
+
+
+# ---------------------------------------------------------------------------
+# Never lose or mix results: the output lock, the resume fingerprint, nothing empty left
+
+from stereo_ro.runstate import OutputLock  # noqa: E402
+
+
+def test_a_second_run_on_a_locked_folder_refuses_at_once_naming_the_holder(small_rig, tmp_path):
+    out = tmp_path / "cal"
+    with OutputLock(out, what="the test's holder"):
+        r = run("calibrate", small_rig / "rig.yaml", "--out", out)
+        line = one_error_line(r)
+        assert f"in use by another run (pid {os.getpid()} on " in line and "the test's holder" in line, line
+        assert not out.exists()
+        proc = _cli("sequence", small_rig / "left", "--intrinsics", small_rig / "intrinsics.yml", "--out", out)
+        _, stderr = proc.communicate(timeout=120)  # another process: the same refusal
+        assert proc.returncode == 2 and "in use by another run" in stderr.decode(), stderr
+    assert not hidden(out)  # the lock file goes with its holder
+    # The OS releases the lock of a holder that dies: no stale lock to clear by hand.
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from stereo_ro.runstate import OutputLock; "
+                               f"OutputLock({str(out)!r}).acquire(); print('held', flush=True); time.sleep(600)"],
+                              stdout=subprocess.PIPE)
+    try:
+        assert holder.stdout.readline().strip() == b"held"
+        with pytest.raises(InputError, match="in use by another run"):
+            OutputLock(out).acquire()
+    finally:
+        holder.kill()
+        holder.communicate()
+    assert run("calibrate", small_rig / "rig.yaml", "--out", out, "-q").exit_code == 0
+    assert not hidden(out)
+
+
+def test_resume_refuses_other_options_inputs_and_commands(tmp_path):
+    import shutil
+
+    d = make_rig(tmp_path / "rig", 2)
+    out = tmp_path / "cal"
+    assert run("calibrate", d / "rig.yaml", "--out", out, "-q").exit_code == 0
+    first = json.loads((out / "result.json").read_text())
+    assert first["fingerprint"]["options"]["features"]["max_features"] == 1500
+    assert "jobs" not in json.dumps(first["fingerprint"])
+    pair_fp = json.loads((out / "pairs" / "p00" / "result.json").read_text())["fingerprint"]
+    assert pair_fp["command"] == "calibrate" and len(pair_fp["inputs"]["left"]) == 64
+
+    other = d / "rig_other.yaml"  # another option: the finished run and its pairs are not this run's
+    other.write_text((d / "rig.yaml").read_text().replace("1500", "1400"))
+    line = one_error_line(run("calibrate", other, "--out", out, "--resume"))
+    assert "--resume refused" in line and "options.features" in line, line
+    (out / "result.json").unlink()  # an interrupted run: the pairs are checked one by one
+    line = one_error_line(run("calibrate", other, "--out", out, "--resume"))
+    assert "2 finished pair(s)" in line and "p00: options.features" in line, line
+
+    right = d / "right" / "p01.png"  # another image content under the same name
+    data = right.read_bytes()
+    shutil.copy(d / "right" / "p00.png", right)
+    line = one_error_line(run("calibrate", d / "rig.yaml", "--out", out, "--resume"))
+    assert "1 finished pair(s)" in line and "p01: inputs.right" in line, line
+    r = run("calibrate", d / "rig.yaml", "--out", out, "--resume", "--overwrite", "-q")
+    assert r.exit_code in (0, 3), r.stderr
+    assert [p["resumed"] for p in json.loads((out / "result.json").read_text())["pairs"]] == [True, False]
+    right.write_bytes(data)
+
+    seq = tmp_path / "seq"  # another command's folder
+    assert run("sequence", d / "left", "--intrinsics", d / "intrinsics.yml", "--out", seq, "-q").exit_code == 0
+    line = one_error_line(run("calibrate", d / "rig.yaml", "--out", seq, "--resume"))
+    assert "another command" in line, line
+    (seq / "result.json").unlink()  # its pairs are not this run's: never mixed in
+    line = one_error_line(run("calibrate", d / "rig.yaml", "--out", seq, "--resume"))
+    assert "not pairs of this run" in line and "p00_p01" in line, line
+
+
+def test_a_run_that_fails_everywhere_leaves_no_empty_folder(tmp_path):
+    d = make_rig(tmp_path / "rig", 2)
+    for p in (d / "left").iterdir():
+        p.write_bytes(b"not an image")
+    out = tmp_path / "cal"
+    line = one_error_line(run("calibrate", d / "rig.yaml", "--out", out))
+    assert "not an image OpenCV can read" in line, line
+    assert not out.exists() and not hidden(out), hidden(out)
