@@ -69,6 +69,12 @@ FLANN_SEED = 0
 # 55 ms, ORB 809 against 889 ms per kitti pair), so they keep brute force.
 MATCHER_AUTO = {"L2": "flann"}
 MATCHER_AUTO_MIN_KEYPOINTS = 1500
+# Images larger than this (pixels) are detected on a reduced level of about this size (cv2.resize,
+# INTER_AREA), their keypoints mapped back to full-resolution pixels. SIFT builds its scale space
+# on the image doubled: ~180 bytes per pixel, 9 GB for a 50 Mpx image; 4 Mpx keeps one detection
+# near 0.7 GB and a few seconds, and a camera's 24-61 Mpx hold no more matchable structure per
+# feature than the reduced level at 8000 features.
+MAX_DETECT_PIXELS = 4_000_000
 
 
 @dataclass
@@ -344,6 +350,19 @@ def _check_mask(mask, shape, name):
 # Detection and matching
 
 
+def _detection_level(grey, mask, max_pixels):
+    """``(image, mask, scale)`` of the level detected: the image itself, or reduced to ~``max_pixels``."""
+    h, w = grey.shape[:2]
+    if max_pixels is None or h * w <= int(max_pixels):
+        return grey, mask, (1.0, 1.0)
+    scale = float(np.sqrt(int(max_pixels) / (h * w)))
+    size = (max(8, int(round(w * scale))), max(8, int(round(h * scale))))
+    small = cv2.resize(grey, size, interpolation=cv2.INTER_AREA)
+    if mask is not None:
+        mask = (cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST) > 0).astype(np.uint8) * 255
+    return small, mask, (size[0] / w, size[1] / h)  # the exact ratio of each axis
+
+
 def _keypoint_order(kps):
     """Deterministic order: strongest first, then by position, size and angle."""
     return sorted(range(len(kps)), key=lambda i: (-kps[i].response, kps[i].pt[1], kps[i].pt[0], -kps[i].size,
@@ -445,7 +464,7 @@ def _knn(desc_a, desc_b, norm, matcher, k=2):
 
 def detect_and_match(img_left, img_right, detector="sift", *, max_features=8000, ratio=0.8, mutual=True,
                      mask_left=None, mask_right=None, matcher="auto", unique_points=True,
-                     correct_sift_offset=True):
+                     correct_sift_offset=True, max_detect_pixels=MAX_DETECT_PIXELS):
     """Detect features in both images and match them.
 
     Parameters
@@ -479,6 +498,12 @@ def detect_and_match(img_left, img_right, detector="sift", *, max_features=8000,
     correct_sift_offset : bool
         Subtract OpenCV SIFT's 0.25 px keypoint offset (``SIFT_OFFSET_PX``) from points
         of SIFT-detected keypoints (``sift``, ``sift+*``).
+    max_detect_pixels : int or None
+        An image with more pixels is detected on a reduced level of about this many pixels
+        (``cv2.resize`` with ``INTER_AREA``), and the points are mapped back to its full
+        resolution (``x_full = (x + 0.5) / scale - 0.5``, OpenCV's pixel centres). Bounds
+        the detector's memory and time (``MAX_DETECT_PIXELS``); None detects at full
+        resolution. ``info["detection_scale"]`` is the scale of each image (1 when unreduced).
 
     Returns
     -------
@@ -504,6 +529,7 @@ def detect_and_match(img_left, img_right, detector="sift", *, max_features=8000,
     gr = to_grey8(img_right, "img_right")
     ml = _check_mask(mask_left, gl.shape, "mask_left")
     mr = _check_mask(mask_right, gr.shape, "mask_right")
+    (gl, ml, scale_l), (gr, mr, scale_r) = (_detection_level(g, m, max_detect_pixels) for g, m in ((gl, ml), (gr, mr)))
     det, ext = create_detector(detector, max_features)
     (kl, dl), (kr, dr) = _detect((gl, gr), (ml, mr), det, ext, max_features)
     norm = ext.defaultNorm()
@@ -513,7 +539,9 @@ def detect_and_match(img_left, img_right, detector="sift", *, max_features=8000,
         many = min(len(kl), len(kr)) >= MATCHER_AUTO_MIN_KEYPOINTS
         matcher = MATCHER_AUTO.get(norm_name, "bf") if many else "bf"
     info = {"detector": str(detector).lower(), "norm": norm_name, "matcher": matcher,
-            "keypoints": (len(kl), len(kr)), "candidates": 0, "after_ratio": 0, "after_mutual": 0}
+            "keypoints": (len(kl), len(kr)), "candidates": 0, "after_ratio": 0, "after_mutual": 0,
+            "detection_scale": (scale_l[0], scale_r[0]), "detection_size": ((gl.shape[1], gl.shape[0]),
+                                                                       (gr.shape[1], gr.shape[0]))}
     empty = Matches(np.empty((0, 2)), np.empty((0, 2)), np.empty(0), None, info)
     if len(kl) < 2 or len(kr) < 2:
         info["time_s"] = time.perf_counter() - t0
@@ -549,6 +577,11 @@ def detect_and_match(img_left, img_right, detector="sift", *, max_features=8000,
     offset = SIFT_OFFSET_PX if (correct_sift_offset and info["detector"].startswith("sift")) else 0.0
     pl -= offset
     pr -= offset
+    for pts, scale in ((pl, scale_l), (pr, scale_r)):
+        if scale != (1.0, 1.0):  # back to full-resolution pixels (centres at integers at both levels)
+            pts += 0.5
+            pts /= np.asarray(scale)
+            pts -= 0.5
     info["offset_corrected_px"] = offset
     info["time_s"] = time.perf_counter() - t0
     return Matches(pl, pr, score[i].astype(np.float64), None, info)
@@ -677,7 +710,8 @@ def _float(path, text, where):
     try:
         return float(text)
     except ValueError:
-        raise InputError(f"{path}: {where}: {text!r} is not a number") from None
+        shown = repr(text) if len(text) <= 40 else repr(text[:37]) + "..."
+        raise InputError(f"{path}: {where}: {shown} is not a number") from None
 
 
 def load_matches(path, *, min_rows=MIN_MATCHES):
@@ -745,52 +779,98 @@ def load_matches(path, *, min_rows=MIN_MATCHES):
         if sc is not None and sc.shape != (len(pl),):
             raise InputError(f"{p}: scores has shape {sc.shape}, expected ({len(pl)},)")
         return _finish(p, np.c_[pl, pr], sc, min_rows)
-    try:
-        text = p.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{p}: cannot read as text ({exc})") from None
-    all_lines = [(k + 1, ln) for k, ln in enumerate(text.splitlines()) if ln.strip()]
-    lines = [(k, ln) for k, ln in all_lines if not ln.lstrip().startswith("#")]
-    if not lines:
-        raise InputError(f"{p}: no data")
-    if p.suffix.lower() == ".csv" or "," in lines[0][1]:
-        if not any(c in lines[0][1].lower() for c in _COLUMNS):
-            # A commented header ("# x_left,y_left,...", as numpy.savetxt writes) just above the data.
-            before = [(k, ln.lstrip()[1:]) for k, ln in all_lines if k < lines[0][0] and ln.lstrip().startswith("#")]
-            if before and all(c in before[-1][1].lower() for c in _COLUMNS):
-                lines = [before[-1]] + lines
-        return _load_csv(p, lines, min_rows)
-    if [v.lower() for v in lines[0][1].split()] == list(_COLUMNS):
-        lines = lines[1:]  # an uncommented header of the four names
-    rows = []
+    # Streamed line by line: a matches file may be large (millions of rows); only the numbers
+    # are kept, in float64 blocks (_Rows), never the text or one Python list per row.
+    lines = _text_lines(p)
+    before = None
     for number, ln in lines:
+        if ln.lstrip().startswith("#"):
+            before = (number, ln.lstrip()[1:])  # the last comment above the data (a savetxt header?)
+            continue
+        first = (number, ln)
+        break
+    else:
+        raise InputError(f"{p}: no data")
+    if p.suffix.lower() == ".csv" or "," in first[1]:
+        head = [first]
+        if not any(c in first[1].lower() for c in _COLUMNS):
+            # A commented header ("# x_left,y_left,...", as numpy.savetxt writes) just above the data.
+            if before is not None and all(c in before[1].lower() for c in _COLUMNS):
+                head = [before, first]
+        return _load_csv(p, _chain(head, lines), min_rows)
+    rows = _Rows(4)
+    data = lines if [v.lower() for v in first[1].split()] == list(_COLUMNS) else _chain([first], lines)
+    for number, ln in data:  # an uncommented header of the four names is skipped above
+        if ln.lstrip().startswith("#"):
+            continue
         parts = ln.split()
         if len(parts) != 4:
             raise InputError(f"{p}: line {number}: expected 4 columns (x_left y_left x_right y_right), "
                              f"got {len(parts)}")
         rows.append([_float(p, v, f"line {number}") for v in parts])
-    return _finish(p, np.array(rows, dtype=np.float64), None, min_rows)
+    return _finish(p, rows.array(), None, min_rows)
+
+
+def _chain(first, rest):
+    yield from first
+    yield from rest
+
+
+class _Rows:
+    """Rows of floats gathered in float64 blocks (a growing (N, k) array without a list per row)."""
+
+    BLOCK = 65536
+
+    def __init__(self, k):
+        self.k, self.blocks, self.n = k, [np.empty((self.BLOCK, k))], 0
+
+    def append(self, row):
+        i = self.n - (len(self.blocks) - 1) * self.BLOCK
+        if i == self.BLOCK:
+            self.blocks.append(np.empty((self.BLOCK, self.k)))
+            i = 0
+        self.blocks[-1][i] = row
+        self.n += 1
+
+    def array(self):
+        return np.concatenate(self.blocks)[: self.n] if self.n else np.empty((0, self.k))
+
+
+def _text_lines(p):
+    """``(line number, text)`` of the non-blank lines of a UTF-8 text file, read as a stream."""
+    try:
+        with open(p, encoding="utf-8-sig", newline="") as f:
+            for k, ln in enumerate(f, 1):
+                ln = ln.rstrip("\r\n")
+                if ln.strip():
+                    yield k, ln
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{p}: cannot read as text ({' '.join(str(exc).split())[:160]})") from None
 
 
 def _load_csv(p, lines, min_rows):
-    number0, header_line = lines[0]
+    number0, header_line = next(lines)
     header = [h.strip().lower() for h in next(csv.reader([header_line]))]
     missing = [c for c in _COLUMNS if c not in header]
     if missing:
+        shown = ",".join(header)
         raise InputError(f"{p}: line {number0}: header must name x_left,y_left,x_right,y_right "
-                         f"(missing {', '.join(missing)}; got {','.join(header)})")
+                         f"(missing {', '.join(missing)}; got {shown[:120]})")
     cols = [header.index(c) for c in _COLUMNS]
     score_col = header.index("score") if "score" in header else None
-    rows, scores = [], []
-    reader = csv.reader(io.StringIO("\n".join(ln for _, ln in lines[1:])))
-    for (number, _), parts in zip(lines[1:], reader):
+    rows = _Rows(5 if score_col is not None else 4)
+    for number, ln in lines:
+        if ln.lstrip().startswith("#"):
+            continue
+        parts = next(csv.reader([ln]), [])
         if len(parts) != len(header):
             raise InputError(f"{p}: line {number}: expected {len(header)} columns like the header, got {len(parts)}")
-        rows.append([_float(p, parts[c].strip(), f"line {number}") for c in cols])
+        row = [_float(p, parts[c].strip(), f"line {number}") for c in cols]
         if score_col is not None:
-            scores.append(_float(p, parts[score_col].strip(), f"line {number}"))
-    data = np.array(rows, dtype=np.float64).reshape(-1, 4)
-    return _finish(p, data, np.array(scores, dtype=np.float64) if score_col is not None else None, min_rows)
+            row.append(_float(p, parts[score_col].strip(), f"line {number}"))
+        rows.append(row)
+    data = rows.array()
+    return _finish(p, data[:, :4], data[:, 4].copy() if score_col is not None else None, min_rows)
 
 
 def save_matches(path, matches):

@@ -356,5 +356,34 @@ def test_bad_npz_files(tmp_path):
     with pytest.raises(InputError, match=r"s.npz: points_left \(6, 2\) and points_right \(5, 2\)"):
         load_matches(tmp_path / "s.npz")
     (tmp_path / "z.npz").write_text("not a zip")
-    with pytest.raises(InputError, match=r"z.npz: not a readable .npz file"):
+    with pytest.raises(InputError, match=r"z.npz: not an .npz file \(no zip header\)"):
         load_matches(tmp_path / "z.npz")
+
+
+def test_large_images_are_detected_on_a_reduced_level_and_mapped_back_to_full_resolution():
+    """Issue 17: an image above max_detect_pixels is detected on an INTER_AREA level; its points come
+    back in full-resolution pixels (OpenCV's centres: x_full = (x + 0.5) / s - 0.5). The right image
+    here *is* the left's reduced level, so its keypoints are the left's, and the mapping is exact."""
+    from stereo_ro.features import detect_and_match
+
+    rng = np.random.default_rng(3)
+    big = cv2.GaussianBlur((rng.random((1200, 1800)) * 255).astype(np.uint8), (0, 0), 2.5)
+    m = detect_and_match(big, big, max_features=1500, max_detect_pixels=None)
+    assert m.info["detection_scale"] == (1.0, 1.0)
+    limit = 400_000
+    m = detect_and_match(big, big, max_features=1500, max_detect_pixels=limit)
+    sx = m.info["detection_scale"][0]
+    w, h = m.info["detection_size"][0]
+    assert w * h <= limit * 1.01 and abs(sx - w / 1800) < 1e-12 and sx < 0.5
+    small = cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA)
+    m = detect_and_match(big, small, max_features=1500, max_detect_pixels=limit, ratio=0.7)
+    assert m.info["detection_scale"][1] == 1.0 and len(m) > 100
+    s = np.array([w / 1800, h / 1200])
+    np.testing.assert_allclose(m.points_left, (m.points_right + 0.5) / s - 0.5, atol=1e-9)
+    # A shifted copy: the matches, found at the reduced level, give the shift in full-resolution pixels
+    # to the detector's accuracy there (about 0.1 px at the level, 0.1 / s at full resolution).
+    shifted = np.zeros_like(big)
+    shifted[7:, 12:] = big[:-7, :-12]
+    m = detect_and_match(big, shifted, max_features=1500, max_detect_pixels=limit)
+    d = m.points_right - m.points_left - [12, 7]
+    assert len(m) > 100 and np.median(np.linalg.norm(d, axis=1)) < 3 * 0.1 / s.min()
