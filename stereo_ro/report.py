@@ -341,18 +341,41 @@ def _text(img, text, org, scale=0.45, colour=_WHITE, thickness=1, outline=True, 
     cv2.putText(img, text, org, _FONT, scale, colour, thickness, cv2.LINE_AA)
 
 
+def _display(image, scale):
+    """A BGR uint8 copy of ``image`` resized by ``scale``.
+
+    Shrunk a lot (a camera's 24-61 Mpx shown at 960 px), the image is resized first and
+    converted after: converting a 50 Mpx image to BGR costs 150 MB and a second per figure.
+    """
+    if scale < 0.5:
+        for src, sc, out in _DISPLAY_CACHE:  # the figures of one view share their reduced images
+            if src is image and sc == scale:
+                return out.copy()
+        img = np.asarray(image)
+        if img.dtype == np.bool_ or img.dtype == np.float16:
+            img = img.astype(np.float32)
+        out = to_bgr8(_resize(img, scale))
+        _DISPLAY_CACHE.append((image, scale, out))
+        return out.copy()
+    return _resize(to_bgr8(image), scale)
+
+
+# (image, scale, reduced copy) while one view's figures are drawn (:func:`_build` clears it).
+_DISPLAY_CACHE = []
+
+
 def _side_by_side(left, right, max_width):
     """Both images at one height (the lower one's: never scaled up), side by side, at most ``max_width`` wide.
 
     Returns the canvas, the scale of each image and the x offset of the right one.
     """
-    a, b = to_bgr8(left), to_bgr8(right)
+    a, b = np.asarray(left), np.asarray(right)
     h = min(a.shape[0], b.shape[0])
     sa, sb = h / a.shape[0], h / b.shape[0]
     width = a.shape[1] * sa + b.shape[1] * sb
     k = min(1.0, max_width / width)
     sa, sb = sa * k, sb * k
-    A, B = _resize(a, sa), _resize(b, sb)
+    A, B = _display(a, sa), _display(b, sb)
     H = max(A.shape[0], B.shape[0])
     canvas = np.zeros((H, A.shape[1] + B.shape[1], 3), np.uint8)
     canvas[:A.shape[0], :A.shape[1]] = A
@@ -514,11 +537,11 @@ def _colourbar(height, width=14):
 
 
 def _fig_inlier_map(view, pl, res, inl, threshold, max_width):
-    base = to_bgr8(view.image_left)
+    base = np.asarray(view.image_left)
     h, w = base.shape[:2]
     bar_w = 70
     scale = min(1.0, max(max_width - bar_w, 40) / w)
-    img = (_resize(base, scale).astype(np.float32) * 0.45).astype(np.uint8)
+    img = (_display(base, scale).astype(np.float32) * 0.45).astype(np.uint8)
     img = cv2.cvtColor(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
     H, W = img.shape[:2]
     thr = _num(threshold)
@@ -578,11 +601,23 @@ def _fig_rectified(view, pl, pr, inl, pose, max_width):
     kwargs = {}
     if pl is not None:
         kwargs = dict(points_left=pl, points_right=pr, inliers=inl)
+    # A large image is rectified straight into a preview of twice the figure's width (OpenCV's
+    # rectified cameras scaled uniformly, rectify_pair(size=...)): full-size maps of a 50 Mpx
+    # pair cost 800 MB and 13 s for a picture shown at 960 px. The rescale is uniform, so the
+    # vertical disparities are the full-size ones times the scale, and are divided by it.
+    w0, h0 = cl.size
+    shrink = 1.0
+    if w0 > 4 * max_width:
+        out_size = (2 * max_width, max(1, int(round(h0 * 2 * max_width / w0))))
+        shrink = min(out_size[0] / w0, out_size[1] / h0)
+        kwargs["size"] = out_size
     rect = rectify_pair(view.image_left, view.image_right, cl, cr, R, t, **kwargs)
     img = preview(rect, lines=16)
     scale = min(1.0, max_width / img.shape[1])
     img = _resize(img, scale)
     q = rect.quality
+    if q and shrink != 1.0:
+        q = {k: (v / shrink if k in ("median_px", "p95_px", "max_px") else v) for k, v in q.items()}
     extra = ""
     filled = min(float(np.mean(np.asarray(im).reshape(im.shape[0], im.shape[1], -1).any(axis=2)))
                  for im in (rect.left, rect.right))
@@ -603,6 +638,13 @@ def _fig_rectified(view, pl, pr, inl, pose, max_width):
 
 def _build(view, max_width=960):
     """Figures, captions and notes of a view: ``(figs, captions, notes, stats)``."""
+    try:
+        return _build_figures(view, max_width)
+    finally:
+        _DISPLAY_CACHE.clear()  # never keeps a job's images alive
+
+
+def _build_figures(view, max_width):
     figs, captions, notes, stats = {}, {}, [], {}
     pl, pr, inl = _check_view(view)
     pose = _pose(view.record)

@@ -513,3 +513,24 @@ def test_a_run_that_fails_everywhere_leaves_no_empty_folder(tmp_path):
     line = one_error_line(run("calibrate", d / "rig.yaml", "--out", out))
     assert "not an image OpenCV can read" in line, line
     assert not out.exists() and not hidden(out), hidden(out)
+
+
+def test_a_reduced_rectified_preview_keeps_the_full_size_vertical_disparities():
+    """The report rectifies a large pair straight into a small preview (rectify_pair(size=...)); the
+    rescale is uniform, so its vertical disparities over the scale are the full-size ones."""
+    from stereo_ro.camera import Camera
+    from stereo_ro.rectify import rectify_pair
+    from stereo_ro.scene import make_scene
+
+    s = make_scene("general", n=200, sigma_px=1.0, rng=2)
+    cl, cr = Camera(s.K_left, np.zeros(5), s.size_left), Camera(s.K_right, np.zeros(5), s.size_right)
+    images = [np.zeros(c.size[::-1], np.uint8) for c in (cl, cr)]
+    args = (images[0], images[1], cl, cr, s.R_right_from_left, s.t_right_from_left)
+    full = rectify_pair(*args, points_left=s.pixels_left, points_right=s.pixels_right).quality
+    w0, h0 = cl.size
+    size = (w0 // 4, int(round(h0 / 4)))
+    shrink = min(size[0] / w0, size[1] / h0)
+    small = rectify_pair(*args, points_left=s.pixels_left, points_right=s.pixels_right, size=size).quality
+    assert full["n"] == small["n"] == 200 and full["median_px"] > 0.1  # the image noise shows
+    for k in ("median_px", "p95_px", "max_px"):
+        assert small[k] / shrink == pytest.approx(full[k], rel=1e-9)

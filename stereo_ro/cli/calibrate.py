@@ -51,7 +51,8 @@ def calibrate(config, out_dir, jobs, resume, overwrite, verbosity):
         stereo-ro calibrate rig.yaml --out calib --jobs 2
         stereo-ro calibrate rig.yaml --out calib --resume     # after an interruption
 
-    Exit status: 0 success, 2 bad input, 3 no usable pair (result.json is still written).
+    Exit status: 0 success, 2 bad input, 3 no usable pair (result.json is still written), 4 cut short
+    (a worker killed, a full disk: --resume completes the run); README lists them all.
     """
     from ..calibrate import calibrate_rig
 

@@ -104,8 +104,11 @@ def verbosity_options(f):
 
 jobs_option = click.option("--jobs", "-j", type=click.IntRange(1, None), default=1, show_default=True,
                            help="Worker processes for the pairs (results are identical to --jobs 1).")
-resume_option = click.option("--resume", is_flag=True,
-                             help="Keep the pairs an earlier (interrupted) run finished; solve the rest.")
+resume_option = click.option(
+    "--resume", is_flag=True,
+    help="Keep the pairs an earlier (interrupted) run finished from the same inputs and options (their "
+         "fingerprint; a mismatch is refused, saying what differs); solve the rest. With --overwrite: solve "
+         "the mismatched pairs again instead.")
 
 
 RESUMABLE = "finished pairs are kept (--resume completes the run)"

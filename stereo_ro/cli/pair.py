@@ -41,7 +41,7 @@ def pair(left, right, intrinsics, out_dir, baseline_mm, detector, max_features, 
         stereo-ro pair left.png right.png --intrinsics intrinsics.yml --baseline 120mm --out run1
 
     Exit status: 0 success, 2 bad input, 3 a degenerate or failed estimate (result.json
-    is still written).
+    is still written; extrinsics.yml only with --write-unusable).
     """
     from ..pipeline import solve_pair
 

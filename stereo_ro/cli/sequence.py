@@ -60,7 +60,7 @@ def sequence(folder, intrinsics, step, out_dir, detector, max_features, jobs, re
         stereo-ro sequence frames/ --intrinsics camera.yml --step 2 --out motion --jobs 2
 
     Exit status: 0 every pair usable, 2 bad input, 3 some pairs degenerate or failed
-    (the table is still written, with their statuses).
+    (the table is still written, with their statuses), 4 cut short (--resume completes the run).
     """
     from ..calibrate import solve_sequence
 

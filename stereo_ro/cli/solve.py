@@ -38,7 +38,7 @@ def solve(matches, intrinsics, out_dir, baseline_mm, overwrite, write_unusable, 
         stereo-ro solve matches.csv --intrinsics intrinsics.yml --out run1 --baseline 12cm
 
     Exit status: 0 success, 2 bad input, 3 a degenerate or failed estimate (e.g. a pure
-    rotation; result.json is still written).
+    rotation; result.json is still written; extrinsics.yml only with --write-unusable).
     """
     from ..pipeline import solve_matches_file
 
