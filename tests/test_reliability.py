@@ -534,3 +534,35 @@ def test_a_reduced_rectified_preview_keeps_the_full_size_vertical_disparities():
     assert full["n"] == small["n"] == 200 and full["median_px"] > 0.1  # the image noise shows
     for k in ("median_px", "p95_px", "max_px"):
         assert small[k] / shrink == pytest.approx(full[k], rel=1e-9)
+
+
+@pytest.fixture(scope="module")
+def synthetic_intrinsics(tmp_path_factory):
+    from stereo_ro.camera import Camera
+    from stereo_ro.io import write_intrinsics
+    from stereo_ro.scene import make_scene
+
+    d = tmp_path_factory.mktemp("intrinsics")
+    s = make_scene("general", n=40, sigma_px=1.0, rng=11)
+    write_intrinsics(d / "i.yml", Camera(s.K_left, np.zeros(5), s.size_left), Camera(s.K_right, np.zeros(5),
+                                                                                         s.size_right))
+    return d / "i.yml", s
+
+
+@settings(max_examples=25, **HYPOTHESIS)
+@given(rows=st.lists(ROW, max_size=10), keep=st.integers(0, 40), config=st.lists(YAML_PIECES, max_size=8))
+def test_fuzzed_files_through_the_cli_never_exit_1_nor_print_a_traceback(synthetic_intrinsics, tmp_path_factory,
+                                                                          rows, keep, config):
+    intrinsics, s = synthetic_intrinsics
+    d = tmp_path_factory.mktemp("cli")
+    good = [f"{a:.6f},{b:.6f},{c:.6f},{e:.6f}" for (a, b), (c, e) in zip(s.pixels_left[:keep], s.pixels_right[:keep])]
+    (d / "m.csv").write_text("x_left,y_left,x_right,y_right\n" + "".join(ln + "\n" for ln in good)
+                             + "".join(",".join(r) + "\n" for r in rows))
+    (d / "rig.yaml").write_text("".join(config))
+    for args in (["solve", d / "m.csv", "--intrinsics", intrinsics, "--out", d / "out"],
+                 ["calibrate", d / "rig.yaml", "--out", d / "cal"]):
+        r = run(*args)
+        assert r.exit_code in (0, 2, 3), (args, r.exit_code, r.stderr)
+        assert "Traceback" not in r.stderr + r.output
+        if r.exit_code:
+            assert len(r.stderr.strip().splitlines()) == 1, r.stderr
