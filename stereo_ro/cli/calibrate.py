@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from .options import (
+    RESUMABLE,
     ProgressBar,
     calibration_lines,
     jobs_option,
@@ -51,10 +52,11 @@ def calibrate(config, out_dir, jobs, resume, overwrite, verbosity):
         stereo-ro calibrate rig.yaml --out calib --jobs 2
         stereo-ro calibrate rig.yaml --out calib --resume     # after an interruption
 
-    Exit status: 0 success, 2 bad input, 3 no usable pair (result.json is still written).
+    Exit status: 0 success, 2 bad input, 3 no usable pair (result.json is still written), 4 cut short
+    (a worker killed, a full disk: --resume completes the run); README lists them all.
     """
     from ..calibrate import calibrate_rig
 
     with ProgressBar(verbosity, "pairs") as bar:
         run_pipeline(lambda: calibrate_rig(config, out_dir, jobs=jobs, resume=resume, overwrite=overwrite,
-                                           progress=bar), verbosity, describe)
+                                           progress=bar), verbosity, describe, RESUMABLE)

@@ -14,6 +14,7 @@ from .options import (
     overwrite_option,
     run_pipeline,
     seed_option,
+    write_unusable_option,
     verbosity_options,
 )
 
@@ -29,9 +30,11 @@ from .options import (
 @click.option("--max-features", type=click.IntRange(5, None), default=8000, show_default=True,
               help="Keypoints kept per image.")
 @overwrite_option
+@write_unusable_option
 @seed_option
 @verbosity_options
-def pair(left, right, intrinsics, out_dir, baseline_mm, detector, max_features, overwrite, seed, verbosity):
+def pair(left, right, intrinsics, out_dir, baseline_mm, detector, max_features, overwrite, write_unusable, seed,
+         verbosity):
     """Match LEFT and RIGHT, estimate R, t and write extrinsics.yml and result.json.
 
     The image sizes complete calibration files that have none and are checked against
@@ -43,7 +46,7 @@ def pair(left, right, intrinsics, out_dir, baseline_mm, detector, max_features, 
         stereo-ro pair l.png r.png --intrinsics left.yaml --intrinsics right.yaml --baseline from-calibration
 
     Exit status: 0 success, 2 bad input, 3 a degenerate or failed estimate (result.json
-    is still written).
+    is still written; extrinsics.yml only with --write-unusable).
     """
     from ..pipeline import solve_pair
 
@@ -51,4 +54,4 @@ def pair(left, right, intrinsics, out_dir, baseline_mm, detector, max_features, 
     files = intrinsics_files(intrinsics)
     run_pipeline(lambda: solve_pair(left, right, files, out_dir=out, detector=detector,
                                     max_features=max_features, baseline_mm=baseline_mm, rng=seed,
-                                    overwrite=overwrite), verbosity)
+                                    overwrite=overwrite, write_unusable=write_unusable), verbosity)

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from .options import (
+    RESUMABLE,
     ProgressBar,
     intrinsics_files,
     intrinsics_option,
@@ -60,7 +61,7 @@ def sequence(folder, intrinsics, step, out_dir, detector, max_features, jobs, re
         stereo-ro sequence frames/ --intrinsics camera.yml --step 2 --out motion --jobs 2
 
     Exit status: 0 every pair usable, 2 bad input, 3 some pairs degenerate or failed
-    (the table is still written, with their statuses).
+    (the table is still written, with their statuses), 4 cut short (--resume completes the run).
     """
     from ..calibrate import solve_sequence
 
@@ -70,4 +71,4 @@ def sequence(folder, intrinsics, step, out_dir, detector, max_features, jobs, re
     with ProgressBar(verbosity, "frame pairs") as bar:
         run_pipeline(lambda: solve_sequence(folder, files, out, step=step, features=features, seed=seed,
                                             jobs=jobs, resume=resume, overwrite=overwrite, progress=bar),
-                     verbosity, describe)
+                     verbosity, describe, RESUMABLE)

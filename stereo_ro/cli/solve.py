@@ -16,6 +16,7 @@ from .options import (
     overwrite_option,
     run_pipeline,
     seed_option,
+    write_unusable_option,
     verbosity_options,
 )
 
@@ -27,9 +28,10 @@ from .options import (
 @out_option
 @baseline_option
 @overwrite_option
+@write_unusable_option
 @seed_option
 @verbosity_options
-def solve(matches, intrinsics, image_size, out_dir, baseline_mm, overwrite, seed, verbosity):
+def solve(matches, intrinsics, image_size, out_dir, baseline_mm, overwrite, write_unusable, seed, verbosity):
     """Estimate R, t of the right camera from MATCHES and write extrinsics.yml and result.json.
 
     MATCHES is a CSV with the header x_left,y_left,x_right,y_right (a score column is
@@ -42,11 +44,11 @@ def solve(matches, intrinsics, image_size, out_dir, baseline_mm, overwrite, seed
         stereo-ro solve m.csv --intrinsics left.yaml --intrinsics right.yaml --baseline from-calibration
 
     Exit status: 0 success, 2 bad input, 3 a degenerate or failed estimate (e.g. a pure
-    rotation; result.json is still written).
+    rotation; result.json is still written; extrinsics.yml only with --write-unusable).
     """
     from ..pipeline import solve_matches_file
 
     files, sizes = intrinsics_files(intrinsics), image_sizes(image_size)
     out = out_dir if out_dir is not None else str(Path(matches).with_suffix("")) + "_ro"
     run_pipeline(lambda: solve_matches_file(matches, files, out_dir=out, sizes=sizes, baseline_mm=baseline_mm, rng=seed,
-                                            overwrite=overwrite), verbosity)
+                                            overwrite=overwrite, write_unusable=write_unusable), verbosity)

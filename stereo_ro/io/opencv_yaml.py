@@ -46,9 +46,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..camera import Camera
 from ..errors import InputError
 from ._common import T_UNITS, as_matrix, atomic_path, check_readable, check_rotation
+from .strict import integer, numeric_array, short
 
 __all__ = ["write_extrinsics", "write_intrinsics", "read_extrinsics", "read_opencv_cameras", "rectify",
            "Extrinsics", "HEADERS", "CONVENTION", "read_filestorage_text"]
@@ -99,8 +99,14 @@ def _fs_write(fs, key, value):
 
 
 def open_filestorage(path):
-    """A ``cv2.FileStorage`` open for reading, or InputError naming the file."""
+    """A ``cv2.FileStorage`` open for reading, or InputError naming the file (at most 1 MiB)."""
+    from .bounded_yaml import MAX_FILE_BYTES
+
     p = check_readable(path)
+    size = p.stat().st_size
+    if size > MAX_FILE_BYTES:
+        raise InputError(f"{p}: {size} bytes; a calibration file may have at most {MAX_FILE_BYTES} bytes "
+                         "(refused unread)")
     if p.suffix.lower() not in (".yml", ".yaml", ".xml", ".json"):
         raise InputError(f"{p}: cv2.FileStorage needs a .yml, .yaml, .xml or .json name")
     try:
@@ -216,7 +222,7 @@ def read_filestorage_text(path, text):
 def _write_filestorage(path, items, header):
     """Write ``items`` (list of ("#", comment) or (key, value)) atomically with FileStorage."""
     if header not in HEADERS:
-        raise InputError(f"header: expected one of {tuple(HEADERS)}, got {header!r}")
+        raise InputError(f"header: expected one of {tuple(HEADERS)}, got {short(header)}")
     p = Path(path)
     if p.suffix.lower() not in (".yml", ".yaml"):
         raise InputError(f"{p}: the file name must end in .yml or .yaml")
@@ -394,7 +400,7 @@ def write_extrinsics(path, result, camera_left, camera_right, *, baseline_mm=Non
         T, units = t_unit, "unit"
     else:
         if not np.isfinite(baseline_mm) or baseline_mm <= 0:
-            raise InputError(f"baseline_mm: expected a positive length, got {baseline_mm!r}")
+            raise InputError(f"baseline_mm: expected a positive length, got {short(baseline_mm)}")
         T, units = t_unit * float(baseline_mm), "mm"
     from .. import quaternion
 
@@ -514,7 +520,7 @@ def read_extrinsics(path):
     R, T = _pose_from_fields(p, fields)
     units = fields.get("T_units")
     if units is not None and units not in T_UNITS:
-        raise InputError(f"{p}: T_units must be one of {T_UNITS}, got {units!r}")
+        raise InputError(f"{p}: T_units must be one of {T_UNITS}, got {short(units)}")
     rest = {k: v for k, v in fields.items() if k not in ("R", "T", "T_units")}
     return Extrinsics(R=R, T=T, T_units=units, fields=rest, path=p)
 
@@ -535,27 +541,36 @@ def opencv_camera_specs(path, f):
     p = Path(path)
     f = {TUTORIAL_KEYS.get(k, k): v for k, v in f.items()}
 
-    def spec(key, K, D, suffix, model):
+    def spec(key, K, D, suffix, model, d_key):
         K = as_matrix(p, key, K, (3, 3))
-        try:
-            D = np.zeros(0) if D is None else np.asarray(D, dtype=np.float64).ravel()
-        except (TypeError, ValueError):
-            raise InputError(f"{p}: the distortion coefficients of {key} are not numeric") from None
-        w, h = f.get(f"image_width{suffix}"), f.get(f"image_height{suffix}")
-        if w is None and suffix:
-            w, h = f.get("image_width"), f.get("image_height")
-        size = (int(w), int(h)) if w is not None and h is not None else None
+        if D is None:
+            # FORMATS.md: an incomplete file is an error. A camera without its distortion would be
+            # solved as distortion-free, silently (far off on a real lens).
+            raise InputError(f"{p}: {key} has no distortion coefficients ({d_key} missing); an incomplete "
+                             f"calibration (write {d_key}: [0, 0, 0, 0, 0] for a lens without distortion)")
+        D = numeric_array(f"{p}: {d_key}", D).ravel()
+        if not isinstance(model, str):
+            raise InputError(f"{p}: the model of {key} must be a string, got {short(model)}")
+        keys = (f"image_width{suffix}", f"image_height{suffix}")
+        if f.get(keys[0]) is None and suffix:
+            keys = ("image_width", "image_height")
+        w, h = f.get(keys[0]), f.get(keys[1])
+        size = None
+        if w is not None and h is not None:
+            size = (integer(f"{p}: {keys[0]}", w, minimum=1), integer(f"{p}: {keys[1]}", h, minimum=1))
         return CameraSpec(model, K, D, size, key)
 
     specs = None
     for kl, kr in (("M1", "M2"), ("K1", "K2")):
         if kl in f and kr in f:
-            specs = [spec(k, f[k], f.get(f"D{i}"), str(i), f.get(f"model{i}", "pinhole"))
+            specs = [spec(k, f[k], f.get(f"D{i}"), str(i), f.get(f"model{i}", "pinhole"), f"D{i}")
                      for i, k in ((1, kl), (2, kr))]
             break
     if specs is None and "camera_matrix" in f:
-        model = "fisheye" if int(f.get("fisheye_model", 0) or 0) else "pinhole"
-        specs = [spec("camera_matrix", f["camera_matrix"], f.get("distortion_coefficients"), "", model)]
+        fisheye = f.get("fisheye_model", 0)
+        model = "fisheye" if integer(f"{p}: fisheye_model", 0 if fisheye is None else fisheye) else "pinhole"
+        specs = [spec("camera_matrix", f["camera_matrix"], f.get("distortion_coefficients"), "", model,
+                      "distortion_coefficients")]
     if specs is None:
         raise InputError(f"{p}: no camera in the file (expected M1/M2, K1/K2 or camera_matrix; "
                          f"found {', '.join(sorted(f)) or 'no keys'})")
@@ -564,7 +579,7 @@ def opencv_camera_specs(path, f):
         R, T = _pose_from_fields(p, f)
         units = f.get("T_units")
         if units is not None and units not in T_UNITS:
-            raise InputError(f"{p}: T_units must be one of {T_UNITS}, got {units!r}")
+            raise InputError(f"{p}: T_units must be one of {T_UNITS}, got {short(units)}")
         pose = PoseSpec(R, T, units, "R, T" + (f" (T_units: {units})" if units else ""))
     return specs, pose
 
