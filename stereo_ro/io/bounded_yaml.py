@@ -18,20 +18,22 @@ No message quotes an unbounded value: :func:`short` cuts every value put into on
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import yaml
 
 from ..errors import InputError
 from ._common import check_readable
 from .strict import short
 
-__all__ = ["MAX_FILE_BYTES", "MAX_NODES", "compose", "load", "load_mapping", "read_bounded_text", "short"]
+__all__ = ["MAX_FILE_BYTES", "MAX_NODES", "compose", "load", "load_mapping", "read_bounded_bytes", "read_bounded_text", "short"]
 
 MAX_FILE_BYTES = 1 << 20
 MAX_NODES = 10_000
 
 
-def read_bounded_text(path, max_bytes=MAX_FILE_BYTES, what="file"):
-    """The UTF-8 text of a regular file of at most ``max_bytes``; InputError naming it otherwise.
+def read_bounded_bytes(path, max_bytes=MAX_FILE_BYTES, what="file"):
+    """The bytes of a regular file of at most ``max_bytes``; InputError naming it otherwise.
 
     The size is checked before reading and the read stops at ``max_bytes + 1`` (a file that
     grows meanwhile is refused the same way). ``what`` names the kind of file in the message.
@@ -47,6 +49,13 @@ def read_bounded_text(path, max_bytes=MAX_FILE_BYTES, what="file"):
         raise InputError(f"{p}: cannot read the file ({exc.strerror or exc})") from None
     if len(data) > max_bytes:
         raise InputError(f"{p}: more than {max_bytes} bytes; a {what} may have at most {max_bytes} bytes")
+    return data
+
+
+def read_bounded_text(path, max_bytes=MAX_FILE_BYTES, what="file"):
+    """The UTF-8 text of a regular file of at most ``max_bytes`` (:func:`read_bounded_bytes`)."""
+    data = read_bounded_bytes(path, max_bytes, what)
+    p = Path(path)
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError:

@@ -26,7 +26,6 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ._common import check_readable
 from .model import Parsed, PoseSpec, relative_pose
 
 __all__ = ["Document", "Kind", "register", "KINDS", "detect_kind", "parse_file", "read_calibration_files",
@@ -49,10 +48,12 @@ class Document:
     """
 
     def __init__(self, path):
-        p = check_readable(path)
+        from .bounded_yaml import read_bounded_bytes
+
+        p = Path(path)
         self.path = p
         self.data = None
-        self.raw = p.read_bytes()
+        self.raw = read_bounded_bytes(p, what="calibration file")
         try:
             self.text = self.raw.decode("utf-8")
         except UnicodeDecodeError:
