@@ -12,6 +12,7 @@ the end of the job: the caller decides what a run with failed pairs means.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing
 import os
@@ -113,7 +114,7 @@ def _init_worker(filters=None):
 
 
 def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_mm=None, seed=0, jobs=1,
-              resume=False, overwrite=False, progress=None):
+              resume=False, overwrite=False, progress=None, executor=None):
     """Solve every pair into ``out_dir/pairs/<name>/``.
 
     Parameters
@@ -137,6 +138,8 @@ def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_m
     progress : callable, optional
         ``progress(outcome, done, total)`` after each pair, in completion order (resumed
         pairs first).
+    executor : stereo_ro.executors.Executor, optional
+        Where the pairs run (default: the local pool of ``jobs`` processes).
 
     Returns
     -------
@@ -177,7 +180,11 @@ def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_m
     for p in todo:
         remove_temporaries(root / p.name)  # of a killed run: --resume starts the pair afresh
     try:
-        _solve_all(todo, args, jobs, finish)
+        if executor is None:
+            from .executors import LocalExecutor
+
+            executor = LocalExecutor(jobs)
+        executor.run_tasks(_solve_one, [args[p.name] for p in todo], lambda result: finish(*result))
     except BaseException as exc:
         # Interrupted: the finished pairs stay (whole), the others leave nothing behind.
         for p in todo:
@@ -191,24 +198,32 @@ def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_m
     return [outcomes[p.name] for p in pairs]
 
 
-def _solve_all(todo, args, jobs, finish):
-    if jobs == 1 or len(todo) <= 1:
-        for p in todo:
-            finish(*_solve_one(*args[p.name]))
+def _solve_all(tasks, fn, jobs, finish):
+    """``finish(*fn(*args))`` for every ``args`` of ``tasks``, in ``jobs`` processes (or this one)."""
+    if jobs == 1 or len(tasks) <= 1:
+        for a in tasks:
+            finish(*fn(*a))
     else:
         # spawn, not fork: OpenCV's and BLAS's threads do not survive a fork safely.
         context = multiprocessing.get_context("spawn")
-        env = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-        for k in env:
-            os.environ[k] = "1"  # inherited by the spawned workers before NumPy loads
-        try:
-            _run_pool(todo, args, jobs, context, finish)
-        finally:
-            for k, v in env.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
+        with _single_threaded_environment():
+            _run_pool(tasks, fn, jobs, context, finish)
+
+
+@contextlib.contextmanager
+def _single_threaded_environment():
+    """One BLAS/OpenMP thread in the processes spawned meanwhile (set before NumPy loads in them)."""
+    env = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    for k in env:
+        os.environ[k] = "1"
+    try:
+        yield
+    finally:
+        for k, v in env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _stop_pool(pool):
@@ -222,8 +237,8 @@ def _stop_pool(pool):
         raise
 
 
-def _run_pool(todo, args, jobs, context, finish):
-    pool = ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=context, initializer=_init_worker,
+def _run_pool(tasks, fn, jobs, context, finish):
+    pool = ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=context, initializer=_init_worker,
                                initargs=(list(warnings.filters),))
     futures = []
     try:
@@ -232,7 +247,7 @@ def _run_pool(todo, args, jobs, context, finish):
         main_thread = threading.current_thread() is threading.main_thread()
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main_thread else None
         try:
-            futures = [pool.submit(_solve_one, *args[p.name]) for p in todo]
+            futures = [pool.submit(fn, *a) for a in tasks]
         finally:
             if previous is not None:
                 signal.signal(signal.SIGINT, previous)

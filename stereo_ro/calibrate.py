@@ -20,6 +20,7 @@ interrupted run resumes (``resume=True``) where it stopped, with the same result
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -202,7 +203,8 @@ def _finish(out, files, write):
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False, progress=None):
+def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False, progress=None, scheduler=None,
+                  executor=None):
     """Calibrate a rig's extrinsics from the image pairs of a configuration.
 
     Parameters
@@ -219,6 +221,12 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
         Replace an earlier run's results.
     progress : callable, optional
         ``progress(outcome, done, total)`` after each pair (:func:`stereo_ro.batch.run_pairs`).
+    scheduler : str, optional
+        A Dask scheduler (``local:N``, ``tcp://host:port``, ``tls://host:port``); default the
+        configuration's ``run.scheduler``, else ``STEREO_RO_SCHEDULER``, else the local pool of
+        ``jobs`` processes (:func:`stereo_ro.executors.resolve_scheduler`).
+    executor : stereo_ro.executors.Executor, optional
+        An executor already open (then ``scheduler`` and ``jobs`` are not used; it stays open).
 
     Returns
     -------
@@ -253,10 +261,30 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
     seed = robust.pop("rng", 0)
     out.mkdir(exist_ok=True)
     _start_over(out, overwrite, resume)
+    with _open_executor(executor, scheduler, cfg.run.get("scheduler"), jobs) as ex:
+        return _calibrate(cfg, out, ext_name, names, pairing, cam_l, cam_r, robust, seed, ex, t0,
+                          resume=resume, overwrite=overwrite, progress=progress)
+
+
+@contextlib.contextmanager
+def _open_executor(executor, scheduler, configured, jobs):
+    """The given executor (left open), or one made from the scheduler's choice and closed after."""
+    if executor is not None:
+        yield executor
+        return
+    from .executors import make_executor, resolve_scheduler
+
+    chosen, _ = resolve_scheduler(scheduler, configured)
+    with make_executor(chosen, jobs) as ex:
+        yield ex
+
+
+def _calibrate(cfg, out, ext_name, names, pairing, cam_l, cam_r, robust, seed, executor, t0, *, resume, overwrite,
+               progress):
     t1 = time.perf_counter()
     outcomes = run_pairs(pairing.pairs, (cam_l, cam_r), out, features=cfg.features, robust=robust,
-                         baseline_mm=cfg.baseline_mm, seed=seed, jobs=jobs, resume=resume, overwrite=overwrite,
-                         progress=progress)
+                         baseline_mm=cfg.baseline_mm, seed=seed, resume=resume, overwrite=overwrite,
+                         progress=progress, executor=executor)
     timings = {"pairs_s": time.perf_counter() - t1}
     _all_failed(outcomes)
 
@@ -310,6 +338,7 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
     timings["pooling_s"] = time.perf_counter() - t2 - timings.get("opencv_s", 0.0)
     record["warnings"] = warnings
     record["versions"] = versions()
+    record["executor"] = executor.describe()
     record["timings"] = timings
 
     def write(tmp):
@@ -406,7 +435,7 @@ def _csv_text(rows):
 
 
 def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robust=None, seed=0, jobs=1,
-                   resume=False, overwrite=False, progress=None):
+                   resume=False, overwrite=False, progress=None, scheduler=None, executor=None):
     """The relative orientation of each frame to the frame ``step`` later, for one moving camera.
 
     Parameters
@@ -420,8 +449,10 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
         Frame gap.
     features, robust : dict, optional
         Options of :func:`stereo_ro.pipeline.solve_pair`.
-    seed, jobs, resume, overwrite, progress
+    seed, jobs, resume, overwrite, progress, executor
         As for :func:`calibrate_rig`.
+    scheduler : str, optional
+        A Dask scheduler, else ``STEREO_RO_SCHEDULER``, else the local pool.
 
     Returns
     -------
@@ -438,8 +469,10 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
     pairs = sequence_frames(folder, step)
     out.mkdir(exist_ok=True)
     _start_over(out, overwrite, resume)
-    outcomes = run_pairs(pairs, (cam, cam), out, features=features, robust=robust, seed=seed, jobs=jobs,
-                         resume=resume, overwrite=overwrite, progress=progress)
+    with _open_executor(executor, scheduler, None, jobs) as ex:
+        outcomes = run_pairs(pairs, (cam, cam), out, features=features, robust=robust, seed=seed,
+                             resume=resume, overwrite=overwrite, progress=progress, executor=ex)
+        described = ex.describe()
     _all_failed(outcomes)
     rows = [_sequence_row(o) for o in outcomes]
     bad = [r for r in rows if r["status"] not in USABLE_STATUSES]
@@ -450,7 +483,7 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
               "status": "ok" if not bad else "degenerate_pairs", "ok": not bad,
               "message": (f"{len(rows)} frame pairs, all usable" if not bad else
                           f"{len(bad)} of {len(rows)} frame pairs degenerate or failed (see sequence.csv)"),
-              "rows": rows, "warnings": warnings, "versions": versions()}
+              "rows": rows, "warnings": warnings, "versions": versions(), "executor": described}
 
     def write(tmp):
         (tmp / "sequence.csv").write_text(_csv_text(rows), encoding="utf-8")

@@ -16,6 +16,7 @@ Layout (``configs/rig.example.yaml``, ``configs/README.md``)::
     solver:    {starts, max_starts, start_strategy: random|group|hemisphere, weighting: exact|paper|none}
     pooling:   {flag_probability: (0, 1), max_flagged_fraction: [0, 1)}
     output:    {extrinsics: PATH.yml, header: "1.0"|"1.2", formats: [opencv, ros, kalibr, json]}
+    run:       {scheduler: local:N | tcp://HOST:PORT | tls://HOST:PORT}  (stereo_ro.executors)
 
 A CAMERA given inline is ``{K: [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dist: [k1, k2, p1, p2, ...],
 size: [W, H], model: pinhole|fisheye}``; ``rig`` names either ``calibration`` or both cameras.
@@ -137,6 +138,18 @@ def _yml(v):
     return None if v.endswith((".yml", ".yaml")) else f"expected a .yml or .yaml path, got {v!r}"
 
 
+def _scheduler(v):
+    from .executors import parse_scheduler
+
+    if _string(v):
+        return _string(v)
+    try:
+        parse_scheduler(v, "run.scheduler")
+    except InputError:
+        return f"expected local:N, tcp://host:port or tls://host:port, got {_short(v)}"
+    return None
+
+
 # section -> key -> (check, required)
 SCHEMA = {
     "rig": {"calibration": (_string, False), "left": (_camera, False), "right": (_camera, False),
@@ -155,6 +168,7 @@ SCHEMA = {
                 "max_flagged_fraction": (_number(0.0, 1.0, lo_open=False, hi_open=True), False)},
     "output": {"extrinsics": (_yml, False), "header": (_choice("1.0", "1.2"), False),
                "formats": (_formats, False)},
+    "run": {"scheduler": (_scheduler, False)},
 }
 REQUIRED_SECTIONS = ("rig",)
 
@@ -187,6 +201,8 @@ class RigConfig:
         ``flag_probability`` and ``max_flagged_fraction`` of :func:`stereo_ro.rig.pool_pairs`.
     output : dict
         ``extrinsics`` (absolute Path or None), ``header``, ``formats``.
+    run : dict
+        ``scheduler`` (:mod:`stereo_ro.executors`: ``local:N``, ``tcp://``, ``tls://``), if given.
     """
 
     path: Path
@@ -200,6 +216,7 @@ class RigConfig:
     solver: dict = field(default_factory=dict)
     pooling: dict = field(default_factory=dict)
     output: dict = field(default_factory=dict)
+    run: dict = field(default_factory=dict)
 
     def load_calibration(self):
         """The cameras (and pose, if any) of ``calibration``, through :func:`stereo_ro.io.read_calibration`."""
@@ -359,4 +376,4 @@ def load_rig_config(path):
                      image_size=tuple(rig["image_size"]) if "image_size" in rig else None,
                      baseline_mm=float(rig["baseline_mm"]) if "baseline_mm" in rig else None,
                      features=feats, robust=robust, solver=dict(values.get("solver", {})),
-                     pooling=dict(values.get("pooling", {})), output=out)
+                     pooling=dict(values.get("pooling", {})), output=out, run=dict(values.get("run", {})))

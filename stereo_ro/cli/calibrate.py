@@ -14,6 +14,7 @@ from .options import (
     run_pipeline,
     verbosity_options,
 )
+from .scheduler import scheduler_option
 
 
 def describe(result):
@@ -33,10 +34,11 @@ def describe(result):
 @click.option("--out", "out_dir", type=click.Path(), default=None,
               help="Output folder (default: the folder of output.extrinsics, else <config name>_ro).")
 @jobs_option
+@scheduler_option
 @resume_option
 @overwrite_option
 @verbosity_options
-def calibrate(config, out_dir, jobs, resume, overwrite, verbosity):
+def calibrate(config, out_dir, jobs, scheduler, resume, overwrite, verbosity):
     """Estimate every image pair of the rig in CONFIG, then all pairs pooled into one R, t.
 
     The pairs share one pose: the inliers of every usable pair go into one weighted Horn
@@ -56,4 +58,4 @@ def calibrate(config, out_dir, jobs, resume, overwrite, verbosity):
 
     with ProgressBar(verbosity, "pairs") as bar:
         run_pipeline(lambda: calibrate_rig(config, out_dir, jobs=jobs, resume=resume, overwrite=overwrite,
-                                           progress=bar), verbosity, describe)
+                                           progress=bar, scheduler=scheduler), verbosity, describe)

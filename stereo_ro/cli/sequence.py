@@ -16,6 +16,7 @@ from .options import (
     seed_option,
     verbosity_options,
 )
+from .scheduler import scheduler_option
 
 
 def describe(result):
@@ -42,11 +43,13 @@ def describe(result):
 @click.option("--max-features", type=click.IntRange(5, None), default=8000, show_default=True,
               help="Keypoints kept per image.")
 @jobs_option
+@scheduler_option
 @resume_option
 @overwrite_option
 @seed_option
 @verbosity_options
-def sequence(folder, intrinsics, step, out_dir, detector, max_features, jobs, resume, overwrite, seed, verbosity):
+def sequence(folder, intrinsics, step, out_dir, detector, max_features, jobs, scheduler, resume, overwrite, seed,
+             verbosity):
     """Relative orientation of each frame of FOLDER to the frame STEP later.
 
     The frames (in natural order of their names) are one camera moving: the paper's
@@ -67,5 +70,6 @@ def sequence(folder, intrinsics, step, out_dir, detector, max_features, jobs, re
     features = {"detector": detector, "max_features": max_features}
     with ProgressBar(verbosity, "frame pairs") as bar:
         run_pipeline(lambda: solve_sequence(folder, intrinsics, out, step=step, features=features, seed=seed,
-                                            jobs=jobs, resume=resume, overwrite=overwrite, progress=bar),
+                                            jobs=jobs, resume=resume, overwrite=overwrite, progress=bar,
+                                            scheduler=scheduler),
                      verbosity, describe)

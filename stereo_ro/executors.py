@@ -1,0 +1,444 @@
+"""Where the work of a job runs: the local process pool (the default) or a Dask cluster.
+
+One interface, two executors:
+
+- :class:`LocalExecutor` (``jobs`` processes on this machine; ``jobs=1`` runs in this process)
+  is today's ``--jobs``: :func:`stereo_ro.batch.run_pairs` hands it the pairs as before;
+- :class:`DaskExecutor` runs the same tasks on a Dask distributed cluster
+  (``pip install "stereo_ro[dask]"``): ``tcp://host:8786`` or ``tls://host:8786`` (with the
+  user's Dask security configuration, ``distributed.comm.tls.*``), or ``local:N`` for a
+  ``LocalCluster`` of ``N`` single-threaded worker processes on 127.0.0.1.
+
+Both offer :meth:`Executor.run_tasks` (many independent tasks, each result handed to a
+callback as it finishes: the per-pair work) and :meth:`Executor.map` (a list of tasks whose
+results come back in order: the pooled solve's reductions, :mod:`stereo_ro.reduction`).
+The per-pair function and its arguments are the same whichever executor runs them, and
+every pair has its own seed, so on one machine the results are bit-identical between them.
+
+Workers read the inputs by path (a shared file system) and write each pair's folder
+themselves; the parent only commits. A Dask worker lost mid-task is retried by the
+scheduler (``distributed.scheduler.allowed-failures`` times); a task lost beyond that ends
+the run with :class:`~stereo_ro.errors.RunCutShort` (exit 4; ``--resume`` completes it).
+Every worker's stereo_ro version is recorded; workers of another version than the client's
+get no task (none of the right version is an input error).
+
+The scheduler is chosen by :func:`resolve_scheduler`: the command line's ``--scheduler``
+over the rig configuration's ``run.scheduler`` over the ``STEREO_RO_SCHEDULER`` environment
+variable; none of them means the local pool.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import threading
+import warnings
+from dataclasses import dataclass
+
+from .errors import InputError, RunCutShort
+
+__all__ = ["SCHEDULER_ENV", "Executor", "LocalExecutor", "DaskExecutor", "make_executor", "resolve_scheduler",
+           "parse_scheduler"]
+
+SCHEDULER_ENV = "STEREO_RO_SCHEDULER"
+_LOCAL = re.compile(r"local:(\d+)")
+_REMOTE = re.compile(r"(tcp|tls)://[^\s/]+(:\d+)?/?")
+
+
+def parse_scheduler(text, where="--scheduler"):
+    """``("local", N)`` or ``("tcp" | "tls", address)`` of a scheduler string; InputError otherwise.
+
+    Parameters
+    ----------
+    text : str
+        ``local:N`` (N >= 1), ``tcp://host:port`` or ``tls://host:port``.
+    where : str
+        Named in the error line (the option, the configuration key or the variable).
+    """
+    s = str(text).strip()
+    m = _LOCAL.fullmatch(s)
+    if m:
+        n = int(m.group(1))
+        if n < 1:
+            raise InputError(f"{where}: local:N needs N >= 1, got {text!r}")
+        return "local", n
+    m = _REMOTE.fullmatch(s)
+    if m:
+        return m.group(1), s.rstrip("/")
+    raise InputError(f"{where}: expected local:N, tcp://host:port or tls://host:port, got {text!r}")
+
+
+def resolve_scheduler(cli=None, config=None, environ=None):
+    """The scheduler to use and where it came from: the command line over the config over the environment.
+
+    Parameters
+    ----------
+    cli : str, optional
+        ``--scheduler``.
+    config : str, optional
+        The rig configuration's ``run.scheduler``.
+    environ : mapping, optional
+        Default ``os.environ`` (``STEREO_RO_SCHEDULER``).
+
+    Returns
+    -------
+    (str or None, str or None)
+        The scheduler string (None: the local pool) and its source (``"--scheduler"``,
+        ``"run.scheduler"``, ``"STEREO_RO_SCHEDULER"``), checked by :func:`parse_scheduler`.
+    """
+    env = os.environ if environ is None else environ
+    for value, source in ((cli, "--scheduler"), (config, "run.scheduler"), (env.get(SCHEDULER_ENV), SCHEDULER_ENV)):
+        if value is not None and str(value).strip():
+            parse_scheduler(value, source)
+            return str(value).strip(), source
+    return None, None
+
+
+class Executor:
+    """The interface: independent tasks, results as they finish or in order.
+
+    Subclasses implement :meth:`run_tasks`, :meth:`map`, :meth:`describe` and :meth:`close`;
+    an executor is a context manager (closed on exit).
+    """
+
+    kind = "abstract"
+
+    def run_tasks(self, fn, tasks, finish):
+        """Run ``fn(*args)`` for every ``args`` of ``tasks``; ``finish(result)`` in completion order.
+
+        ``fn`` must be a module-level function (it is pickled) that never raises for a
+        problem of its own input (it returns it). An interrupt stops handing out tasks.
+        """
+        raise NotImplementedError
+
+    def map(self, fn, tasks, *, affinity=True):
+        """``[fn(*args) for args in tasks]``, run by the workers, in the order of ``tasks``.
+
+        With ``affinity``, the same position of ``tasks`` goes to the same worker on every
+        call while that worker lives (its caches stay useful: the pooled solve's iterations).
+        """
+        raise NotImplementedError
+
+    def describe(self):
+        """A JSON-safe dict for the record: ``kind``, ``workers``, versions."""
+        raise NotImplementedError
+
+    @property
+    def workers(self):
+        """How many tasks run at once."""
+        raise NotImplementedError
+
+    def close(self):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+def _init_process():
+    """Start of a reduction worker process: the same settings as the pair pool's workers."""
+    from .batch import _init_worker
+
+    _init_worker(None)
+
+
+class LocalExecutor(Executor):
+    """``jobs`` processes of this machine (spawned), or this process for ``jobs=1``.
+
+    :meth:`run_tasks` is :func:`stereo_ro.batch.run_pairs`'s pool (a pool per call, Ctrl-C
+    finishes the running pairs whole); :meth:`map` keeps one pool for the executor's life,
+    so the workers' caches serve the pooled solve's iterations.
+    """
+
+    kind = "local"
+
+    def __init__(self, jobs=1):
+        if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+            raise InputError(f"jobs: expected a positive integer, got {jobs!r}")
+        self.jobs = jobs
+        self._pool = None
+
+    @property
+    def workers(self):
+        return self.jobs
+
+    def run_tasks(self, fn, tasks, finish):
+        from .batch import _solve_all
+
+        _solve_all(list(tasks), fn, self.jobs, lambda *result: finish(result))
+
+    def _get_pool(self):
+        if self._pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            from .batch import _single_threaded_environment
+
+            with _single_threaded_environment():
+                self._pool = ProcessPoolExecutor(max_workers=self.jobs,
+                                                 mp_context=multiprocessing.get_context("spawn"),
+                                                 initializer=_init_process)
+                # Start the workers now, while the environment says one thread each.
+                list(self._pool.map(_noop, range(self.jobs)))
+        return self._pool
+
+    def map(self, fn, tasks, *, affinity=True):
+        tasks = list(tasks)
+        if self.jobs == 1 or len(tasks) <= 1:
+            return [fn(*a) for a in tasks]
+        from concurrent.futures.process import BrokenProcessPool
+
+        pool = self._get_pool()
+        try:
+            return [f.result() for f in [pool.submit(fn, *a) for a in tasks]]
+        except BrokenProcessPool:
+            self.close()
+            raise RunCutShort("a worker process of the pooled solve ended abruptly (killed, e.g. out of "
+                              "memory); the pairs are kept (--resume completes the run)") from None
+
+    def describe(self):
+        from . import __version__
+
+        return {"kind": "local", "workers": self.jobs, "client_version": __version__}
+
+    def close(self):
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
+def _noop(x):
+    return x
+
+
+def _worker_version():
+    from . import __version__
+
+    return __version__
+
+
+def _dask_task(fn, args, expected_version):
+    """A task on a Dask worker: refuse to run another stereo_ro's code; one OpenCV thread."""
+    from . import __version__
+
+    if __version__ != expected_version:  # a worker (re)started with another install
+        raise RuntimeError(f"stereo_ro {__version__} on this worker, the client runs {expected_version}")
+    _one_opencv_thread()
+    return fn(*args)
+
+
+_cv_lock = threading.Lock()
+_cv_done = False
+
+
+def _one_opencv_thread():
+    global _cv_done  # once per worker process (a process-wide OpenCV setting)
+    if _cv_done:
+        return
+    with _cv_lock:
+        if not _cv_done:
+            try:
+                import cv2
+
+                cv2.setNumThreads(1)
+            except ImportError:  # pragma: no cover
+                pass
+            _cv_done = True
+
+
+@dataclass(frozen=True)
+class DaskOptions:
+    """How the Dask executor connects.
+
+    Attributes
+    ----------
+    timeout_s : float, optional
+        Seconds to reach the scheduler before the run is refused (exit 2); default Dask's
+        ``distributed.comm.timeouts.connect``.
+    processes : bool
+        ``local:N``: worker processes (True) or threads of this process.
+    log_level : int
+        Of the ``distributed`` loggers in this process (default WARNING: Dask's start-up
+        and shutdown messages are not the run's; ``-v`` keeps them).
+    """
+
+    timeout_s: float | None = None
+    processes: bool = True
+    log_level: int = 30
+
+
+def _version_resource(version):
+    return f"stereo_ro-{version}"
+
+
+try:  # the plugin's base class, when distributed is installed (the [dask] extra)
+    from distributed.diagnostics.plugin import WorkerPlugin as _WorkerPluginBase
+except ImportError:  # pragma: no cover
+    _WorkerPluginBase = object
+
+
+class _VersionPlugin(_WorkerPluginBase):
+    """On every worker, now and joining later: a resource named after its stereo_ro version.
+
+    Tasks ask for the client's version's resource, so a worker of another version (or one
+    without stereo_ro) never gets one, and a worker restarted after a loss gets its
+    resource again when it rejoins.
+    """
+
+    name = "stereo_ro-version"
+
+    async def setup(self, worker):
+        from . import __version__
+
+        await worker.set_resources(**{_version_resource(__version__): worker.state.nthreads})
+
+
+class DaskExecutor(Executor):
+    """A Dask distributed cluster: an address (tcp://, tls://) or ``local:N``.
+
+    Parameters
+    ----------
+    scheduler : str
+        ``tcp://host:port`` (unauthenticated, unencrypted: a trusted network only),
+        ``tls://host:port`` (the security of the user's Dask configuration) or ``local:N``.
+    options : DaskOptions, optional
+    """
+
+    kind = "dask"
+
+    def __init__(self, scheduler, options=None):
+        self.options = options or DaskOptions()
+        kind, value = parse_scheduler(scheduler)
+        try:
+            import distributed
+        except ImportError:
+            raise InputError(f"--scheduler {scheduler}: the Dask executor needs distributed "
+                             '(pip install "stereo_ro[dask]")') from None
+        from . import __version__
+
+        self.scheduler = str(scheduler)
+        self.version = __version__
+        self.resource = _version_resource(__version__)
+        self._cluster = self.client = None
+        import logging
+
+        if logging.getLogger().getEffectiveLevel() > logging.INFO:
+            logging.getLogger("distributed").setLevel(self.options.log_level)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # Dask's start-up chatter (ports, dashboards)
+            if kind == "local":
+                # Loopback only, no dashboard; the scheduler's HTTP routes (health, metrics) on
+                # a free port rather than 8787, which another cluster may hold.
+                self._cluster = distributed.LocalCluster(
+                    n_workers=value, threads_per_worker=1, processes=self.options.processes, host="127.0.0.1",
+                    protocol="tcp", dashboard_address=None, silence_logs=self.options.log_level,
+                    scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+                self.client = distributed.Client(self._cluster)
+            else:
+                try:
+                    timeout = self.options.timeout_s
+                    self.client = distributed.Client(value, **({} if timeout is None else {"timeout": timeout}))
+                except (OSError, TimeoutError) as exc:
+                    text = " ".join(str(exc).split())[:200]
+                    raise InputError(f"--scheduler {value}: cannot reach the Dask scheduler ({text})") from None
+        try:
+            self.client.register_plugin(_VersionPlugin(), name=_VersionPlugin.name)
+            self._check_workers()
+        except BaseException:
+            self.close()
+            raise
+
+    def _check_workers(self):
+        found = self.client.run(_worker_version, on_error="return")  # an exception: no stereo_ro there
+        self.worker_versions = {w: (v if isinstance(v, str) else "unavailable") for w, v in sorted(found.items())}
+        self.refused = {w: v for w, v in self.worker_versions.items() if v != self.version}
+        self.good = [w for w, v in self.worker_versions.items() if v == self.version]
+        if not self.good:
+            what = (f"its workers run stereo_ro {', '.join(sorted(set(self.refused.values())))}" if self.refused
+                    else "it has no workers")
+            raise InputError(f"--scheduler {self.scheduler}: {what}; this client runs stereo_ro {self.version}")
+        if self.refused:
+            warnings.warn(f"--scheduler {self.scheduler}: {len(self.refused)} worker(s) of another stereo_ro "
+                          f"version get no task: {', '.join(sorted(self.refused))}", stacklevel=2)
+
+    @property
+    def workers(self):
+        return len(self.good)
+
+    def _submit(self, fn, args, key, workers=None):
+        return self.client.submit(_dask_task, fn, args, self.version, key=key, pure=False,
+                                  resources={self.resource: 1}, workers=workers,
+                                  allow_other_workers=workers is not None)
+
+    def _lost(self, done, total):
+        return RunCutShort(f"--scheduler {self.scheduler}: a task was lost with its worker more often than the "
+                           f"scheduler retries it (distributed.scheduler.allowed-failures), with {total - done} of "
+                           f"{total} tasks unfinished; the finished pairs are kept (--resume completes the run)")
+
+    def run_tasks(self, fn, tasks, finish):
+        import uuid
+
+        import distributed
+
+        tasks = list(tasks)
+        token = uuid.uuid4().hex[:8]
+        futures = [self._submit(fn, a, f"stereo_ro-{token}-{i}") for i, a in enumerate(tasks)]
+        done = 0
+        try:
+            for f in distributed.as_completed(futures):
+                try:
+                    result = f.result()
+                except distributed.KilledWorker:
+                    raise self._lost(done, len(tasks)) from None
+                f.release()  # the result lives in the caller's records, not on the cluster
+                done += 1
+                finish(result)
+        except BaseException:
+            self.client.cancel(futures)
+            raise
+
+    def map(self, fn, tasks, *, affinity=True):
+        import uuid
+
+        import distributed
+
+        tasks = list(tasks)
+        token = uuid.uuid4().hex[:8]
+        workers = self.good
+        futures = []
+        for i, a in enumerate(tasks):
+            # A preference, not a restriction: a lost worker's share goes elsewhere.
+            pin = [workers[i % len(workers)]] if affinity and workers else None
+            futures.append(self._submit(fn, a, f"stereo_ro-map-{token}-{i}", workers=pin))
+        try:
+            return self.client.gather(futures)
+        except distributed.KilledWorker:
+            raise self._lost(0, len(tasks)) from None
+        finally:
+            self.client.cancel(futures)
+
+    def describe(self):
+        return {"kind": "dask", "scheduler": self.scheduler, "client_version": self.version,
+                "workers": len(self.good), "worker_versions": self.worker_versions,
+                "refused_workers": self.refused}
+
+    def close(self):
+        client, cluster = self.client, self._cluster
+        self.client = self._cluster = None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+
+
+def make_executor(scheduler=None, jobs=1, options=None):
+    """The executor of a run: :class:`DaskExecutor` for a scheduler, else :class:`LocalExecutor`."""
+    if scheduler is None:
+        return LocalExecutor(jobs)
+    return DaskExecutor(scheduler, options)

@@ -1,0 +1,166 @@
+"""The executors: the local pool and Dask (a LocalCluster on 127.0.0.1) give the same results.
+
+Only loopback addresses are used. The Dask tests start small clusters of one-threaded workers.
+"""
+
+import json
+import os
+import signal
+import socket
+
+import pytest
+from click.testing import CliRunner
+
+from stereo_ro.calibrate import calibrate_rig
+from stereo_ro.cli import main
+from stereo_ro.demo import sample_data_dir
+from stereo_ro.errors import InputError, RunCutShort
+from stereo_ro.executors import (
+    SCHEDULER_ENV,
+    DaskExecutor,
+    DaskOptions,
+    LocalExecutor,
+    parse_scheduler,
+    resolve_scheduler,
+)
+
+distributed = pytest.importorskip("distributed")  # in [test]; skipped only outside the project's venv
+
+SAMPLE = sample_data_dir()
+# Fields that say how and when a run went, not what it found.
+RUN_FIELDS = {"timings", "time_s", "executor", "out_dir", "config", "folder", "left", "right", "resumed"}
+
+
+def results(out):
+    """result.json of the rig and of every pair, without the run's own fields."""
+    def strip(v):
+        if isinstance(v, dict):
+            return {k: strip(x) for k, x in v.items() if k not in RUN_FIELDS}
+        if isinstance(v, list):
+            return [strip(x) for x in v]
+        return v
+
+    pairs = {p.name: strip(json.loads((p / "result.json").read_text())) for p in sorted((out / "pairs").iterdir())}
+    return strip(json.loads((out / "result.json").read_text())), pairs
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("local") / "run"
+    calibrate_rig(SAMPLE / "rig.yaml", out)
+    return out
+
+
+def test_scheduler_choice_command_line_over_config_over_environment():
+    env = {SCHEDULER_ENV: "local:3"}
+    assert resolve_scheduler("tcp://127.0.0.1:8786", "local:2", env) == ("tcp://127.0.0.1:8786", "--scheduler")
+    assert resolve_scheduler(None, "local:2", env) == ("local:2", "run.scheduler")
+    assert resolve_scheduler(None, None, env) == ("local:3", SCHEDULER_ENV)
+    assert resolve_scheduler(None, None, {}) == (None, None)
+    assert parse_scheduler("tls://127.0.0.1:8786") == ("tls", "tls://127.0.0.1:8786")
+    assert parse_scheduler("local:4") == ("local", 4)
+    for bad in ("local:0", "http://127.0.0.1:8786", "127.0.0.1", "local:x"):
+        with pytest.raises(InputError, match="expected local:N|N >= 1"):
+            parse_scheduler(bad)
+    with pytest.raises(InputError, match=SCHEDULER_ENV):
+        resolve_scheduler(None, None, {SCHEDULER_ENV: "nonsense"})
+
+
+def test_config_run_scheduler_is_validated(tmp_path):
+    from stereo_ro.config import load_rig_config
+
+    text = (SAMPLE / "rig.yaml").read_text()
+    good = tmp_path / "good.yaml"
+    good.write_text(text.replace("version: 1", "version: 1\nrun:\n  scheduler: local:2", 1))
+    assert load_rig_config(good).run == {"scheduler": "local:2"}
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace("version: 1", "version: 1\nrun:\n  scheduler: tcp:/nowhere", 1))
+    with pytest.raises(InputError, match=r"bad.yaml:\d+: run.scheduler: expected local:N"):
+        load_rig_config(bad)
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_unreachable_scheduler_is_one_line_and_exit_2(tmp_path):
+    import dask
+
+    address = f"tcp://127.0.0.1:{_free_port()}"  # nothing listens there
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
+        r = CliRunner().invoke(main, ["calibrate", str(SAMPLE / "rig.yaml"), "--out", str(tmp_path / "o"),
+                                      "--scheduler", address])
+    assert r.exit_code == 2, r.output + r.stderr
+    assert r.stderr.count("\n") == 1 and "cannot reach the Dask scheduler" in r.stderr and address in r.stderr
+    assert not (tmp_path / "o" / "result.json").exists()
+
+
+def _kill_a_busy_worker(executor, state):
+    """A progress callback that SIGKILLs a worker running a pair, once (at the first finished pair)."""
+    def progress(outcome, done, total):
+        if state:
+            return
+        busy = [w for w, keys in executor.client.processing().items() if keys]
+        if busy:
+            pids = executor.client.run(os.getpid, workers=busy[:1])
+            os.kill(next(iter(pids.values())), signal.SIGKILL)
+            state["killed"] = busy[:1]
+    return progress
+
+
+@pytest.mark.parametrize("processes", [True, False], ids=["processes", "threads"])
+def test_local_cluster_gives_the_local_pools_results(local_run, tmp_path, processes):
+    """With processes, one is killed mid-run: its pair is retried elsewhere, the results are the same."""
+    out = tmp_path / "dask"
+    state = {}
+    with DaskExecutor("local:2", DaskOptions(processes=processes)) as ex:
+        record = calibrate_rig(SAMPLE / "rig.yaml", out, executor=ex,
+                               progress=_kill_a_busy_worker(ex, state) if processes else None)
+    assert bool(state.get("killed")) == processes
+    assert record["executor"]["kind"] == "dask" and record["executor"]["workers"] == 2
+    assert set(record["executor"]["worker_versions"].values()) == {record["versions"]["stereo_ro"]}
+    assert not [p for p in (out / "pairs").iterdir() if p.name.startswith(".")]
+    assert results(out) == results(local_run)
+
+
+def test_a_worker_killed_mid_run_leaves_whole_pairs_and_resume_completes(local_run, tmp_path):
+    import dask
+
+    out = tmp_path / "killed"
+    state = {}
+    # No retry: the pair whose worker is killed ends the run (RunCutShort, exit 4).
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        with DaskExecutor("local:2") as ex:
+            with pytest.raises(RunCutShort, match="--resume"):
+                calibrate_rig(SAMPLE / "rig.yaml", out, executor=ex, progress=_kill_a_busy_worker(ex, state))
+    assert state["killed"]
+    assert not (out / "result.json").exists()
+    for folder in (out / "pairs").iterdir():  # whole pair folders, or none
+        assert folder.name.startswith(".") or (folder / "result.json").is_file()
+    calibrate_rig(SAMPLE / "rig.yaml", out, resume=True)
+    assert not [p for p in (out / "pairs").iterdir() if p.name.startswith(".")]
+    assert results(out) == results(local_run)
+
+
+def test_local_executor_map_keeps_order_and_matches_inline():
+    with LocalExecutor(2) as ex:
+        assert ex.map(pow, [(2, k) for k in range(7)]) == [2 ** k for k in range(7)]
+        assert ex.describe()["kind"] == "local"
+    with LocalExecutor(1) as ex:
+        assert ex.map(pow, [(3, 2)]) == [9]
+    with pytest.raises(InputError, match="jobs"):
+        LocalExecutor(0)
+
+
+def test_workers_of_another_version_get_no_task(monkeypatch):
+    import stereo_ro
+
+    with DaskExecutor("local:1", DaskOptions(processes=False)) as ex:
+        assert ex.refused == {}
+    # A client of another version than its (threaded, same-process) workers would be: the
+    # workers report the running version, so the client of "0.0.0" refuses them all.
+    monkeypatch.setattr(stereo_ro, "__version__", "0.0.0")
+    with pytest.raises(InputError, match=r"workers run stereo_ro .*this client runs stereo_ro 0.0.0"):
+        DaskExecutor("local:1", DaskOptions(processes=True))
