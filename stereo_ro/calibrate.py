@@ -6,7 +6,9 @@
 2. estimate every pair on its own (:func:`stereo_ro.batch.run_pairs`: matches, the robust
    Horn solve, the OpenCV comparison, ``pairs/<name>/``);
 3. pool the inliers of the usable pairs into one weighted solve and flag the pairs that
-   disagree with it (:func:`stereo_ro.rig.pool_pairs`);
+   disagree with it (:func:`stereo_ro.reduction.pool_by_reduction`: each pair's normal
+   equations summed on the workers, from its ``inlier_rays.npz``; the rays never reach the
+   parent);
 4. compare the pooled pose with OpenCV's on the pooled matches, and write ``extrinsics.yml``
    (and the other formats the configuration asks for), ``result.json`` and ``report.html``.
 
@@ -112,24 +114,55 @@ def _pair_summary(o):
             "opencv_ok": cv.get("ok"), "timings": r.get("timings")}
 
 
-def _observations(outcomes, cam_l, cam_r):
-    """``(PairObservations, (points_left, points_right))`` of every usable pair."""
-    from .rig import PairObservations
+# The pooled OpenCV comparison runs on at most this many matches (of evenly spaced pairs):
+# its cost and the parent's memory stay bounded however many pairs a rig has.
+OPENCV_POOLED_MAX_POINTS = 200_000
 
-    obs, points = [], []
+
+def _pool_entries(outcomes):
+    """``(name, folder, sigma_px, R, t, inliers)`` of every poolable pair, from the records only."""
+    entries = []
     for o in outcomes:
         r = o.record
-        if r is None or r["status"] not in POOLABLE_STATUSES or not r.get("sigma_px"):
+        if r is None or r["status"] not in POOLABLE_STATUSES or not r.get("sigma_px") or (r.get("inliers") or 0) < 5:
             continue
-        pl, pr, inl = load_run_matches(o.out_dir)
-        if inl.sum() < 5:
-            continue
-        rl, jl = cam_l.pixels_to_rays(pl[inl])
-        rr, jr = cam_r.pixels_to_rays(pr[inl])
-        obs.append(PairObservations(o.name, rl, rr, jl, jr, float(r["sigma_px"]),
-                                    np.asarray(r["R"], float), np.asarray(r["t"], float)))
-        points.append((pl, pr, inl))
-    return obs, points
+        entries.append((o.name, str(o.out_dir), float(r["sigma_px"]), np.asarray(r["R"], float),
+                        np.asarray(r["t"], float), int(r["inliers"])))
+    return entries
+
+
+def _pool(entries, cameras, executor, cfg, seed):
+    """The pooled pose: a reduction over the pair folders on the executor's workers.
+
+    The reduction refines the exact image-plane weighted error (the solver's default); a
+    configuration asking the solver for another weighting pools in memory
+    (:func:`stereo_ro.rig.pool_pairs`, the reference implementation).
+    """
+    if cfg.solver.get("weighting", "exact") != "exact":
+        from .rig import PairObservations, pool_pairs
+
+        obs = []
+        for name, folder, sigma, R, t, _ in entries:
+            from .reduction_tasks import load_pair_rays
+
+            obs.append(PairObservations(name, *load_pair_rays(folder, cameras), sigma, R, t))
+        return pool_pairs(obs, rng=seed, **cfg.pooling, **cfg.solver)
+    from .reduction import pool_by_reduction
+    from .reduction_tasks import FolderSource
+
+    source = FolderSource(executor, [(e[1], e[2]) for e in entries], cameras)
+    return pool_by_reduction(source, [e[0] for e in entries], [e[5] for e in entries], [e[2] for e in entries],
+                             [(e[3], e[4]) for e in entries], **cfg.pooling)
+
+
+def _pooled_matches(entries):
+    """The matches of the pooled pairs for the OpenCV comparison (evenly spaced pairs within the budget)."""
+    total = sum(e[5] for e in entries)
+    stride = max(1, int(np.ceil(total / OPENCV_POOLED_MAX_POINTS)))
+    chosen = entries[::stride]
+    parts = [load_run_matches(e[1]) for e in chosen]
+    return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
+            np.concatenate([p[2] for p in parts]), len(chosen))
 
 
 def _views(outcomes, cam_l, cam_r, flagged):
@@ -298,20 +331,18 @@ def _calibrate(cfg, out, ext_name, names, pairing, cam_l, cam_r, robust, seed, e
             warnings.append(f"pair {o.name}: {o.record['status']}: {o.record['message']}")
 
     t2 = time.perf_counter()
-    obs, points = _observations(outcomes, cam_l, cam_r)
+    entries = _pool_entries(outcomes)
     record = {"format": "stereo_ro.rig_result", "version": 1, "convention": CONVENTION, "config": str(cfg.path),
               "pairing": {"rule": pairing.rule, "pairs": len(pairing.pairs),
                           "unpaired_left": [str(p) for p in pairing.unpaired_left],
                           "unpaired_right": [str(p) for p in pairing.unpaired_right]},
               "baseline_mm": cfg.baseline_mm, "T_units": "unit" if cfg.baseline_mm is None else "mm"}
     pooled = None
-    if not obs:
+    if not entries:
         record.update(status="failed", ok=False, message=f"no usable pair among {len(outcomes)}: nothing to pool",
                       R=None, t=None, q=None)
     else:
-        from .rig import pool_pairs
-
-        pooled = pool_pairs(obs, rng=seed, **cfg.pooling, **cfg.solver)
+        pooled = _pool(entries, (cam_l, cam_r), executor, cfg, seed)
         s = pooled.solution
         used = set(pooled.used)
         flagged = {f["name"]: f["reason"] for f in pooled.flagged}
@@ -326,11 +357,15 @@ def _calibrate(cfg, out, ext_name, names, pairing, cam_l, cam_r, robust, seed, e
             rotation_sigma_deg=s.rotation_sigma_deg, baseline_sigma_deg=s.baseline_sigma_deg,
             noise_scale=s.noise_scale, pairs_used=pooled.used, pairs_flagged=pooled.flagged,
             pair_tests=pooled.pairs, flag_threshold_chi2=pooled.threshold, flag_noise_scale2=pooled.noise_scale2)
-        pl = np.concatenate([p[0] for o, p in zip(obs, points) if o.name in used])
-        pr = np.concatenate([p[1] for o, p in zip(obs, points) if o.name in used])
-        inl = np.concatenate([p[2] for o, p in zip(obs, points) if o.name in used])
+        record["pooling"] = {"method": pooled.info.get("method", "in_memory"), "rounds": pooled.info["rounds"],
+                             "evaluations": pooled.info.get("evaluations")}
         t3 = time.perf_counter()
+        compared = [e for e in entries if e[0] in used]
+        pl, pr, inl, taken = _pooled_matches(compared)
         record["opencv"] = opencv_comparison(s.R, s.t, pl, pr, cam_l, cam_r, inliers=inl)
+        if taken < len(compared):
+            record["opencv"]["note"] = (f"on the matches of {taken} of the {len(compared)} pooled pairs (evenly "
+                                        f"spaced, at most {OPENCV_POOLED_MAX_POINTS} points)")
         timings["opencv_s"] = time.perf_counter() - t3
     flagged = {f["name"]: f["reason"] for f in (pooled.flagged if pooled else [])}
     record["pairs"] = [dict(_pair_summary(o), used=pooled is not None and o.name in pooled.used,

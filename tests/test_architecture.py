@@ -7,7 +7,8 @@ import pytest
 
 import stereo_ro
 
-CORE = ["quaternion", "horn", "solver", "minimal", "robust", "geometry", "scene", "bundle", "rig", "pairing", "errors"]
+CORE = ["quaternion", "horn", "solver", "minimal", "robust", "geometry", "scene", "bundle", "rig", "reduction", "pairing",
+        "errors"]
 FORBIDDEN = {"cv2", "click", "yaml"}
 
 

@@ -1,0 +1,149 @@
+"""The pooled solve's tasks on the workers: each pair's inlier rays read from its folder, cached there.
+
+A pair's inlier rays and their Jacobians live in ``pairs/<name>/inlier_rays.npz`` beside
+``matches.npz``: made by the first task that needs them (from ``matches.npz`` and the
+cameras), written atomically, stamped with the size and modification time of the
+``matches.npz`` they came from (a stale file is made again). A worker process keeps the pairs it
+reduced in memory (:data:`CACHE_BYTES` at most, least recently used out), so the
+iterations of the pooled solve read each pair once per worker; tasks run in the parent
+itself (one local job) read the files each time instead. Nothing of the rays goes
+back to the parent: a task answers with the sums of :mod:`stereo_ro.reduction`.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import threading
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .reduction import PairSource, chunks, pair_sums, sum_in_order
+
+__all__ = ["RAYS_FILE", "FolderSource", "load_pair_rays"]
+
+RAYS_FILE = "inlier_rays.npz"
+# Per worker process: 144 bytes a ray (two rays and two 3x2 Jacobians), ~5000 pairs of 400 rays.
+CACHE_BYTES = 256 * 2 ** 20
+
+_cache = OrderedDict()  # folder -> (stamp, PairObservations, bytes)
+_cache_bytes = 0
+_lock = threading.Lock()
+
+
+def _stamp(path):
+    st = os.stat(path)
+    return np.array([st.st_size, st.st_mtime_ns], dtype=np.int64)
+
+
+def _make_rays_file(folder, cameras, stamp):
+    from .pipeline import load_run_matches
+
+    pl, pr, inl = load_run_matches(folder)
+    rl, jl = cameras[0].pixels_to_rays(pl[inl])
+    rr, jr = cameras[1].pixels_to_rays(pr[inl])
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{RAYS_FILE}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, rays_left=rl, rays_right=rr, jacobian_left=jl, jacobian_right=jr, matches_stamp=stamp)
+        os.replace(tmp, Path(folder) / RAYS_FILE)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return rl, rr, jl, jr
+
+
+def load_pair_rays(folder, cameras):
+    """``(rays_left, rays_right, jacobian_left, jacobian_right)`` of a pair folder's inliers.
+
+    Read from ``inlier_rays.npz``, or made from ``matches.npz`` (and written) when that is
+    missing or stale.
+    """
+    folder = Path(folder)
+    try:
+        stamp = _stamp(folder / "matches.npz")
+    except OSError as exc:
+        raise InputError(f"{folder / 'matches.npz'}: cannot read the matches of the pair ({exc.strerror})") from None
+    path = folder / RAYS_FILE
+    try:
+        with np.load(path) as z:
+            if np.array_equal(z["matches_stamp"], stamp):
+                return tuple(np.asarray(z[k], float) for k in ("rays_left", "rays_right", "jacobian_left",
+                                                                "jacobian_right"))
+    except (OSError, KeyError, ValueError):
+        pass  # missing, stale or unreadable: made again
+    return _make_rays_file(folder, cameras, stamp)
+
+
+def _observations(folder, cameras, sigma_px, cache=True):
+    """The pair's PairObservations, from this worker's cache (when ``cache``) or its folder."""
+    global _cache_bytes
+    from .rig import PairObservations
+
+    if not cache:
+        return PairObservations(Path(folder).name, *load_pair_rays(folder, cameras), sigma_px)
+    try:
+        stamp = tuple(_stamp(Path(folder) / "matches.npz").tolist())  # a pair solved again is read again
+    except OSError:
+        stamp = None
+    key = (str(folder), float(sigma_px), stamp)
+    with _lock:
+        hit = _cache.get(key)
+        if hit is not None:
+            _cache.move_to_end(key)
+            return hit[0]
+    obs = PairObservations(Path(folder).name, *load_pair_rays(folder, cameras), sigma_px)
+    size = 144 * len(obs.rays_left)
+    with _lock:
+        if key not in _cache and size <= CACHE_BYTES:
+            _cache[key] = (obs, size)
+            _cache_bytes += size
+            while _cache_bytes > CACHE_BYTES:
+                _, (_, dropped) = _cache.popitem(last=False)
+                _cache_bytes -= dropped
+    return obs
+
+
+def chunk_sums(entries, cameras, R, b, basis, cache=True):
+    """The summed :class:`~stereo_ro.reduction.PairSums` of ``entries`` (``(folder, sigma_px)``), in order."""
+    return sum_in_order(pair_sums(_observations(f, cameras, s, cache), R, b, basis) for f, s in entries)
+
+
+def chunk_tests(entries, cameras, R, t, cache=True):
+    """:func:`stereo_ro.rig._pair_test` of each of ``entries`` at ``(R, t)``."""
+    from .rig import _pair_test
+
+    return [_pair_test(_observations(f, cameras, s, cache), R, t) for f, s in entries]
+
+
+class FolderSource(PairSource):
+    """Pairs in their folders, reduced by an executor's workers (:mod:`stereo_ro.executors`).
+
+    Parameters
+    ----------
+    executor : stereo_ro.executors.Executor
+    entries : sequence of (folder, sigma_px)
+    cameras : (Camera, Camera)
+    """
+
+    def __init__(self, executor, entries, cameras):
+        self.executor = executor
+        self.entries = [(str(f), float(s)) for f, s in entries]
+        self.cameras = tuple(cameras)
+        # Tasks run in this process (one local job) read the pairs' files each time: the
+        # parent holds no rays.
+        self.cache = not (executor.kind == "local" and executor.workers == 1)
+
+    def sums(self, indices, R, b, basis):
+        tasks = [([self.entries[k] for k in c], self.cameras, R, b, basis, self.cache) for c in chunks(indices)]
+        return sum_in_order(self.executor.map(chunk_sums, tasks))
+
+    def tests(self, indices, R, t):
+        tasks = [([self.entries[k] for k in c], self.cameras, R, t, self.cache) for c in chunks(indices)]
+        return [x for part in self.executor.map(chunk_tests, tasks) for x in part]
