@@ -355,7 +355,7 @@ def _calibrate(cfg, out, ext_name, names, pairing, cam_l, cam_r, robust, seed, e
                      + (f"; {len(pooled.flagged)} flagged" if pooled.flagged else "")),
             R=s.R, t=s.t, q=s.q, inliers=pooled.rays, rms_px=s.rms_px,
             rotation_sigma_deg=s.rotation_sigma_deg, baseline_sigma_deg=s.baseline_sigma_deg,
-            noise_scale=s.noise_scale, pairs_used=pooled.used, pairs_flagged=pooled.flagged,
+            noise_scale=s.noise_scale, covariance=s.covariance, pairs_used=pooled.used, pairs_flagged=pooled.flagged,
             pair_tests=pooled.pairs, flag_threshold_chi2=pooled.threshold, flag_noise_scale2=pooled.noise_scale2)
         record["pooling"] = {"method": pooled.info.get("method", "in_memory"), "rounds": pooled.info["rounds"],
                              "evaluations": pooled.info.get("evaluations")}

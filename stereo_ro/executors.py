@@ -264,37 +264,15 @@ class DaskOptions:
     log_level : int
         Of the ``distributed`` loggers in this process (default WARNING: Dask's start-up
         and shutdown messages are not the run's; ``-v`` keeps them).
+    window : int
+        Tasks submitted and not yet finished, at most: enough to keep many workers busy,
+        few enough that the client's (and the scheduler's) memory is bounded.
     """
 
     timeout_s: float | None = None
     processes: bool = True
     log_level: int = 30
-
-
-def _version_resource(version):
-    return f"stereo_ro-{version}"
-
-
-try:  # the plugin's base class, when distributed is installed (the [dask] extra)
-    from distributed.diagnostics.plugin import WorkerPlugin as _WorkerPluginBase
-except ImportError:  # pragma: no cover
-    _WorkerPluginBase = object
-
-
-class _VersionPlugin(_WorkerPluginBase):
-    """On every worker, now and joining later: a resource named after its stereo_ro version.
-
-    Tasks ask for the client's version's resource, so a worker of another version (or one
-    without stereo_ro) never gets one, and a worker restarted after a loss gets its
-    resource again when it rejoins.
-    """
-
-    name = "stereo_ro-version"
-
-    async def setup(self, worker):
-        from . import __version__
-
-        await worker.set_resources(**{_version_resource(__version__): worker.state.nthreads})
+    window: int = 2000
 
 
 class DaskExecutor(Executor):
@@ -322,7 +300,7 @@ class DaskExecutor(Executor):
 
         self.scheduler = str(scheduler)
         self.version = __version__
-        self.resource = _version_resource(__version__)
+        self.resource = f"stereo_ro-{__version__}"  # each worker's, from ._dask_plugin
         self._cluster = self.client = None
         import logging
 
@@ -346,7 +324,9 @@ class DaskExecutor(Executor):
                     text = " ".join(str(exc).split())[:200]
                     raise InputError(f"--scheduler {value}: cannot reach the Dask scheduler ({text})") from None
         try:
-            self.client.register_plugin(_VersionPlugin(), name=_VersionPlugin.name)
+            from ._dask_plugin import VersionPlugin
+
+            self.client.register_plugin(VersionPlugin(), name=VersionPlugin.name)
             self._check_workers()
         except BaseException:
             self.close()
@@ -376,29 +356,47 @@ class DaskExecutor(Executor):
 
     def _lost(self, done, total):
         return RunCutShort(f"--scheduler {self.scheduler}: a task was lost with its worker more often than the "
-                           f"scheduler retries it (distributed.scheduler.allowed-failures), with {total - done} of "
-                           f"{total} tasks unfinished; the finished pairs are kept (--resume completes the run)")
+                           f"scheduler retries it (distributed.scheduler.allowed-failures), with {done} tasks "
+                           f"finished; the finished pairs are kept (--resume completes the run)")
 
     def run_tasks(self, fn, tasks, finish):
+        """As :meth:`Executor.run_tasks`; at most :attr:`DaskOptions.window` tasks are out at once.
+
+        ``tasks`` may be any iterable (a generator: it is read as tasks finish), so the
+        client's memory does not grow with the job.
+        """
+        import itertools
         import uuid
 
         import distributed
 
-        tasks = list(tasks)
         token = uuid.uuid4().hex[:8]
-        futures = [self._submit(fn, a, f"stereo_ro-{token}-{i}") for i, a in enumerate(tasks)]
+        source = iter(enumerate(tasks))
+        window = max(1, self.options.window)
+        pending = distributed.as_completed()
+        futures = set()
+
+        def submit(count):
+            for i, a in itertools.islice(source, count):
+                f = self._submit(fn, a, f"stereo_ro-{token}-{i}")
+                futures.add(f)
+                pending.add(f)
+
         done = 0
         try:
-            for f in distributed.as_completed(futures):
+            submit(window)
+            for f in pending:
                 try:
                     result = f.result()
                 except distributed.KilledWorker:
-                    raise self._lost(done, len(tasks)) from None
+                    raise self._lost(done, done + len(futures)) from None
+                futures.discard(f)
                 f.release()  # the result lives in the caller's records, not on the cluster
                 done += 1
                 finish(result)
+                submit(1)
         except BaseException:
-            self.client.cancel(futures)
+            self.client.cancel(list(futures))
             raise
 
     def map(self, fn, tasks, *, affinity=True):
