@@ -459,18 +459,21 @@ def _sequence_row(o):
             "message": r.get("message") if o.record is not None else o.error}
 
 
+def _csv_value(v):
+    return "" if v is None else (repr(float(v)) if isinstance(v, float) else v)
+
+
 def _csv_text(rows):
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=SEQUENCE_COLUMNS, lineterminator="\n")
     w.writeheader()
     for row in rows:
-        w.writerow({k: ("" if v is None else (repr(float(v)) if isinstance(v, float) else v))
-                    for k, v in row.items()})
+        w.writerow({k: _csv_value(v) for k, v in row.items()})
     return buf.getvalue()
 
 
 def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robust=None, seed=0, jobs=1,
-                   resume=False, overwrite=False, progress=None, scheduler=None, executor=None):
+                   resume=False, overwrite=False, progress=None, scheduler=None, executor=None, options=None):
     """The relative orientation of each frame to the frame ``step`` later, for one moving camera.
 
     Parameters
@@ -488,6 +491,11 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
         As for :func:`calibrate_rig`.
     scheduler : str, optional
         A Dask scheduler, else ``STEREO_RO_SCHEDULER``, else the local pool.
+    options : stereo_ro.stream.SequenceOptions, optional
+        Beyond ``options.embed_max`` frame pairs (2000) the run streams
+        (:func:`stereo_ro.stream.solve_sequence_stream`): rows written as pairs finish, the
+        parent's memory flat, ``result.json`` and the report summarise instead of listing
+        every pair.
 
     Returns
     -------
@@ -498,6 +506,15 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
     """
     from .pairing import sequence_frames
 
+    from .stream import SequenceOptions, count_pairs, solve_sequence_stream
+
+    opts = options or SequenceOptions()
+    if count_pairs(folder, step) > opts.embed_max:
+        load_calibration(calibration)  # bad input before a cluster is reached
+        with _open_executor(executor, scheduler, None, jobs) as ex:
+            return solve_sequence_stream(folder, calibration, out_dir, step=step, features=features, robust=robust,
+                                         seed=seed, executor=ex, resume=resume, overwrite=overwrite,
+                                         progress=progress, options=opts)
     t0 = time.perf_counter()
     cam, _, source = load_calibration(calibration)
     out = _check_out(out_dir, overwrite, resume, SEQUENCE_FILES)

@@ -111,6 +111,13 @@ class Executor:
         """
         raise NotImplementedError
 
+    def stream_tasks(self, fn, tasks, finish, window=512):
+        """:meth:`run_tasks` on an iterable read as tasks finish, at most ``window`` out at once.
+
+        For jobs whose task list must not be held at once (:mod:`stereo_ro.stream`).
+        """
+        raise NotImplementedError
+
     def map(self, fn, tasks, *, affinity=True):
         """``[fn(*args) for args in tasks]``, run by the workers, in the order of ``tasks``.
 
@@ -170,6 +177,33 @@ class LocalExecutor(Executor):
         from .batch import _solve_all
 
         _solve_all(list(tasks), fn, self.jobs, lambda *result: finish(result))
+
+    def stream_tasks(self, fn, tasks, finish, window=512):
+        import itertools
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        if self.jobs == 1:
+            for a in tasks:
+                finish(fn(*a))
+            return
+        pool = self._get_pool()
+        source = iter(tasks)
+        out = {pool.submit(fn, *a) for a in itertools.islice(source, window)}
+        try:
+            while out:
+                ready, out = wait(out, return_when=FIRST_COMPLETED)
+                for f in ready:
+                    finish(f.result())
+                out |= {pool.submit(fn, *a) for a in itertools.islice(source, len(ready))}
+        except BrokenProcessPool:
+            self.close()
+            raise RunCutShort("a worker process ended abruptly (killed, e.g. out of memory); the finished pairs "
+                              "are kept (--resume completes the run)") from None
+        except BaseException:
+            for f in out:
+                f.cancel()
+            raise
 
     def _get_pool(self):
         if self._pool is None:
@@ -398,6 +432,9 @@ class DaskExecutor(Executor):
         except BaseException:
             self.client.cancel(list(futures))
             raise
+
+    def stream_tasks(self, fn, tasks, finish, window=512):
+        self.run_tasks(fn, tasks, finish)  # already lazy and windowed (DaskOptions.window)
 
     def map(self, fn, tasks, *, affinity=True):
         import uuid

@@ -49,6 +49,9 @@ def _make_rays_file(folder, cameras, stamp):
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez(f, rays_left=rl, rays_right=rr, jacobian_left=jl, jacobian_right=jr, matches_stamp=stamp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # as the pair's other files, not mkstemp's 0600
         os.replace(tmp, Path(folder) / RAYS_FILE)
     except BaseException:
         try:
