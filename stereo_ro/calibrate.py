@@ -6,7 +6,9 @@
 2. estimate every pair on its own (:func:`stereo_ro.batch.run_pairs`: matches, the robust
    Horn solve, the OpenCV comparison, ``pairs/<name>/``);
 3. pool the inliers of the usable pairs into one weighted solve and flag the pairs that
-   disagree with it (:func:`stereo_ro.rig.pool_pairs`);
+   disagree with it (:func:`stereo_ro.reduction.pool_by_reduction`: each pair's normal
+   equations summed on the workers, from its ``inlier_rays.npz``; the rays never reach the
+   parent);
 4. compare the pooled pose with OpenCV's on the pooled matches, and write ``extrinsics.yml``
    (and the other formats the configuration asks for), ``result.json`` and ``report.html``.
 
@@ -20,11 +22,13 @@ interrupted run resumes (``resume=True``) where it stopped, with the same result
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import shutil
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -164,24 +168,55 @@ def _pair_summary(o):
             "opencv_ok": cv.get("ok"), "timings": r.get("timings")}
 
 
-def _observations(outcomes, cam_l, cam_r):
-    """``(PairObservations, (points_left, points_right))`` of every usable pair."""
-    from .rig import PairObservations
+# The pooled OpenCV comparison runs on at most this many matches (of evenly spaced pairs):
+# its cost and the parent's memory stay bounded however many pairs a rig has.
+OPENCV_POOLED_MAX_POINTS = 200_000
 
-    obs, points = [], []
+
+def _pool_entries(outcomes):
+    """``(name, folder, sigma_px, R, t, inliers)`` of every poolable pair, from the records only."""
+    entries = []
     for o in outcomes:
         r = o.record
-        if r is None or r["status"] not in POOLABLE_STATUSES or not r.get("sigma_px"):
+        if r is None or r["status"] not in POOLABLE_STATUSES or not r.get("sigma_px") or (r.get("inliers") or 0) < 5:
             continue
-        pl, pr, inl = load_run_matches(o.out_dir)
-        if inl.sum() < 5:
-            continue
-        rl, jl = cam_l.pixels_to_rays(pl[inl])
-        rr, jr = cam_r.pixels_to_rays(pr[inl])
-        obs.append(PairObservations(o.name, rl, rr, jl, jr, float(r["sigma_px"]),
-                                    np.asarray(r["R"], float), np.asarray(r["t"], float)))
-        points.append((pl, pr, inl))
-    return obs, points
+        entries.append((o.name, str(o.out_dir), float(r["sigma_px"]), np.asarray(r["R"], float),
+                        np.asarray(r["t"], float), int(r["inliers"])))
+    return entries
+
+
+def _pool(entries, cameras, executor, cfg, seed):
+    """The pooled pose: a reduction over the pair folders on the executor's workers.
+
+    The reduction refines the exact image-plane weighted error (the solver's default); a
+    configuration asking the solver for another weighting pools in memory
+    (:func:`stereo_ro.rig.pool_pairs`, the reference implementation).
+    """
+    if cfg.solver.get("weighting", "exact") != "exact":
+        from .rig import PairObservations, pool_pairs
+
+        obs = []
+        for name, folder, sigma, R, t, _ in entries:
+            from .reduction_tasks import load_pair_rays
+
+            obs.append(PairObservations(name, *load_pair_rays(folder, cameras), sigma, R, t))
+        return pool_pairs(obs, rng=seed, **cfg.pooling, **cfg.solver)
+    from .reduction import pool_by_reduction
+    from .reduction_tasks import FolderSource
+
+    source = FolderSource(executor, [(e[1], e[2]) for e in entries], cameras)
+    return pool_by_reduction(source, [e[0] for e in entries], [e[5] for e in entries], [e[2] for e in entries],
+                             [(e[3], e[4]) for e in entries], **cfg.pooling)
+
+
+def _pooled_matches(entries):
+    """The matches of the pooled pairs for the OpenCV comparison (evenly spaced pairs within the budget)."""
+    total = sum(e[5] for e in entries)
+    stride = max(1, int(np.ceil(total / OPENCV_POOLED_MAX_POINTS)))
+    chosen = entries[::stride]
+    parts = [load_run_matches(e[1]) for e in chosen]
+    return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
+            np.concatenate([p[2] for p in parts]), len(chosen))
 
 
 def _views(outcomes, cam_l, cam_r, flagged):
@@ -255,7 +290,8 @@ def _finish(out, files, write):
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False, progress=None):
+def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False, progress=None, scheduler=None,
+                  executor=None):
     """Calibrate a rig's extrinsics from the image pairs of a configuration.
 
     Parameters
@@ -272,6 +308,12 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
         Replace an earlier run's results.
     progress : callable, optional
         ``progress(outcome, done, total)`` after each pair (:func:`stereo_ro.batch.run_pairs`).
+    scheduler : str, optional
+        A Dask scheduler (``local:N``, ``tcp://host:port``, ``tls://host:port``); default the
+        configuration's ``run.scheduler``, else ``STEREO_RO_SCHEDULER``, else the local pool of
+        ``jobs`` processes (:func:`stereo_ro.executors.resolve_scheduler`).
+    executor : stereo_ro.executors.Executor, optional
+        An executor already open (then ``scheduler`` and ``jobs`` are not used; it stays open).
 
     Returns
     -------
@@ -305,8 +347,7 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
         first = pairing.pairs[0]
         calibration = cfg.load_calibration((image_size(first.left), image_size(first.right)))
     cams = load_cameras(calibration)
-    cam_l, cam_r = cams.left, cams.right
-    _check_output_formats(cfg, cam_l, cam_r)
+    _check_output_formats(cfg, cams.left, cams.right)
     ext_name = cfg.output["extrinsics"].name if cfg.output.get("extrinsics") is not None else "extrinsics.yml"
     if out_dir is None:
         out_dir = (cfg.output["extrinsics"].parent if cfg.output.get("extrinsics") is not None
@@ -319,103 +360,143 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
             pairing = pair_images(cfg.images["left"], cfg.images.get("right"), cfg.images.get("pairing", "auto"))
         robust = dict(cfg.robust)
         seed = robust.pop("rng", 0)
-        fp = run_fingerprint("calibrate", pairing.pairs, (cam_l, cam_r), {
+        fp = run_fingerprint("calibrate", pairing.pairs, (cams.left, cams.right), {
             "features": cfg.features, "robust": robust, "seed": seed, "baseline_mm": cfg.baseline_mm,
             "solver": cfg.solver, "pooling": cfg.pooling,
             "output": {"extrinsics": ext_name, "header": cfg.output.get("header"),
                        "formats": cfg.output.get("formats")}})
         check_resume_top(out, "stereo_ro.rig_result", fp, resume, overwrite)
-        created = not out.exists()
+        run = _RigRun(cfg, out, ext_name, names, pairing, cams, robust, seed, fp, lock, created=not out.exists())
         out.mkdir(exist_ok=True)
-        t1 = time.perf_counter()
-        try:
-            _start_over(out, overwrite, resume)
-            outcomes = run_pairs(pairing.pairs, (cam_l, cam_r), out, features=cfg.features, robust=robust,
-                                 baseline_mm=cfg.baseline_mm, seed=seed, jobs=jobs, resume=resume,
-                                 overwrite=overwrite, progress=progress, command="calibrate")
-            _all_failed(outcomes)
-        except BaseException:
-            remove_if_empty(out, created)
-            raise
-        timings = {"pairs_s": time.perf_counter() - t1}
+        with _open_executor(executor, scheduler, cfg.run.get("scheduler"), jobs) as ex:
+            return _calibrate(run, ex, t0, resume=resume, overwrite=overwrite, progress=progress)
 
-        warnings = list(cams.warnings)
-        if pairing.unpaired_left or pairing.unpaired_right:
-            warnings.append(f"unpaired images: {pairing.describe()}")
-        for o in outcomes:
-            if o.record is None:
-                warnings.append(f"pair {o.name}: {o.error}")
-            elif o.record["status"] not in USABLE_STATUSES:
-                warnings.append(f"pair {o.name}: {o.record['status']}: {o.record['message']}")
 
-        t2 = time.perf_counter()
-        obs, points = _observations(outcomes, cam_l, cam_r)
-        record = {"format": "stereo_ro.rig_result", "version": 1, "convention": CONVENTION, "config": str(cfg.path),
-                  "pairing": {"rule": pairing.rule, "pairs": len(pairing.pairs),
-                              "unpaired_left": [str(p) for p in pairing.unpaired_left],
-                              "unpaired_right": [str(p) for p in pairing.unpaired_right]},
-                  "baseline_mm": cfg.baseline_mm, "T_units": "unit" if cfg.baseline_mm is None else "mm",
-                  "calibration": cams.record(), "fingerprint": fp}
-        pooled = None
-        if not obs:
-            record.update(status="failed", ok=False, message=f"no usable pair among {len(outcomes)}: nothing to pool",
-                          R=None, t=None, q=None)
+@contextlib.contextmanager
+def _open_executor(executor, scheduler, configured, jobs):
+    """The given executor (left open), or one made from the scheduler's choice and closed after."""
+    if executor is not None:
+        yield executor
+        return
+    from .executors import make_executor, resolve_scheduler
+
+    chosen, _ = resolve_scheduler(scheduler, configured)
+    with make_executor(chosen, jobs) as ex:
+        yield ex
+
+
+@dataclass(frozen=True)
+class _RigRun:
+    """What :func:`calibrate_rig` settled before the pairs run: the inputs, the folder and its lock."""
+
+    cfg: object
+    out: Path
+    ext_name: str
+    names: tuple
+    pairing: object
+    cams: object
+    robust: dict
+    seed: int
+    fingerprint: dict
+    lock: object
+    created: bool
+
+
+def _calibrate(run, executor, t0, *, resume, overwrite, progress):
+    cfg, out, pairing, cams = run.cfg, run.out, run.pairing, run.cams
+    cam_l, cam_r = cams.left, cams.right
+    t1 = time.perf_counter()
+    try:
+        _start_over(out, overwrite, resume)
+        outcomes = run_pairs(pairing.pairs, (cam_l, cam_r), out, features=cfg.features, robust=run.robust,
+                             baseline_mm=cfg.baseline_mm, seed=run.seed, resume=resume, overwrite=overwrite,
+                             progress=progress, command="calibrate", executor=executor)
+        _all_failed(outcomes)
+    except BaseException:
+        remove_if_empty(out, run.created)
+        raise
+    timings = {"pairs_s": time.perf_counter() - t1}
+
+    warnings = list(cams.warnings)
+    if pairing.unpaired_left or pairing.unpaired_right:
+        warnings.append(f"unpaired images: {pairing.describe()}")
+    for o in outcomes:
+        if o.record is None:
+            warnings.append(f"pair {o.name}: {o.error}")
+        elif o.record["status"] not in USABLE_STATUSES:
+            warnings.append(f"pair {o.name}: {o.record['status']}: {o.record['message']}")
+
+    t2 = time.perf_counter()
+    entries = _pool_entries(outcomes)
+    record = {"format": "stereo_ro.rig_result", "version": 1, "convention": CONVENTION, "config": str(cfg.path),
+              "pairing": {"rule": pairing.rule, "pairs": len(pairing.pairs),
+                          "unpaired_left": [str(p) for p in pairing.unpaired_left],
+                          "unpaired_right": [str(p) for p in pairing.unpaired_right]},
+              "baseline_mm": cfg.baseline_mm, "T_units": "unit" if cfg.baseline_mm is None else "mm",
+              "calibration": cams.record(), "fingerprint": run.fingerprint}
+    pooled = None
+    if not entries:
+        record.update(status="failed", ok=False, message=f"no usable pair among {len(outcomes)}: nothing to pool",
+                      R=None, t=None, q=None)
+    else:
+        pooled = _pool(entries, (cam_l, cam_r), executor, cfg, run.seed)
+        s = pooled.solution
+        used = set(pooled.used)
+        flagged = {f["name"]: f["reason"] for f in pooled.flagged}
+        for f in pooled.flagged:
+            warnings.append(f"pair {f['name']} left out: {f['reason']}")
+        n_used = len(pooled.used)
+        record.update(
+            status="ok", ok=True,
+            message=(f"pooled {n_used} of {len(outcomes)} pairs ({pooled.rays} inlier rays)"
+                     + (f"; {len(pooled.flagged)} flagged" if pooled.flagged else "")),
+            R=s.R, t=s.t, q=s.q, inliers=pooled.rays, rms_px=s.rms_px,
+            rotation_sigma_deg=s.rotation_sigma_deg, baseline_sigma_deg=s.baseline_sigma_deg,
+            noise_scale=s.noise_scale, covariance=s.covariance, pairs_used=pooled.used, pairs_flagged=pooled.flagged,
+            pair_tests=pooled.pairs, flag_threshold_chi2=pooled.threshold, flag_noise_scale2=pooled.noise_scale2)
+        record["pooling"] = {"method": pooled.info.get("method", "in_memory"), "rounds": pooled.info["rounds"],
+                             "evaluations": pooled.info.get("evaluations")}
+        t3 = time.perf_counter()
+        compared = [e for e in entries if e[0] in used]
+        pl, pr, inl, taken = _pooled_matches(compared)
+        record["opencv"] = opencv_comparison(s.R, s.t, pl, pr, cam_l, cam_r, inliers=inl)
+        if taken < len(compared):
+            record["opencv"]["note"] = (f"on the matches of {taken} of the {len(compared)} pooled pairs (evenly "
+                                        f"spaced, at most {OPENCV_POOLED_MAX_POINTS} points)")
+        timings["opencv_s"] = time.perf_counter() - t3
+    flagged = {f["name"]: f["reason"] for f in (pooled.flagged if pooled else [])}
+    record["pairs"] = [dict(_pair_summary(o), used=pooled is not None and o.name in pooled.used,
+                            flagged=o.name in flagged) for o in outcomes]
+    timings["pooling_s"] = time.perf_counter() - t2 - timings.get("opencv_s", 0.0)
+    record["warnings"] = warnings
+    record["versions"] = versions()
+    record["executor"] = executor.describe()
+    record["timings"] = timings
+
+    def write(tmp):
+        files = []
+        if pooled is not None:
+            files += _write_calibration_files(tmp, run.ext_name, pooled.solution, cam_l, cam_r, cfg)
+        t4 = time.perf_counter()
+        problem = _write_report(tmp, lambda: _views(outcomes, cam_l, cam_r, flagged), plain(record),
+                                f"stereo_ro rig calibration: {cfg.path.name}", warnings, str(cfg.path))
+        timings["report_s"] = time.perf_counter() - t4
+        if problem:
+            warnings.append(problem)
         else:
-            from .rig import pool_pairs
+            files.append("report.html")
+        files.append("result.json")
+        record["files"] = files
+        timings["total_s"] = time.perf_counter() - t0
+        _write_json(tmp / "result.json", record)
 
-            pooled = pool_pairs(obs, rng=seed, **cfg.pooling, **cfg.solver)
-            s = pooled.solution
-            used = set(pooled.used)
-            flagged = {f["name"]: f["reason"] for f in pooled.flagged}
-            for f in pooled.flagged:
-                warnings.append(f"pair {f['name']} left out: {f['reason']}")
-            n_used = len(pooled.used)
-            record.update(
-                status="ok", ok=True,
-                message=(f"pooled {n_used} of {len(outcomes)} pairs ({pooled.rays} inlier rays)"
-                         + (f"; {len(pooled.flagged)} flagged" if pooled.flagged else "")),
-                R=s.R, t=s.t, q=s.q, inliers=pooled.rays, rms_px=s.rms_px,
-                rotation_sigma_deg=s.rotation_sigma_deg, baseline_sigma_deg=s.baseline_sigma_deg,
-                noise_scale=s.noise_scale, pairs_used=pooled.used, pairs_flagged=pooled.flagged,
-                pair_tests=pooled.pairs, flag_threshold_chi2=pooled.threshold, flag_noise_scale2=pooled.noise_scale2)
-            pl = np.concatenate([p[0] for o, p in zip(obs, points) if o.name in used])
-            pr = np.concatenate([p[1] for o, p in zip(obs, points) if o.name in used])
-            inl = np.concatenate([p[2] for o, p in zip(obs, points) if o.name in used])
-            t3 = time.perf_counter()
-            record["opencv"] = opencv_comparison(s.R, s.t, pl, pr, cam_l, cam_r, inliers=inl)
-            timings["opencv_s"] = time.perf_counter() - t3
-        flagged = {f["name"]: f["reason"] for f in (pooled.flagged if pooled else [])}
-        record["pairs"] = [dict(_pair_summary(o), used=pooled is not None and o.name in pooled.used,
-                                flagged=o.name in flagged) for o in outcomes]
-        timings["pooling_s"] = time.perf_counter() - t2 - timings.get("opencv_s", 0.0)
-        record["warnings"] = warnings
-        record["versions"] = versions()
-        record["timings"] = timings
-
-        def write(tmp):
-            files = []
-            if pooled is not None:
-                files += _write_calibration_files(tmp, ext_name, pooled.solution, cam_l, cam_r, cfg)
-            t4 = time.perf_counter()
-            problem = _write_report(tmp, lambda: _views(outcomes, cam_l, cam_r, flagged), plain(record),
-                                    f"stereo_ro rig calibration: {cfg.path.name}", warnings, str(cfg.path))
-            timings["report_s"] = time.perf_counter() - t4
-            if problem:
-                warnings.append(problem)
-            else:
-                files.append("report.html")
-            files.append("result.json")
-            record["files"] = files
-            timings["total_s"] = time.perf_counter() - t0
-            _write_json(tmp / "result.json", record)
-
-        if overwrite:
-            _drop_stale_pairs(out, pairing.pairs)
-        lock.check()  # still this run's folder
-        _finish(out, names, write)
-        result = plain(record)
-        result["out_dir"] = str(out)
-        return result
+    if overwrite:
+        _drop_stale_pairs(out, pairing.pairs)
+    run.lock.check()  # still this run's folder
+    _finish(out, run.names, write)
+    result = plain(record)
+    result["out_dir"] = str(out)
+    return result
 
 
 def _check_output_formats(cfg, cam_l, cam_r):
@@ -524,18 +605,21 @@ def _sequence_row(o):
             "message": r.get("message") if o.record is not None else o.error}
 
 
+def _csv_value(v):
+    return "" if v is None else (repr(float(v)) if isinstance(v, float) else v)
+
+
 def _csv_text(rows):
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=SEQUENCE_COLUMNS, lineterminator="\n")
     w.writeheader()
     for row in rows:
-        w.writerow({k: ("" if v is None else (repr(float(v)) if isinstance(v, float) else v))
-                    for k, v in row.items()})
+        w.writerow({k: _csv_value(v) for k, v in row.items()})
     return buf.getvalue()
 
 
 def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robust=None, seed=0, jobs=1,
-                   resume=False, overwrite=False, progress=None):
+                   resume=False, overwrite=False, progress=None, scheduler=None, executor=None, options=None):
     """The relative orientation of each frame to the frame ``step`` later, for one moving camera.
 
     Parameters
@@ -549,8 +633,15 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
         Frame gap.
     features, robust : dict, optional
         Options of :func:`stereo_ro.pipeline.solve_pair`.
-    seed, jobs, resume, overwrite, progress
+    seed, jobs, resume, overwrite, progress, executor
         As for :func:`calibrate_rig`.
+    scheduler : str, optional
+        A Dask scheduler, else ``STEREO_RO_SCHEDULER``, else the local pool.
+    options : stereo_ro.stream.SequenceOptions, optional
+        Beyond ``options.embed_max`` frame pairs (2000) the run streams
+        (:func:`stereo_ro.stream.solve_sequence_stream`): rows written as pairs finish, the
+        parent's memory flat, ``result.json`` and the report summarise instead of listing
+        every pair.
 
     Returns
     -------
@@ -561,6 +652,15 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
     """
     from .pairing import sequence_frames
 
+    from .stream import SequenceOptions, count_pairs, solve_sequence_stream
+
+    opts = options or SequenceOptions()
+    if count_pairs(folder, step) > opts.embed_max:
+        load_cameras(calibration, two_views=False)  # bad input before a cluster is reached
+        with _open_executor(executor, scheduler, None, jobs) as ex:
+            return solve_sequence_stream(folder, calibration, out_dir, step=step, features=features, robust=robust,
+                                         seed=seed, executor=ex, resume=resume, overwrite=overwrite,
+                                         progress=progress, options=opts)
     t0 = time.perf_counter()
     pairs = sequence_frames(folder, step)
     # One moving camera: the left camera of a two-camera file, no warning; the size from the frames.
@@ -576,8 +676,11 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
         out.mkdir(exist_ok=True)
         try:
             _start_over(out, overwrite, resume)
-            outcomes = run_pairs(pairs, (cam, cam), out, features=features, robust=robust, seed=seed, jobs=jobs,
-                                 resume=resume, overwrite=overwrite, progress=progress, command="sequence")
+            with _open_executor(executor, scheduler, None, jobs) as ex:
+                outcomes = run_pairs(pairs, (cam, cam), out, features=features, robust=robust, seed=seed,
+                                     resume=resume, overwrite=overwrite, progress=progress, command="sequence",
+                                     executor=ex)
+                described = ex.describe()
             _all_failed(outcomes)
         except BaseException:
             remove_if_empty(out, created)
@@ -591,7 +694,8 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
                   "status": "ok" if not bad else "degenerate_pairs", "ok": not bad,
                   "message": (f"{len(rows)} frame pairs, all usable" if not bad else
                               f"{len(bad)} of {len(rows)} frame pairs degenerate or failed (see sequence.csv)"),
-                  "rows": rows, "warnings": warnings, "versions": versions(), "fingerprint": fp}
+                  "rows": rows, "warnings": warnings, "versions": versions(), "fingerprint": fp,
+                  "executor": described}
 
         def write(tmp):
             (tmp / "sequence.csv").write_text(_csv_text(rows), encoding="utf-8")
