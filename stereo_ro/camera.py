@@ -8,7 +8,7 @@ camera, in one of five central models (equations, domains and sources: docs/CAME
 - ``model="fisheye"``: ``cv2.fisheye.projectPoints`` / ``cv2.fisheye.undistortPoints``
   with 4 coefficients ``(k1, k2, k3, k4)`` (Kannala-Brandt).
 - ``model="ds"``: double sphere (Usenko, Demmel, Cremers 2018), ``dist = (xi, alpha)``.
-- ``model="eucm"``: enhanced unified model (Khomenko et al. 2016), ``dist = (alpha, beta)``.
+- ``model="eucm"``: enhanced unified model (Khomutenko et al. 2016), ``dist = (alpha, beta)``.
 - ``model="omni"``: Mei's unified model with radial-tangential distortion (Kalibr's
   ``omni``, ``cv2.omnidir``), ``dist = (xi, k1, k2, p1, p2)``.
 
@@ -151,16 +151,20 @@ class Camera:
         undistortion ignore the skew ``K[0, 1]``, so it must be 0.
     dist : array_like or None
         Distortion coefficients: 0, 4, 5, 8, 12 or 14 for ``"pinhole"`` (OpenCV's order),
-        exactly 4 for ``"fisheye"``. None means no distortion (pinhole only).
+        exactly 4 for ``"fisheye"``; ``(xi, alpha)`` for ``"ds"``, ``(alpha, beta)`` for
+        ``"eucm"``, ``(xi, k1, k2, p1, p2)`` for ``"omni"`` (:data:`COEFFICIENT_NAMES`,
+        docs/CAMERAS.md). None means no distortion (pinhole only).
     size : (2,) tuple of int
         ``(width, height)`` in pixels.
-    model : {"pinhole", "fisheye"}
+    model : {"pinhole", "fisheye", "ds", "eucm", "omni"}
 
     Raises
     ------
     InputError
         Non-finite values, ``fx`` or ``fy`` not positive, a singular or malformed ``K``,
-        a coefficient count the model does not have, a bad size or model name.
+        a coefficient count the model does not have, wide-model coefficients outside their
+        ranges (ds: ``-1 < xi <= 1``, ``0 <= alpha <= 1``; eucm: ``0 <= alpha <= 1``,
+        ``beta > 0``; omni: ``xi >= 0``), a bad size or model name.
 
     Examples
     --------
@@ -514,6 +518,28 @@ class Camera:
         x[~valid] = np.nan
         return x, valid
 
+    def unit_rays(self, pixels):
+        """Unit rays of pixels and their validity, without the Jacobians.
+
+        Parameters
+        ----------
+        pixels : (N, 2) array_like
+
+        Returns
+        -------
+        rays : (N, 3) ndarray
+            The rays of :meth:`pixels_to_rays`; NaN where not valid.
+        valid : (N,) ndarray of bool
+        """
+        pixels = _check_points("pixels", pixels)
+        if self.wide:
+            return self._wide_rays(pixels)
+        x, valid = self.undistort(pixels)
+        rays = np.full((len(x), 3), np.nan)
+        X = np.c_[x[valid], np.ones(int(valid.sum()))]
+        rays[valid] = X / np.linalg.norm(X, axis=1, keepdims=True)
+        return rays, valid
+
     def pixels_to_rays(self, pixels, *, return_valid=False):
         """Unit rays of pixels and their Jacobians ``d ray / d pixel``.
 
@@ -571,7 +597,8 @@ class Camera:
         return rays, jac
 
     def rays_to_pixels(self, rays, *, return_valid=False):
-        """Pixels of rays (or points) in the camera frame, through ``cv2.projectPoints``.
+        """Pixels of rays (or points) in the camera frame (``cv2.projectPoints``, ``cv2.fisheye`` or
+        ``cv2.omnidir.projectPoints``; ds and eucm in closed form).
 
         Parameters
         ----------
@@ -585,8 +612,8 @@ class Camera:
         -------
         pixels : (N, 2) ndarray
         valid : (N,) ndarray of bool
-            In front of the camera and inside the first fold (module notes); only with
-            ``return_valid``.
+            In front of the camera (wide models: inside their domain) and inside the first
+            fold (module notes); only with ``return_valid``.
         """
         X = _check_points("rays", rays, dim=3)
         valid = self._within_fold(X)
@@ -626,7 +653,7 @@ class Camera:
 
 
 def _ds_w2(xi, alpha):
-    """The double sphere's domain bound ``w2``: valid points have ``z > -w2 |X|`` (Usenko et al., eq. 43-45)."""
+    """The double sphere's domain bound ``w2``: valid points have ``z > -w2 |X|`` (Usenko et al. 2018; Basalt)."""
     w1 = (1.0 - alpha) / alpha if alpha > 0.5 else alpha / (1.0 - alpha)
     return float(np.clip((w1 + xi) / np.sqrt(2.0 * w1 * xi + xi * xi + 1.0), -1.0, 1.0))  # |w2| <= 1 (w1 <= 1)
 
@@ -694,7 +721,7 @@ def _project_closed_form(model, X, K, dist, jacobian):
 def _unproject_closed_form(model, m, dist):
     """Unit rays (N, 3) of points ``m`` (N, 2) of a wide model's normalised plane; NaN outside its domain.
 
-    ds, eucm: ``m = ((u - cx) / fx, (v - cy) / fy)``, Usenko et al.'s and Khomenko et al.'s
+    ds, eucm: ``m = ((u - cx) / fx, (v - cy) / fy)``, Usenko et al.'s and Khomutenko et al.'s
     closed-form inverses; omni: ``m`` the undistorted point of Mei's plane, lifted onto the
     sphere as ``lambda (mx, my, 1) - (0, 0, xi)``.
     """
