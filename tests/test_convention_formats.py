@@ -307,3 +307,56 @@ def test_convention_colmap_rig_config_cam_from_rig_is_the_pose(tmp_path):
 
     with pytest.raises(InputError, match=r"rig_config\.json: camera 0 .* has no image size|no image size"):
         read_calibration(p)
+
+
+COLMAP_MODELS_CASES = [
+    ("SIMPLE_PINHOLE", [460.0, 376.5, 240.5], "pinhole"),
+    ("PINHOLE", [458.6, 457.3, 367.7, 248.9], "pinhole"),
+    ("SIMPLE_RADIAL", [460.0, 376.5, 240.5, -0.12], "pinhole"),
+    ("RADIAL", [460.0, 376.5, 240.5, -0.12, 0.03], "pinhole"),
+    ("OPENCV", [458.6, 457.3, 367.7, 248.9, -0.28, 0.07, 0.0002, 0.00002], "pinhole"),
+    ("FULL_OPENCV", [458.6, 457.3, 367.7, 248.9, -0.28, 0.07, 0.0002, 0.00002, 0.01, 0.002, -0.001, 0.0005], "pinhole"),
+    ("OPENCV_FISHEYE", [190.9, 190.9, 254.9, 256.9, 0.0035, 0.0007, -0.002, 0.0002], "fisheye"),
+    ("SIMPLE_RADIAL_FISHEYE", [190.9, 254.9, 256.9, 0.0035], "fisheye"),
+    ("RADIAL_FISHEYE", [190.9, 254.9, 256.9, 0.0035, 0.0007], "fisheye"),
+]
+
+
+@pytest.mark.parametrize("model, params, kind", COLMAP_MODELS_CASES, ids=[c[0] for c in COLMAP_MODELS_CASES])
+def test_convention_colmap_models_project_as_colmap_s_own(tmp_path, model, params, kind):
+    """COLMAP's sensor/models.h parameter orders: our camera of each model projects rays where
+    pycolmap's img_from_cam does (COLMAP pixels = ours + 0.5), to 1e-9 px."""
+    p = tmp_path / "cameras.txt"
+    p.write_text(f"1 {model} 752 480 " + " ".join(map(str, params)) + "\n")
+    cam = read_calibration(p).left
+    assert cam.model == kind
+    pycolmap = pytest.importorskip("pycolmap")
+    (tmp_path / "images.txt").write_text("")
+    (tmp_path / "points3D.txt").write_text("")
+    theirs_cam = pycolmap.Reconstruction(str(tmp_path)).cameras[1]
+    rays = np.array([[0.1, -0.05, 1.0], [-0.3, 0.2, 1.0], [0.25, 0.3, 1.0], [0.0, 0.0, 1.0]])
+    theirs = np.array([theirs_cam.img_from_cam(r / r[2]) for r in rays])[:, :2]
+    np.testing.assert_allclose(cam.rays_to_pixels(rays) + 0.5, theirs, atol=1e-9)
+
+
+def test_colmap_unsupported_models_are_refused_by_name(tmp_path):
+    from stereo_ro.errors import InputError
+
+    p = tmp_path / "cameras.txt"
+    p.write_text("1 FOV 752 480 460 460 376 240 0.9\n")
+    with pytest.raises(InputError, match=r"cameras\.txt: camera 1: COLMAP model FOV is not supported"):
+        read_calibration(p)
+
+
+@pytest.mark.parametrize("lens, n", [("LENSMODEL_PINHOLE", 0), ("LENSMODEL_OPENCV4", 4), ("LENSMODEL_OPENCV5", 5),
+                                     ("LENSMODEL_OPENCV8", 8), ("LENSMODEL_OPENCV12", 12)])
+def test_convention_mrcal_opencv_models_are_opencv_s_coefficient_order(tmp_path, lens, n):
+    """mrcal's lens models (mrcal docs, "lens models"): LENSMODEL_OPENCVn is OpenCV's model with its
+    first n coefficients in OpenCV's order, after fx fy cx cy."""
+    coeffs = [-0.28, 0.07, 0.0002, 0.00002, 0.01, 0.002, -0.001, 0.0005, 1e-4, -1e-4, 2e-4, -2e-4][:n]
+    p = tmp_path / "cam.cameramodel"
+    p.write_text("{\n  'lensmodel': '" + lens + "',\n  'intrinsics': [458.6, 457.3, 367.2, 248.4"
+                 + "".join(f", {c}" for c in coeffs) + "],\n  'imagersize': [752, 480],\n}\n")
+    cam = read_calibration(p).left
+    assert cam.model == "pinhole" and cam.fx == 458.6 and cam.cy == 248.4
+    np.testing.assert_array_equal(cam.dist, coeffs if any(coeffs) else np.zeros(n))
