@@ -16,7 +16,8 @@ is measured with empty tasks, and the bytes a pair puts on the wire from pickled
 results.
 
     python scripts/bench_scale.py --pairs 100 1000            # both executors
-    nice -n 10 python scripts/bench_scale.py --pairs 100 1000 10000 --light --no-reference
+    python scripts/bench_scale.py --pairs 100 1000 --light --max-flagged-fraction 0
+    nice -n 10 python scripts/bench_scale.py --pairs 100 10000 --lighter --max-flagged-fraction 0 --no-reference
 
 Targets (issue 19): the client's peak memory flat in N (within 50 MiB from 10^2 to 10^4), the
 cluster's throughput within 1.3x of the local pool's, identical poses from both.
@@ -102,21 +103,26 @@ def _peak_mib():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def light_pair(name, k, folder, seed):
-    """:func:`synthetic_pair` without the robust search and the OpenCV comparison: Horn's solve of all
-    matches, ``matches.npz`` and ``result.json`` (for N = 10^4 on a shared 2-core machine: the
-    costs of interest are the scheduler's and the pooling's)."""
+def light_pair(name, k, folder, seed, solve=True):
+    """:func:`synthetic_pair` without the search, the robust estimator and the OpenCV comparison:
+    the weighted refinement of all matches from the rig's pose (``solve``; else the rig's pose is
+    the pair's), ``matches.npz`` and ``result.json``. For N = 10^4 on a shared 2-core machine: the
+    costs of interest are the scheduler's and the pooling's, not the per-pair work's."""
+    from stereo_ro.geometry import exp_so3
     from stereo_ro.pipeline import _write_matches, plain
     from stereo_ro.solver import relative_orientation
 
     pl, pr = _points(k, seed)
-    cam = _camera()
-    rl, jl = cam.pixels_to_rays(pl)
-    rr, jr = cam.pixels_to_rays(pr)
-    ro = relative_orientation(rl, rr, ray_jacobian_left=jl, ray_jacobian_right=jr, sigma_left=SIGMA_PX,
-                              sigma_right=SIGMA_PX, rng=seed)
-    rec = {"format": "stereo_ro.result", "status": "ok", "sigma_px": SIGMA_PX, "R": ro.R, "t": ro.t,
-           "inliers": len(pl), "matches": len(pl), "rms_px": ro.rms_px}
+    R, t, rms = exp_so3(OMEGA), T / np.linalg.norm(T), None
+    if solve:
+        cam = _camera()
+        rl, jl = cam.pixels_to_rays(pl)
+        rr, jr = cam.pixels_to_rays(pr)
+        ro = relative_orientation(rl, rr, ray_jacobian_left=jl, ray_jacobian_right=jr, sigma_left=SIGMA_PX,
+                                  sigma_right=SIGMA_PX, initial_pose=(R, t))
+        R, t, rms = ro.R, ro.t, ro.rms_px
+    rec = {"format": "stereo_ro.result", "status": "ok", "sigma_px": SIGMA_PX, "R": R, "t": t,
+           "inliers": len(pl), "matches": len(pl), "rms_px": rms}
     tmp = Path(f"{folder}.tmp")
     tmp.mkdir(parents=True, exist_ok=True)
     _write_matches(tmp / "matches.npz", pl, pr, np.ones(len(pl), bool), None)
@@ -126,7 +132,7 @@ def light_pair(name, k, folder, seed):
     return name, plain(rec), None
 
 
-def run_one(n, kind, address, out, seed=0, light=False):
+def run_one(n, kind, address, out, seed=0, light="full", max_flagged_fraction=0.5):
     """One measured run in this process: the pairs, then the pooled solve. Returns a dict."""
     from stereo_ro.executors import DaskExecutor, LocalExecutor
     from stereo_ro.reduction import pool_by_reduction
@@ -151,13 +157,14 @@ def run_one(n, kind, address, out, seed=0, light=False):
                 Rs[k], ts[k], sig[k], inl[k], ok[k] = rec["R"], rec["t"], rec["sigma_px"], rec["inliers"], True
 
         t0 = time.perf_counter()
-        task = light_pair if light else synthetic_pair
-        ex.run_tasks(task, ((names[k], k, str(out / "pairs" / names[k]), seed) for k in range(n)), finish)
+        task = synthetic_pair if light == "full" else light_pair
+        extra = (light == "light",) if light != "full" else ()
+        ex.run_tasks(task, ((names[k], k, str(out / "pairs" / names[k]), seed) + extra for k in range(n)), finish)
         t1 = time.perf_counter()
         use = np.flatnonzero(ok)
         source = FolderSource(ex, [(str(out / "pairs" / names[k]), sig[k]) for k in use], (_camera(), _camera()))
         pooled = pool_by_reduction(source, [names[k] for k in use], inl[use], sig[use],
-                                   [(Rs[k], ts[k]) for k in use])
+                                   [(Rs[k], ts[k]) for k in use], max_flagged_fraction=max_flagged_fraction)
         t2 = time.perf_counter()
     s = pooled.solution
     return {"n": n, "executor": kind, "pairs_s": t1 - t0, "pool_s": t2 - t1, "usable": int(ok.sum()),
@@ -270,12 +277,19 @@ def main():
     ap.add_argument("--executors", nargs="+", default=["local", "cluster"], choices=["local", "cluster"])
     ap.add_argument("--no-reference", action="store_true", help="Skip the in-memory comparison.")
     ap.add_argument("--light", action="store_true",
-                    help="Per pair Horn's solve of all matches only (no robust search, no OpenCV comparison).")
-    ap.add_argument("--one", nargs=5, metavar=("N", "KIND", "ADDRESS", "OUT", "LIGHT"), help=argparse.SUPPRESS)
+                    help="Per pair the weighted refinement of all matches from the rig's pose only (no search, no "
+                         "robust estimator, no OpenCV comparison).")
+    ap.add_argument("--lighter", action="store_true",
+                    help="Per pair no solve at all: the matches and a record with the rig's pose (the client's "
+                         "memory and the scheduling at N = 10^4 on a loaded machine).")
+    ap.add_argument("--max-flagged-fraction", type=float, default=0.5,
+                    help="Of the pooled solve (0: no flagging rounds, one round of pair tests).")
+    ap.add_argument("--one", nargs=6, metavar=("N", "KIND", "ADDRESS", "OUT", "LIGHT", "FLAG"),
+                    help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
-        n, kind, address, out, light = args.one
-        print(json.dumps(run_one(int(n), kind, address, out, light=light == "light")))
+        n, kind, address, out, light, flag = args.one
+        print(json.dumps(run_one(int(n), kind, address, out, light=light, max_flagged_fraction=float(flag))))
         return
     work = Path(tempfile.mkdtemp(prefix="bench_scale_"))
     cluster = None
@@ -292,11 +306,13 @@ def main():
                 out = work / f"{kind}_{n}"
                 address = cluster[0] if kind == "cluster" else "-"
                 proc = subprocess.run([sys.executable, __file__, "--one", str(n), kind, address, str(out),
-                                       "light" if args.light else "full"],
+                                       "lighter" if args.lighter else "light" if args.light else "full",
+                                       str(args.max_flagged_fraction)],
                                       capture_output=True, text=True)
                 if proc.returncode != 0:
-                    print(proc.stderr[-3000:], file=sys.stderr)
-                    raise SystemExit(f"run {kind} N={n} failed")
+                    print(proc.stderr[:4000], "\n...\n", proc.stderr[-2000:], file=sys.stderr)
+                    print(f"N={n:6d} {kind:8s} FAILED (exit {proc.returncode})", flush=True)
+                    continue
                 r = json.loads(proc.stdout.strip().splitlines()[-1])
                 results[kind] = r
                 rows.append(r)
@@ -304,6 +320,8 @@ def main():
                       f"pool {r['pool_s']:6.1f} s ({r['evaluations']} reductions, {r['rounds']} rounds)  "
                       f"client peak {r['peak_mib']:6.1f} MiB (at start {r['start_mib']:.1f})  "
                       f"usable {r['usable']}, flagged {r['flagged']}", flush=True)
+            if not results:
+                continue
             if len(results) == 2:
                 a, b = results["local"], results["cluster"]
                 same = a["R"] == b["R"] and a["t"] == b["t"]

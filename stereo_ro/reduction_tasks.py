@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .reduction import PairSource, chunks, pair_sums, sum_in_order
+from .reduction import CHUNK, PairSource, chunks, pair_sums, sum_in_order
 
 __all__ = ["RAYS_FILE", "FolderSource", "load_pair_rays"]
 
@@ -139,9 +139,9 @@ class FolderSource(PairSource):
         self.executor = executor
         self.entries = [(str(f), float(s)) for f, s in entries]
         self.cameras = tuple(cameras)
-        # Tasks run in this process (one local job) read the pairs' files each time: the
-        # parent holds no rays.
-        self.cache = not (executor.kind == "local" and executor.workers == 1)
+        # Tasks run in this process (one local job, or a single chunk, which the local pool
+        # runs in place) read the pairs' files each time: the parent holds no rays.
+        self.cache = not (executor.kind == "local" and (executor.workers == 1 or len(self.entries) <= CHUNK))
 
     def sums(self, indices, R, b, basis):
         tasks = [([self.entries[k] for k in c], self.cameras, R, b, basis, self.cache) for c in chunks(indices)]
