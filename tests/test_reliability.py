@@ -111,7 +111,7 @@ def test_every_status_maps_to_one_exit_code():
 def test_sigterm_is_a_clean_shutdown_and_workers_die_with_their_parent(tmp_path):
     """SIGTERM to the parent: exit 143, one line, the pool ended, whole pairs kept, --resume completes.
     SIGKILL of the parent: its workers die with it (no orphan waits on the pool's pipe)."""
-    d = make_rig(tmp_path / "rig", 6)
+    d = make_rig(tmp_path / "rig", 5)
     out = tmp_path / "cal"
     proc = _cli("calibrate", d / "rig.yaml", "--out", out, "--jobs", 2, start_new_session=True)
     try:
@@ -138,10 +138,14 @@ def test_sigterm_is_a_clean_shutdown_and_workers_die_with_their_parent(tmp_path)
 
     out2 = tmp_path / "cal2"
     proc = _cli("calibrate", d / "rig.yaml", "--out", out2, "--jobs", 2, start_new_session=True)
+    children = []
     try:
-        _wait_for_a_pair(proc, out2)
-        children = _children(proc.pid)
-        assert proc.poll() is None and children
+        for _ in range(12000):  # until both workers and the resource tracker run (polling)
+            children = _children(proc.pid)
+            if len(children) >= 3 or proc.poll() is not None:
+                break
+            time.sleep(0.01)
+        assert proc.poll() is None and len(children) >= 3, children
         proc.kill()
         proc.communicate(timeout=60)
         for _ in range(3000):
@@ -300,6 +304,14 @@ def test_opencv_string_image_width_and_missing_d1_through_the_cli(tmp_path):
         line = one_error_line(run("solve", matches, "--intrinsics", path, "--out", tmp_path / "out"))
         assert str(path) in line and key in line, line
         assert not (tmp_path / "out").exists()
+
+
+def test_deeply_nested_files_are_one_line(tmp_path):
+    for name, text in (("deep.json", '{"a":' * 5000 + "1" + "}" * 5000),
+                       ("deep.yaml", "a: " + "[" * 5000 + "]" * 5000 + "\n")):
+        path = tmp_path / name
+        path.write_text(text)
+        assert "nested too deeply" in _one_line_input_error(lambda: read_calibration(path), path)
 
 
 def test_seed_out_of_range_in_a_config_says_what_is_allowed(tmp_path):

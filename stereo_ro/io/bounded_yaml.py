@@ -28,6 +28,9 @@ __all__ = ["MAX_FILE_BYTES", "MAX_NODES", "compose", "load", "load_mapping", "re
 
 MAX_FILE_BYTES = 1 << 20
 MAX_NODES = 10_000
+# Flow collections ([ ], { }) nested deeper than this are refused before parsing: PyYAML's
+# scanner slows down with the depth (5000 levels: 6 s) and its composer recurses.
+MAX_FLOW_DEPTH = 100
 
 
 def read_bounded_text(path, max_bytes=MAX_FILE_BYTES, what="file"):
@@ -145,6 +148,15 @@ def _check_size(path, node, max_nodes):
                          "aliases): refused, nothing constructed")
 
 
+def _flow_depth(text):
+    """The deepest nesting of ``[ ]`` and ``{ }`` in ``text`` (brackets in strings counted too: an upper bound)."""
+    import numpy as np
+
+    b = np.frombuffer(text.encode("utf-8", "replace"), np.uint8)
+    step = (b == ord("[")).astype(np.int32) + (b == ord("{")) - (b == ord("]")) - (b == ord("}"))
+    return int(np.cumsum(step).max(initial=0))
+
+
 def compose(path, text, max_nodes=MAX_NODES, opencv_directive=True):
     """The YAML node tree of ``text`` (line numbers kept), checked against ``max_nodes``; None if empty.
 
@@ -152,6 +164,10 @@ def compose(path, text, max_nodes=MAX_NODES, opencv_directive=True):
     :func:`construct`. ``opencv_directive``: accept OpenCV's ``%YAML:1.0`` first line (calibration
     files; a rig configuration is plain YAML).
     """
+    depth = _flow_depth(text)
+    if depth > MAX_FLOW_DEPTH:
+        raise InputError(f"{path}: YAML nested too deeply ({depth} levels of [ ] or {{ }}; at most "
+                         f"{MAX_FLOW_DEPTH})")
     loader = None
     try:
         loader = _Loader(_drop_opencv_directive(text) if opencv_directive else text)

@@ -113,6 +113,8 @@ def _classify(path, text):
             data = json.loads(text)
         except json.JSONDecodeError as exc:
             raise InputError(f"{path}: line {exc.lineno}: malformed JSON ({exc.msg})") from None
+        except RecursionError:
+            raise InputError(f"{path}: JSON nested too deeply") from None
         if isinstance(data, dict) and data.get("format") == JSON_FORMAT:
             return "json", data
         raise InputError(f"{path}: JSON but not a stereo_ro calibration (no \"format\": \"{JSON_FORMAT}\")")
