@@ -578,3 +578,28 @@ def test_fuzzed_files_through_the_cli_never_exit_1_nor_print_a_traceback(synthet
         assert "Traceback" not in r.stderr + r.output
         if r.exit_code:
             assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+@pytest.mark.parametrize("raised, code, text", [
+    (KeyboardInterrupt, ExitCode.SIGINT, "stereo-ro: interrupted; nothing was written"),
+    ("terminated", ExitCode.SIGTERM, "stereo-ro: terminated (SIGTERM); nothing was written"),
+    (MemoryError, ExitCode.CUT_SHORT, "stereo-ro: error: out of memory"),
+])
+def test_pair_and_solve_interrupted_or_out_of_memory_say_so_without_resume(synthetic_intrinsics, tmp_path,
+                                                                           monkeypatch, raised, code, text):
+    import stereo_ro.pipeline as pipeline
+    from stereo_ro.errors import Terminated
+
+    intrinsics, s = synthetic_intrinsics
+    matches = tmp_path / "m.csv"
+    matches.write_text("x_left,y_left,x_right,y_right\n" + "".join(
+        f"{a},{b},{c},{e}\n" for (a, b), (c, e) in zip(s.pixels_left, s.pixels_right)))
+    exc = Terminated if raised == "terminated" else raised
+
+    def stop(*args, **kwargs):
+        raise exc()
+
+    monkeypatch.setattr(pipeline, "estimate_from_pixels", stop)
+    r = run("solve", matches, "--intrinsics", intrinsics, "--out", tmp_path / "out")
+    assert one_error_line(r, code) == text and "--resume" not in r.stderr
+    assert not (tmp_path / "out").exists()
