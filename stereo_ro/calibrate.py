@@ -285,7 +285,6 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
         is written then. Pairs that fail on their own are recorded, not raised.
     """
     from .config import RigConfig, load_rig_config
-    from .pairing import pair_images
 
     t0 = time.perf_counter()
     cfg = config if isinstance(config, RigConfig) else load_rig_config(config)
@@ -300,107 +299,115 @@ def calibrate_rig(config, out_dir=None, *, jobs=1, resume=False, overwrite=False
     names = tuple(dict.fromkeys((ext_name,) + RIG_FILES))
     out = _check_out(out_dir, overwrite, resume, names)
     with OutputLock(out) as lock:  # a second run on this folder refuses at once
-        out = _check_out(out, overwrite, resume, names)  # under the lock
-        pairing = pair_images(cfg.images["left"], cfg.images.get("right"), cfg.images.get("pairing", "auto"))
-        robust = dict(cfg.robust)
-        seed = robust.pop("rng", 0)
-        fp = run_fingerprint("calibrate", pairing.pairs, (cam_l, cam_r), {
-            "features": cfg.features, "robust": robust, "seed": seed, "baseline_mm": cfg.baseline_mm,
-            "solver": cfg.solver, "pooling": cfg.pooling,
-            "output": {"extrinsics": ext_name, "header": cfg.output.get("header"),
-                       "formats": cfg.output.get("formats")}})
-        check_resume_top(out, "stereo_ro.rig_result", fp, resume, overwrite)
-        created = not out.exists()
-        out.mkdir(exist_ok=True)
-        t1 = time.perf_counter()
-        try:
-            _start_over(out, overwrite, resume)
-            outcomes = run_pairs(pairing.pairs, (cam_l, cam_r), out, features=cfg.features, robust=robust,
-                                 baseline_mm=cfg.baseline_mm, seed=seed, jobs=jobs, resume=resume,
-                                 overwrite=overwrite, progress=progress, command="calibrate")
-            _all_failed(outcomes)
-        except BaseException:
-            remove_if_empty(out, created)
-            raise
-        timings = {"pairs_s": time.perf_counter() - t1}
+        return _calibrate_locked(cfg, out, names, ext_name, cam_l, cam_r, t0, jobs, resume, overwrite, progress,
+                                 lock)
 
-        warnings = []
-        if pairing.unpaired_left or pairing.unpaired_right:
-            warnings.append(f"unpaired images: {pairing.describe()}")
-        for o in outcomes:
-            if o.record is None:
-                warnings.append(f"pair {o.name}: {o.error}")
-            elif o.record["status"] not in USABLE_STATUSES:
-                warnings.append(f"pair {o.name}: {o.record['status']}: {o.record['message']}")
 
-        t2 = time.perf_counter()
-        obs, points = _observations(outcomes, cam_l, cam_r)
-        record = {"format": "stereo_ro.rig_result", "version": 1, "convention": CONVENTION, "config": str(cfg.path),
-                  "pairing": {"rule": pairing.rule, "pairs": len(pairing.pairs),
-                              "unpaired_left": [str(p) for p in pairing.unpaired_left],
-                              "unpaired_right": [str(p) for p in pairing.unpaired_right]},
-                  "baseline_mm": cfg.baseline_mm, "T_units": "unit" if cfg.baseline_mm is None else "mm",
-              "fingerprint": fp}
-        pooled = None
-        if not obs:
-            record.update(status="failed", ok=False, message=f"no usable pair among {len(outcomes)}: nothing to pool",
-                          R=None, t=None, q=None)
+def _calibrate_locked(cfg, out, names, ext_name, cam_l, cam_r, t0, jobs, resume, overwrite, progress, lock):
+    """:func:`calibrate_rig` once ``out`` is locked (``lock.check()`` before the commit)."""
+    from .pairing import pair_images
+
+    out = _check_out(out, overwrite, resume, names)  # under the lock
+    pairing = pair_images(cfg.images["left"], cfg.images.get("right"), cfg.images.get("pairing", "auto"))
+    robust = dict(cfg.robust)
+    seed = robust.pop("rng", 0)
+    fp = run_fingerprint("calibrate", pairing.pairs, (cam_l, cam_r), {
+        "features": cfg.features, "robust": robust, "seed": seed, "baseline_mm": cfg.baseline_mm,
+        "solver": cfg.solver, "pooling": cfg.pooling,
+        "output": {"extrinsics": ext_name, "header": cfg.output.get("header"),
+                   "formats": cfg.output.get("formats")}})
+    check_resume_top(out, "stereo_ro.rig_result", fp, resume, overwrite)
+    created = not out.exists()
+    out.mkdir(exist_ok=True)
+    t1 = time.perf_counter()
+    try:
+        _start_over(out, overwrite, resume)
+        outcomes = run_pairs(pairing.pairs, (cam_l, cam_r), out, features=cfg.features, robust=robust,
+                             baseline_mm=cfg.baseline_mm, seed=seed, jobs=jobs, resume=resume,
+                             overwrite=overwrite, progress=progress, command="calibrate")
+        _all_failed(outcomes)
+    except BaseException:
+        remove_if_empty(out, created)
+        raise
+    timings = {"pairs_s": time.perf_counter() - t1}
+
+    warnings = []
+    if pairing.unpaired_left or pairing.unpaired_right:
+        warnings.append(f"unpaired images: {pairing.describe()}")
+    for o in outcomes:
+        if o.record is None:
+            warnings.append(f"pair {o.name}: {o.error}")
+        elif o.record["status"] not in USABLE_STATUSES:
+            warnings.append(f"pair {o.name}: {o.record['status']}: {o.record['message']}")
+
+    t2 = time.perf_counter()
+    obs, points = _observations(outcomes, cam_l, cam_r)
+    record = {"format": "stereo_ro.rig_result", "version": 1, "convention": CONVENTION, "config": str(cfg.path),
+              "pairing": {"rule": pairing.rule, "pairs": len(pairing.pairs),
+                          "unpaired_left": [str(p) for p in pairing.unpaired_left],
+                          "unpaired_right": [str(p) for p in pairing.unpaired_right]},
+              "baseline_mm": cfg.baseline_mm, "T_units": "unit" if cfg.baseline_mm is None else "mm",
+          "fingerprint": fp}
+    pooled = None
+    if not obs:
+        record.update(status="failed", ok=False, message=f"no usable pair among {len(outcomes)}: nothing to pool",
+                      R=None, t=None, q=None)
+    else:
+        from .rig import pool_pairs
+
+        pooled = pool_pairs(obs, rng=seed, **cfg.pooling, **cfg.solver)
+        s = pooled.solution
+        used = set(pooled.used)
+        flagged = {f["name"]: f["reason"] for f in pooled.flagged}
+        for f in pooled.flagged:
+            warnings.append(f"pair {f['name']} left out: {f['reason']}")
+        n_used = len(pooled.used)
+        record.update(
+            status="ok", ok=True,
+            message=(f"pooled {n_used} of {len(outcomes)} pairs ({pooled.rays} inlier rays)"
+                     + (f"; {len(pooled.flagged)} flagged" if pooled.flagged else "")),
+            R=s.R, t=s.t, q=s.q, inliers=pooled.rays, rms_px=s.rms_px,
+            rotation_sigma_deg=s.rotation_sigma_deg, baseline_sigma_deg=s.baseline_sigma_deg,
+            noise_scale=s.noise_scale, pairs_used=pooled.used, pairs_flagged=pooled.flagged,
+            pair_tests=pooled.pairs, flag_threshold_chi2=pooled.threshold, flag_noise_scale2=pooled.noise_scale2)
+        pl = np.concatenate([p[0] for o, p in zip(obs, points) if o.name in used])
+        pr = np.concatenate([p[1] for o, p in zip(obs, points) if o.name in used])
+        inl = np.concatenate([p[2] for o, p in zip(obs, points) if o.name in used])
+        t3 = time.perf_counter()
+        record["opencv"] = opencv_comparison(s.R, s.t, pl, pr, cam_l, cam_r, inliers=inl)
+        timings["opencv_s"] = time.perf_counter() - t3
+    flagged = {f["name"]: f["reason"] for f in (pooled.flagged if pooled else [])}
+    record["pairs"] = [dict(_pair_summary(o), used=pooled is not None and o.name in pooled.used,
+                            flagged=o.name in flagged) for o in outcomes]
+    timings["pooling_s"] = time.perf_counter() - t2 - timings.get("opencv_s", 0.0)
+    record["warnings"] = warnings
+    record["versions"] = versions()
+    record["timings"] = timings
+
+    def write(tmp):
+        files = []
+        if pooled is not None:
+            files += _write_calibration_files(tmp, ext_name, pooled.solution, cam_l, cam_r, cfg)
+        t4 = time.perf_counter()
+        problem = _write_report(tmp, lambda: _views(outcomes, cam_l, cam_r, flagged), plain(record),
+                                f"stereo_ro rig calibration: {cfg.path.name}", warnings, str(cfg.path))
+        timings["report_s"] = time.perf_counter() - t4
+        if problem:
+            warnings.append(problem)
         else:
-            from .rig import pool_pairs
+            files.append("report.html")
+        files.append("result.json")
+        record["files"] = files
+        timings["total_s"] = time.perf_counter() - t0
+        _write_json(tmp / "result.json", record)
 
-            pooled = pool_pairs(obs, rng=seed, **cfg.pooling, **cfg.solver)
-            s = pooled.solution
-            used = set(pooled.used)
-            flagged = {f["name"]: f["reason"] for f in pooled.flagged}
-            for f in pooled.flagged:
-                warnings.append(f"pair {f['name']} left out: {f['reason']}")
-            n_used = len(pooled.used)
-            record.update(
-                status="ok", ok=True,
-                message=(f"pooled {n_used} of {len(outcomes)} pairs ({pooled.rays} inlier rays)"
-                         + (f"; {len(pooled.flagged)} flagged" if pooled.flagged else "")),
-                R=s.R, t=s.t, q=s.q, inliers=pooled.rays, rms_px=s.rms_px,
-                rotation_sigma_deg=s.rotation_sigma_deg, baseline_sigma_deg=s.baseline_sigma_deg,
-                noise_scale=s.noise_scale, pairs_used=pooled.used, pairs_flagged=pooled.flagged,
-                pair_tests=pooled.pairs, flag_threshold_chi2=pooled.threshold, flag_noise_scale2=pooled.noise_scale2)
-            pl = np.concatenate([p[0] for o, p in zip(obs, points) if o.name in used])
-            pr = np.concatenate([p[1] for o, p in zip(obs, points) if o.name in used])
-            inl = np.concatenate([p[2] for o, p in zip(obs, points) if o.name in used])
-            t3 = time.perf_counter()
-            record["opencv"] = opencv_comparison(s.R, s.t, pl, pr, cam_l, cam_r, inliers=inl)
-            timings["opencv_s"] = time.perf_counter() - t3
-        flagged = {f["name"]: f["reason"] for f in (pooled.flagged if pooled else [])}
-        record["pairs"] = [dict(_pair_summary(o), used=pooled is not None and o.name in pooled.used,
-                                flagged=o.name in flagged) for o in outcomes]
-        timings["pooling_s"] = time.perf_counter() - t2 - timings.get("opencv_s", 0.0)
-        record["warnings"] = warnings
-        record["versions"] = versions()
-        record["timings"] = timings
-
-        def write(tmp):
-            files = []
-            if pooled is not None:
-                files += _write_calibration_files(tmp, ext_name, pooled.solution, cam_l, cam_r, cfg)
-            t4 = time.perf_counter()
-            problem = _write_report(tmp, lambda: _views(outcomes, cam_l, cam_r, flagged), plain(record),
-                                    f"stereo_ro rig calibration: {cfg.path.name}", warnings, str(cfg.path))
-            timings["report_s"] = time.perf_counter() - t4
-            if problem:
-                warnings.append(problem)
-            else:
-                files.append("report.html")
-            files.append("result.json")
-            record["files"] = files
-            timings["total_s"] = time.perf_counter() - t0
-            _write_json(tmp / "result.json", record)
-
-        if overwrite:
-            _drop_stale_pairs(out, pairing.pairs)
-        lock.check()  # still this run's folder
-        _finish(out, names, write)
-        result = plain(record)
-        result["out_dir"] = str(out)
-        return result
+    if overwrite:
+        _drop_stale_pairs(out, pairing.pairs)
+    lock.check()  # still this run's folder
+    _finish(out, names, write)
+    result = plain(record)
+    result["out_dir"] = str(out)
+    return result
 
 
 def _write_calibration_files(tmp, ext_name, solution, cam_l, cam_r, cfg):
@@ -496,58 +503,65 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
         else ``degenerate_pairs``), ``rows`` (the table), ``timings``, plus ``out_dir``.
         Each row's pose is frame ``b`` from frame ``a``: ``X_b = R @ X_a + t``, ``|t| = 1``.
     """
-    from .pairing import sequence_frames
-
     t0 = time.perf_counter()
     cam, _, source = load_calibration(calibration)
     out = _check_out(out_dir, overwrite, resume, SEQUENCE_FILES)
     with OutputLock(out) as lock:  # a second run on this folder refuses at once
-        out = _check_out(out, overwrite, resume, SEQUENCE_FILES)  # under the lock
-        pairs = sequence_frames(folder, step)
-        fp = run_fingerprint("sequence", pairs, (cam, cam), {"features": features or {}, "robust": robust or {},
-                                                             "seed": seed, "step": step})
-        check_resume_top(out, "stereo_ro.sequence_result", fp, resume, overwrite)
-        created = not out.exists()
-        out.mkdir(exist_ok=True)
-        try:
-            _start_over(out, overwrite, resume)
-            outcomes = run_pairs(pairs, (cam, cam), out, features=features, robust=robust, seed=seed, jobs=jobs,
-                                 resume=resume, overwrite=overwrite, progress=progress, command="sequence")
-            _all_failed(outcomes)
-        except BaseException:
-            remove_if_empty(out, created)
-            raise
-        rows = [_sequence_row(o) for o in outcomes]
-        bad = [r for r in rows if r["status"] not in USABLE_STATUSES]
-        warnings = [f"pair {r['pair']}: {r['status']}: {r['message']}" for r in bad]
-        record = {"format": "stereo_ro.sequence_result", "version": 1,
-                  "convention": "X_b = R @ X_a + t for frame a -> frame b (a before b), |t| = 1; q = (w, x, y, z)",
-                  "folder": str(folder), "step": step, "intrinsics": source,
-                  "status": "ok" if not bad else "degenerate_pairs", "ok": not bad,
-                  "message": (f"{len(rows)} frame pairs, all usable" if not bad else
-                              f"{len(bad)} of {len(rows)} frame pairs degenerate or failed (see sequence.csv)"),
-                  "rows": rows, "warnings": warnings, "versions": versions(), "fingerprint": fp}
+        return _sequence_locked(folder, cam, source, out, t0, step, features, robust, seed, jobs, resume,
+                                overwrite, progress, lock)
 
-        def write(tmp):
-            (tmp / "sequence.csv").write_text(_csv_text(rows), encoding="utf-8")
-            _write_json(tmp / "sequence.json", {"convention": record["convention"], "columns": list(SEQUENCE_COLUMNS),
-                                                "rows": rows})
-            files = ["sequence.csv", "sequence.json"]
-            problem = _write_report(tmp, lambda: _views(outcomes, cam, cam, {}), None,
-                                    f"stereo_ro sequence: {folder} (step {step})", warnings, None)
-            if problem:
-                warnings.append(problem)
-            else:
-                files.append("report.html")
-            record["files"] = files + ["result.json"]
-            record["timings"] = {"total_s": time.perf_counter() - t0}
-            _write_json(tmp / "result.json", record)
 
-        if overwrite:
-            _drop_stale_pairs(out, pairs)
-        lock.check()  # still this run's folder
-        _finish(out, SEQUENCE_FILES, write)
-        result = plain(record)
-        result["out_dir"] = str(out)
-        return result
+def _sequence_locked(folder, cam, source, out, t0, step, features, robust, seed, jobs, resume, overwrite, progress,
+                     lock):
+    """:func:`solve_sequence` once ``out`` is locked."""
+    from .pairing import sequence_frames
+
+    out = _check_out(out, overwrite, resume, SEQUENCE_FILES)  # under the lock
+    pairs = sequence_frames(folder, step)
+    fp = run_fingerprint("sequence", pairs, (cam, cam), {"features": features or {}, "robust": robust or {},
+                                                         "seed": seed, "step": step})
+    check_resume_top(out, "stereo_ro.sequence_result", fp, resume, overwrite)
+    created = not out.exists()
+    out.mkdir(exist_ok=True)
+    try:
+        _start_over(out, overwrite, resume)
+        outcomes = run_pairs(pairs, (cam, cam), out, features=features, robust=robust, seed=seed, jobs=jobs,
+                             resume=resume, overwrite=overwrite, progress=progress, command="sequence")
+        _all_failed(outcomes)
+    except BaseException:
+        remove_if_empty(out, created)
+        raise
+    rows = [_sequence_row(o) for o in outcomes]
+    bad = [r for r in rows if r["status"] not in USABLE_STATUSES]
+    warnings = [f"pair {r['pair']}: {r['status']}: {r['message']}" for r in bad]
+    record = {"format": "stereo_ro.sequence_result", "version": 1,
+              "convention": "X_b = R @ X_a + t for frame a -> frame b (a before b), |t| = 1; q = (w, x, y, z)",
+              "folder": str(folder), "step": step, "intrinsics": source,
+              "status": "ok" if not bad else "degenerate_pairs", "ok": not bad,
+              "message": (f"{len(rows)} frame pairs, all usable" if not bad else
+                          f"{len(bad)} of {len(rows)} frame pairs degenerate or failed (see sequence.csv)"),
+              "rows": rows, "warnings": warnings, "versions": versions(), "fingerprint": fp}
+
+    def write(tmp):
+        (tmp / "sequence.csv").write_text(_csv_text(rows), encoding="utf-8")
+        _write_json(tmp / "sequence.json", {"convention": record["convention"], "columns": list(SEQUENCE_COLUMNS),
+                                            "rows": rows})
+        files = ["sequence.csv", "sequence.json"]
+        problem = _write_report(tmp, lambda: _views(outcomes, cam, cam, {}), None,
+                                f"stereo_ro sequence: {folder} (step {step})", warnings, None)
+        if problem:
+            warnings.append(problem)
+        else:
+            files.append("report.html")
+        record["files"] = files + ["result.json"]
+        record["timings"] = {"total_s": time.perf_counter() - t0}
+        _write_json(tmp / "result.json", record)
+
+    if overwrite:
+        _drop_stale_pairs(out, pairs)
+    lock.check()  # still this run's folder
+    _finish(out, SEQUENCE_FILES, write)
+    result = plain(record)
+    result["out_dir"] = str(out)
+    return result
 
