@@ -111,7 +111,7 @@ def test_every_status_maps_to_one_exit_code():
 def test_sigterm_is_a_clean_shutdown_and_workers_die_with_their_parent(tmp_path):
     """SIGTERM to the parent: exit 143, one line, the pool ended, whole pairs kept, --resume completes.
     SIGKILL of the parent: its workers die with it (no orphan waits on the pool's pipe)."""
-    d = make_rig(tmp_path / "rig", 6)
+    d = make_rig(tmp_path / "rig", 5)
     out = tmp_path / "cal"
     proc = _cli("calibrate", d / "rig.yaml", "--out", out, "--jobs", 2, start_new_session=True)
     try:
@@ -138,10 +138,14 @@ def test_sigterm_is_a_clean_shutdown_and_workers_die_with_their_parent(tmp_path)
 
     out2 = tmp_path / "cal2"
     proc = _cli("calibrate", d / "rig.yaml", "--out", out2, "--jobs", 2, start_new_session=True)
+    children = []
     try:
-        _wait_for_a_pair(proc, out2)
-        children = _children(proc.pid)
-        assert proc.poll() is None and children
+        for _ in range(12000):  # until both workers and the resource tracker run (polling)
+            children = _children(proc.pid)
+            if len(children) >= 3 or proc.poll() is not None:
+                break
+            time.sleep(0.01)
+        assert proc.poll() is None and len(children) >= 3, children
         proc.kill()
         proc.communicate(timeout=60)
         for _ in range(3000):
@@ -300,6 +304,14 @@ def test_opencv_string_image_width_and_missing_d1_through_the_cli(tmp_path):
         line = one_error_line(run("solve", matches, "--intrinsics", path, "--out", tmp_path / "out"))
         assert str(path) in line and key in line, line
         assert not (tmp_path / "out").exists()
+
+
+def test_deeply_nested_files_are_one_line(tmp_path):
+    for name, text in (("deep.json", '{"a":' * 5000 + "1" + "}" * 5000),
+                       ("deep.yaml", "a: " + "[" * 5000 + "]" * 5000 + "\n")):
+        path = tmp_path / name
+        path.write_text(text)
+        assert "nested too deeply" in _one_line_input_error(lambda: read_calibration(path), path)
 
 
 def test_seed_out_of_range_in_a_config_says_what_is_allowed(tmp_path):
@@ -566,3 +578,28 @@ def test_fuzzed_files_through_the_cli_never_exit_1_nor_print_a_traceback(synthet
         assert "Traceback" not in r.stderr + r.output
         if r.exit_code:
             assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+@pytest.mark.parametrize("raised, code, text", [
+    (KeyboardInterrupt, ExitCode.SIGINT, "stereo-ro: interrupted; nothing was written"),
+    ("terminated", ExitCode.SIGTERM, "stereo-ro: terminated (SIGTERM); nothing was written"),
+    (MemoryError, ExitCode.CUT_SHORT, "stereo-ro: error: out of memory"),
+])
+def test_pair_and_solve_interrupted_or_out_of_memory_say_so_without_resume(synthetic_intrinsics, tmp_path,
+                                                                           monkeypatch, raised, code, text):
+    import stereo_ro.pipeline as pipeline
+    from stereo_ro.errors import Terminated
+
+    intrinsics, s = synthetic_intrinsics
+    matches = tmp_path / "m.csv"
+    matches.write_text("x_left,y_left,x_right,y_right\n" + "".join(
+        f"{a},{b},{c},{e}\n" for (a, b), (c, e) in zip(s.pixels_left, s.pixels_right)))
+    exc = Terminated if raised == "terminated" else raised
+
+    def stop(*args, **kwargs):
+        raise exc()
+
+    monkeypatch.setattr(pipeline, "estimate_from_pixels", stop)
+    r = run("solve", matches, "--intrinsics", intrinsics, "--out", tmp_path / "out")
+    assert one_error_line(r, code) == text and "--resume" not in r.stderr
+    assert not (tmp_path / "out").exists()

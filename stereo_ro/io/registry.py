@@ -73,6 +73,8 @@ class Document:
         if body.startswith("{"):
             try:
                 data = json.loads(text)
+            except RecursionError:
+                raise InputError(f"{self.path}: JSON nested too deeply") from None
             except json.JSONDecodeError as exc:
                 json_error = f"line {exc.lineno}: malformed JSON ({exc.msg})"
                 try:
@@ -89,6 +91,8 @@ class Document:
         if body.startswith("["):  # a JSON list: COLMAP's rig configuration
             try:
                 data = json.loads(text)
+            except RecursionError:
+                raise InputError(f"{self.path}: JSON nested too deeply") from None
             except json.JSONDecodeError as exc:
                 raise InputError(f"{self.path}: line {exc.lineno}: malformed JSON ({exc.msg})") from None
             self.data = data
