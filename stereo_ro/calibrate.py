@@ -42,16 +42,17 @@ from .pipeline import (
     remove_temporaries,
     versions,
 )
+from .robust import POOLABLE_STATUSES
 
 __all__ = ["RIG_FILES", "SEQUENCE_FILES", "calibrate_rig", "solve_sequence"]
 
 RIG_FILES = ("extrinsics.yml", "calibration.json", "camchain.yaml", "left.yaml", "right.yaml", "report.html",
              "result.json")
 SEQUENCE_FILES = ("sequence.csv", "sequence.json", "report.html", "result.json")
-# Pair statuses whose inliers go into the pooled solve: low parallax leaves a pair's own
-# baseline poorly determined, but its inliers still constrain the pooled pose (the test of
-# stereo_ro.rig guards against a wrong inlier set).
-POOLABLE_STATUSES = USABLE_STATUSES + ("low_parallax",)
+# POOLABLE_STATUSES (stereo_ro.robust.STATUS_TABLE): the pair statuses whose inliers go into
+# the pooled solve. Low parallax or an ambiguity leaves a pair's own pose undetermined, but
+# its inliers still constrain the pooled pose (stereo_ro.rig's test guards against a wrong
+# inlier set).
 CONVENTION = "X_right = R @ X_left + t, |t| = 1; q = (w, x, y, z); baseline b = -t"
 
 

@@ -28,6 +28,8 @@ __all__ = [
     "exp_so3",
     "triangulate_midpoint",
     "cheirality_counts",
+    "inverse_depths",
+    "behind_beyond_noise",
     "baseline_from_known_distance",
     "homography_from_rays",
     "robust_homography_from_rays",
@@ -231,6 +233,77 @@ def cheirality_counts(rays_left, rays_right, R, t):
     far = det <= 1e-14
     front = np.where(far, lr > 0, (lam_l > 0) & (lam_r > 0))
     return front.sum(axis=1)
+
+
+def _cross_cols(a, b):
+    """Cross product of (3, N) arrays (or a (3, 1) column with one), by rows."""
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def inverse_depths(lT, rT, R, t, noise_left, noise_right):
+    """Each pair's inverse depth along the left ray, in baselines, and its noise.
+
+    In the triangle of the two centres and the point, with ``alpha`` and ``beta`` the
+    angles of the left and right rays to the baseline and ``gamma = beta - alpha`` the
+    parallax, the law of sines gives ``rho = 1 / depth = sin(gamma) / sin(beta)``, signed
+    (negative behind the cameras). Only the right ray's component in the epipolar plane of
+    the left one counts: a pair off its epipolar line gets the inverse depth of its position
+    along the line. To first order, moving the right ray along the line by ``d`` changes
+    ``rho`` by ``sin(alpha) / sin(beta)^2 d``, the left one by ``cos(gamma) / sin(beta) d``.
+
+    Parameters
+    ----------
+    lT, rT : (3, N) ndarray
+        Unit rays, by component.
+    R, t : (3, 3), (3,) ndarray
+        ``X_right = R @ X_left + t``; only the direction of ``t`` matters.
+    noise_left, noise_right : (N,) ndarray
+        One sigma of each ray's noise as an angle, radians.
+
+    Returns
+    -------
+    rho, sigma_rho : (N,) ndarray
+        Inverse depth (1 / baselines) and its standard deviation from the noise.
+    """
+    t = t / np.linalg.norm(t)
+    lp = R @ lT
+    tcol = np.broadcast_to(t[:, None], lp.shape)
+    c = _cross_cols(tcol, lp)  # t x l': the normal of the epipolar plane, |.| = sin(alpha)
+    sin_alpha = np.maximum(np.sqrt(np.einsum("in,in->n", c, c)), 1e-300)
+    normal = c / sin_alpha
+    r_in = rT - np.einsum("in,in->n", rT, normal) * normal  # the right ray's in-plane component
+    r_in /= np.maximum(np.sqrt(np.einsum("in,in->n", r_in, r_in)), 1e-300)
+    lr = np.einsum("in,in->n", lp, r_in)
+    sin_gamma = (t @ r_in - (t @ lp) * lr) / sin_alpha  # -(l' x r).normal: positive in front
+    rc = _cross_cols(r_in, tcol)
+    sin_beta = np.maximum(np.sqrt(np.einsum("in,in->n", rc, rc)), 1e-12)
+    sigma = np.hypot(sin_alpha / sin_beta**2 * noise_right, lr / sin_beta * noise_left)  # lr = cos(gamma)
+    return sin_gamma / sin_beta, sigma
+
+
+BEHIND_SIGMAS = 3.0
+
+
+def behind_beyond_noise(lT, rT, R, t, noise_left, noise_right, k=BEHIND_SIGMAS):
+    """Pairs that triangulate behind the cameras by more than their noise, (N,) bool.
+
+    Noise-aware cheirality: a pair counts as behind only where its inverse depth
+    (:func:`inverse_depths`) is below ``-k`` of its own standard deviations. A far point,
+    whose inverse depth is within its noise of 0 (of infinity), counts as neither: its
+    sign says nothing about the pose.
+
+    Parameters
+    ----------
+    lT, rT : (3, N) ndarray
+        Unit rays, by component.
+    R, t : (3, 3), (3,) ndarray
+    noise_left, noise_right : (N,) ndarray
+        One sigma of each ray's direction noise, radians.
+    k : float
+        Standard deviations (3: one false count in 740 far pairs).
+    """
+    rho, sigma_rho = inverse_depths(lT, rT, R, t, noise_left, noise_right)
+    return rho < -k * sigma_rho
 
 
 def robust_homography_from_rays(rays_left, rays_right, iterations=4):

@@ -37,6 +37,7 @@ import numpy as np
 
 from .camera import Camera, estimate_from_pixels
 from .errors import InputError
+from .robust import USABLE_STATUSES
 
 __all__ = [
     "OUTPUT_FILES",
@@ -58,8 +59,7 @@ __all__ = [
 
 # The files a run writes; result.json last (it marks a complete run).
 OUTPUT_FILES = ("extrinsics.yml", "matches.npz", "report.html", "result.json")
-# Statuses whose pose can be used as it is (RobustResult.ok).
-USABLE_STATUSES = ("ok", "near_planar")
+# USABLE_STATUSES (from stereo_ro.robust, the one table of statuses): the pose can be used as it is.
 
 
 # ---------------------------------------------------------------------------
@@ -411,6 +411,7 @@ def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, 
         "rotation_sigma_deg": result.rotation_sigma_deg, "baseline_sigma_deg": result.baseline_sigma_deg,
         "baseline_mm": baseline_mm, "T_units": "unit" if baseline_mm is None else "mm",
         "diagnostics": {k: v for k, v in result.diagnostics.items() if k != "timings"},
+        "competing_minima": result.competing_minima,
         "opencv": opencv, "inputs": inputs, "cameras": {"left": repr(cam_l), "right": repr(cam_r)},
         "warnings": warnings, "files": [], "timings": timings, "versions": versions(),
     }

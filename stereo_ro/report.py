@@ -35,7 +35,7 @@ from .camera import Camera, pixel_scale_from_jacobian
 from .errors import InputError
 from .io._common import write_text_atomic
 from .rectify import to_bgr8
-from .robust import sampson_px
+from .robust import USABLE_STATUSES, sampson_px
 
 __all__ = ["CONVENTION", "FIGURES", "PairView", "epipolar_curves", "pair_figures", "sampson_residuals_px",
            "write_report"]
@@ -44,7 +44,7 @@ CONVENTION = "X_right = R @ X_left + t, |t| = 1; q = (w, x, y, z); baseline b = 
 # Figure names in page order, and whether each is a photograph (JPEG) or a plot (PNG).
 FIGURES = ("matches", "epipolar", "residuals", "inlier_map", "rectified")
 _PHOTO = {"matches": True, "epipolar": True, "residuals": False, "inlier_map": True, "rectified": True}
-USABLE = ("ok", "near_planar")
+USABLE = USABLE_STATUSES
 MAX_MATCH_LINES = 300
 EPIPOLAR_LINES = 12
 # Default figures_for rule: all pairs up to this many, then flagged/failed + the first few.

@@ -46,11 +46,41 @@ import numpy as np
 
 from . import geometry, solver
 from . import quaternion as quat
-from .errors import InputError
+from .errors import ExitCode, InputError
 
-__all__ = ["estimate_relative_orientation", "RobustResult", "STATUSES"]
+__all__ = ["estimate_relative_orientation", "RobustResult", "STATUSES", "STATUS_TABLE", "USABLE_STATUSES",
+           "POOLABLE_STATUSES", "status_exit_code"]
 
-STATUSES = ("ok", "near_planar", "pure_rotation", "low_parallax", "ambiguous_twisted_pair", "too_few_inliers")
+# The statuses, the one place that defines them (docs/README.md has the table): whether the
+# pose can be used as it is (the command line exits 0, else ExitCode.ESTIMATE_FAILED = 3),
+# whether a rig's pooled solve takes the pair's inliers (they are matches the geometry
+# explains, even where this pair alone does not determine the pose; stereo_ro.rig's
+# chi-square test guards the pooled pose), and what the status means.
+STATUS_TABLE = {
+    "ok": (True, True, "the pose is determined: no rule below applies"),
+    "near_planar": (True, True, "usable; a homography explains the inliers almost as well: the pose rests on "
+                                "the scene's relief"),
+    "pure_rotation": (False, False, "the F test does not reject a rotation alone (no baseline) at its "
+                                    "ROTATION_TEST_LEVEL point: R of the rotation-only fit, t = NaN"),
+    "ambiguous": (False, True, "another physical minimum, further than DISTINCT_SIGMAS of the answer's sigmas, "
+                               "has a deviance within AMBIGUITY_CHI2 (chi-square 95 % point, 5 dof): "
+                               "competing_minima lists them"),
+    "low_parallax": (False, True, "the baseline direction is not determined: its 1-sigma error exceeds "
+                                  "BASELINE_SIGMA_MAX_DEG"),
+    "ambiguous_twisted_pair": (False, False, "cheirality hardly separates the members of the answer's family "
+                                             "(CHEIRALITY_MARGIN)"),
+    "too_few_inliers": (False, False, "fewer than MIN_INLIERS inliers, or no pose at all"),
+}
+STATUSES = tuple(STATUS_TABLE)
+USABLE_STATUSES = tuple(k for k, (usable, _, _) in STATUS_TABLE.items() if usable)
+POOLABLE_STATUSES = tuple(k for k, (_, pool, _) in STATUS_TABLE.items() if pool)
+
+
+def status_exit_code(status):
+    """The command line's exit status for a result's ``status``: 0 usable, 3 not (:class:`ExitCode`)."""
+    if status not in STATUS_TABLE:
+        raise ValueError(f"unknown status {status!r}")
+    return ExitCode.OK if STATUS_TABLE[status][0] else ExitCode.ESTIMATE_FAILED
 
 # Samples drawn per batch: one call of the compiled solver with its preemptive scoring
 # (:func:`hypotheses.best_of_batch`), which returns only the batch's best model. The
@@ -136,11 +166,33 @@ NEAR_PLANAR_SEARCH = "local"
 SAME_POSE_RAD = 1e-4
 # Fewest inliers for a result that is not flagged.
 MIN_INLIERS = 15
-# Median triangulation angle (degrees) below which the parallax is too small to trust t.
-MIN_PARALLAX_DEG = 0.5
-# A rotation-only model "explains" the inliers when its transfer RMS is within this factor
-# of what noise alone gives it: 2 sigma (a 2-D error with noise from both images).
-ROTATION_RMS_RATIO = 1.5
+# The baseline direction is "determined" when its 1-sigma error (from the covariance of the
+# answer) is below this many degrees; above it the status is low_parallax.
+BASELINE_SIGMA_MAX_DEG = 5.0
+# The rotation-only model (pure rotation) is rejected when its F statistic against the general
+# model exceeds this quantile of F(N + 2, N - 5) (see _rotation_only_test).
+ROTATION_TEST_LEVEL = 0.999
+# Competing minima: two physical minima are told apart when the mixture deviance of the
+# worse exceeds the better's by at least the 95 % point of chi-square with 5 degrees of
+# freedom (the pose's), 11.07; below it the status is ambiguous.
+AMBIGUITY_CHI2 = 11.0705
+# Minima this much worse (deviance) than the answer are reported but not re-fitted with EM.
+COMPETITOR_REFIT_CHI2 = 4.0 * AMBIGUITY_CHI2
+# Two minima within this many of the answer's predicted sigmas (rotation and baseline) are
+# one answer (the covariance covers the difference).
+DISTINCT_SIGMAS = 2.0
+# Horn's global search for competing minima in the final stage (:func:`_compete`): "loose"
+# runs it where the answer's covariance leaves the pose loose (either predicted sigma above
+# COMPETITOR_SIGMA_DEG: the regime of the rotation/translation confusion, where RANSAC's
+# minimal samples scatter over several basins), "always", or "never" (the answer's basin
+# taken on trust). The search costs about as much as the rest of the estimator at n = 200;
+# with tight sigmas a five-pair sample lands in the global basin (scripts/bench_robust.py).
+COMPETITOR_SEARCH = "loose"
+COMPETITOR_SIGMA_DEG = 0.5
+# The search's starts at most (solver.search_families), and the families refined, lowest
+# unit-weight error first.
+COMPETITOR_MAX_STARTS = 64
+COMPETITOR_FAMILIES = 6
 # The chosen member of the family must beat the next by this fraction of the inliers.
 CHEIRALITY_MARGIN = 0.1
 
@@ -189,7 +241,19 @@ class RobustResult:
         ``"planar_local"`` or ``"planar_global"``: the near-planar candidates, see
         ``NEAR_PLANAR_SEARCH``), ``depth_outliers`` (pairs dropped for their depth although
         their epipolar residual passed; None where the depth test was not made, see
-        ``DEPTH_PRIOR``), ``timings`` (seconds per stage).
+        ``DEPTH_PRIOR``), ``rotation_only_F`` and ``rotation_only_F_limit`` (the pure-rotation
+        test, :func:`_rotation_only_test`), ``timings`` (seconds per stage).
+    competing_minima : list of dict
+        Every other distinct minimum Horn's global search found on the inliers
+        (``COMPETITOR_SEARCH``), each judged on all pairs like the answer: ``R``, ``t``,
+        ``q``; ``delta_chi2``, its mixture deviance above the answer's (:func:`_mixture_deviance`:
+        ``-2 log`` likelihood, a chi-square difference); ``inliers`` (pairs within its
+        cut), ``behind`` (of them, pairs behind a camera beyond their noise:
+        :func:`geometry.behind_beyond_noise`) and ``in_front``; ``physical`` (no more pairs
+        behind than the answer has); ``rotation_diff_deg``, ``baseline_diff_deg`` (from the
+        answer); ``distinct`` (further from the answer than ``DISTINCT_SIGMAS`` of its predicted
+        sigmas); ``refitted`` (EM re-fitted from it, or judged as found). A physical, distinct
+        one with ``delta_chi2 < AMBIGUITY_CHI2`` makes the status ``"ambiguous"``.
     """
 
     status: str
@@ -206,11 +270,12 @@ class RobustResult:
     rms_px: float
     cheirality: np.ndarray
     diagnostics: dict = field(default_factory=dict)
+    competing_minima: list = field(default_factory=list)
 
     @property
     def ok(self):
-        """Whether the pose can be used as it is (status ``"ok"`` or ``"near_planar"``)."""
-        return self.status in ("ok", "near_planar")
+        """Whether the pose can be used as it is (a status of :data:`USABLE_STATUSES`)."""
+        return self.status in USABLE_STATUSES
 
 
 # ---------------------------------------------------------------------------
@@ -361,45 +426,7 @@ def inlier_posterior(residuals, sigma, fraction, half_width):
     return g / np.maximum(g + u, 1e-300)
 
 
-def inverse_depths(lT, rT, R, t, noise_left, noise_right):
-    """Each pair's inverse depth along the left ray, in baselines, and its noise.
-
-    In the triangle of the two centres and the point, with ``alpha`` and ``beta`` the
-    angles of the left and right rays to the baseline and ``gamma = beta - alpha`` the
-    parallax, the law of sines gives ``rho = 1 / depth = sin(gamma) / sin(beta)``, signed
-    (negative behind the cameras). Only the right ray's component in the epipolar plane of
-    the left one counts: a pair off its epipolar line gets the inverse depth of its position
-    along the line. To first order, moving the right ray along the line by ``d`` changes
-    ``rho`` by ``sin(alpha) / sin(beta)^2 d``, the left one by ``cos(gamma) / sin(beta) d``.
-
-    Parameters
-    ----------
-    lT, rT : (3, N) ndarray
-        Unit rays, by component.
-    R, t : (3, 3), (3,) ndarray
-        ``X_right = R @ X_left + t``; only the direction of ``t`` matters.
-    noise_left, noise_right : (N,) ndarray
-        One sigma of each ray's noise as an angle, radians.
-
-    Returns
-    -------
-    rho, sigma_rho : (N,) ndarray
-        Inverse depth (1 / baselines) and its standard deviation from the noise.
-    """
-    t = t / np.linalg.norm(t)
-    lp = R @ lT
-    tcol = np.broadcast_to(t[:, None], lp.shape)
-    c = solver._cross_rows(tcol, lp)  # t x l': the normal of the epipolar plane, |.| = sin(alpha)
-    sin_alpha = np.maximum(np.sqrt(np.einsum("in,in->n", c, c)), 1e-300)
-    normal = c / sin_alpha
-    r_in = rT - np.einsum("in,in->n", rT, normal) * normal  # the right ray's in-plane component
-    r_in /= np.maximum(np.sqrt(np.einsum("in,in->n", r_in, r_in)), 1e-300)
-    lr = np.einsum("in,in->n", lp, r_in)
-    sin_gamma = (t @ r_in - (t @ lp) * lr) / sin_alpha  # -(l' x r).normal: positive in front
-    rc = solver._cross_rows(r_in, tcol)
-    sin_beta = np.maximum(np.sqrt(np.einsum("in,in->n", rc, rc)), 1e-12)
-    sigma = np.hypot(sin_alpha / sin_beta**2 * noise_right, lr / sin_beta * noise_left)  # lr = cos(gamma)
-    return sin_gamma / sin_beta, sigma
+inverse_depths = geometry.inverse_depths  # (its home is geometry; robust's name kept)
 
 
 def _plane_trend(lT, rho, sigma_rho, weights):
@@ -894,6 +921,27 @@ def estimate_relative_orientation(
                         samples, hypotheses, timings, t0)
     timings["final"] = time.perf_counter() - t_fin
 
+    # --- competing minima: Horn's global search on the inliers, each minimum judged on all pairs ---
+    t_comp = time.perf_counter()
+    competitors = []
+    loose = max(solution.rotation_sigma_deg, solution.baseline_sigma_deg) > COMPETITOR_SIGMA_DEG
+    searched = COMPETITOR_SEARCH == "always" or (COMPETITOR_SEARCH == "loose" and loose)
+    if searched:
+        try:
+            kept_depth = depth_dropped[0]
+
+            def refit(pose):
+                out = soft(pose, inliers_in, sigma_in, None)
+                return (*out, depth_dropped[0])
+
+            inliers_in, sigma_in = inliers, sigma
+            solution, inliers, sigma, cut, extra, competitors = _compete(
+                solution, inliers, sigma, cut, refit, rng, lT, rT, inv_l, inv_r, max(T, cut))
+            depth_dropped[0] = kept_depth if extra is None else extra
+        except InputError:  # the inliers do not support a search: the answer stands, unchallenged
+            competitors = []
+    timings["competitors"] = time.perf_counter() - t_comp
+
     # --- degeneracy ---
     lT_in, rT_in = lT[:, inliers], rT[:, inliers]
     n_in = int(inliers.sum())
@@ -905,19 +953,30 @@ def estimate_relative_orientation(
     epipolar = np.abs(res_final) < cut
     counts = solver._family_cheirality(lT[:, epipolar], rT[:, epipolar], solution.R, solution.t)[0]
     best_count, second = int(counts[0]), int(np.max(counts[1:]))
+    rotation_F, rotation_F_limit = _rotation_only_test(lT_in, rT_in, R_rot, res_final[inliers], inv_l[inliers],
+                                                       inv_r[inliers])
+    close = [c for c in competitors if c["physical"] and c["distinct"] and c["delta_chi2"] < AMBIGUITY_CHI2]
     status, message = "ok", f"{n_in} of {len(l)} pairs are inliers (within {cut:.3g} px, sigma = {sigma:.3g} px)"
     R, t = solution.R, solution.t
     if n_in < MIN_INLIERS:
         status, message = "too_few_inliers", f"only {n_in} inliers (at least {MIN_INLIERS} needed)"
-    elif rot_rms < ROTATION_RMS_RATIO * 2.0 * max(solution.rms_px, sigma):
+    elif rotation_F < rotation_F_limit:
         status = "pure_rotation"
-        message = (f"a rotation alone explains the inliers (RMS {rot_rms:.3g} px against {solution.rms_px:.3g} px "
-                   f"with a baseline): the baseline cannot be determined")
+        message = (f"a rotation alone explains the inliers (F = {rotation_F:.3g} against the general model, below "
+                   f"its {100 * ROTATION_TEST_LEVEL:g} % point {rotation_F_limit:.3g}; transfer RMS {rot_rms:.3g} px): "
+                   f"the baseline cannot be determined")
         R, t = R_rot, np.full(3, np.nan)
-    elif parallax < MIN_PARALLAX_DEG:
+    elif close:
+        c = min(close, key=lambda c: c["delta_chi2"])
+        status = "ambiguous"
+        message = (f"{len(close)} other physical minimum{'s' if len(close) > 1 else ''} explain the data as well: "
+                   f"the nearest in cost differs by chi-square {c['delta_chi2']:.3g} (below {AMBIGUITY_CHI2:.4g}, the "
+                   f"95 % point for 5 dof), {c['rotation_diff_deg']:.3g} deg in rotation and "
+                   f"{c['baseline_diff_deg']:.3g} deg in baseline")
+    elif solution.baseline_sigma_deg > BASELINE_SIGMA_MAX_DEG:
         status = "low_parallax"
-        message = (f"median parallax {parallax:.3g} deg is below {MIN_PARALLAX_DEG} deg: "
-                   f"the baseline direction is poorly determined")
+        message = (f"the baseline direction is not determined: 1-sigma {solution.baseline_sigma_deg:.3g} deg "
+                   f"(above {BASELINE_SIGMA_MAX_DEG:g} deg) at a median parallax of {parallax:.3g} deg")
     elif best_count - second < CHEIRALITY_MARGIN * epipolar.sum():
         status = "ambiguous_twisted_pair"
         message = (f"cheirality hardly separates the solution family: {best_count} against {second} of "
@@ -932,15 +991,193 @@ def estimate_relative_orientation(
         status=status, message=message, R=R, t=t, q=q, inliers=inliers, sigma_px=float(sigma),
         threshold_px=float(cut), solution=solution,
         rotation_sigma_deg=solution.rotation_sigma_deg, baseline_sigma_deg=solution.baseline_sigma_deg,
-        rms_px=float(solution.rms_px), cheirality=counts,
+        rms_px=float(solution.rms_px), cheirality=counts, competing_minima=competitors,
         diagnostics={
             "samples": samples, "hypotheses": hypotheses, "local_optimisations": lo_runs,
             "inlier_ratio": n_in / len(l), "epipolar_inliers": int(epipolar.sum()), "homography_median_px": solution.info.get("homography_median"),
-            "rotation_only_rms_px": rot_rms, "median_parallax_deg": parallax, "final_path": final_path,
+            "rotation_only_rms_px": rot_rms, "rotation_only_F": rotation_F, "rotation_only_F_limit": rotation_F_limit,
+            "median_parallax_deg": parallax, "final_path": final_path, "competitor_search": searched,
             "depth_outliers": depth_dropped[0],
             "timings": timings,
         },
     )
+
+
+def _mixture_deviance(res, behind, sigma0, half_width, iterations=30):
+    """``-2 log`` likelihood of residuals under the fitted Gaussian-plus-uniform mixture.
+
+    The model of :func:`estimate_sigma` with a fixed outlier range ``[-half_width,
+    half_width]`` (the same for every pose compared, so the deviances are comparable), fitted
+    by EM over all pairs; a pair behind a camera (``behind``) cannot be an inlier. For two
+    poses of the same pairs the difference of deviances is the likelihood-ratio statistic:
+    without outliers it is ``N log(cost_1 / cost_0)``, about the chi-square difference.
+
+    Parameters
+    ----------
+    res : (N,) ndarray
+        Sampson distances, pixels.
+    behind : (N,) ndarray of bool
+    sigma0 : float
+        Starting noise scale, pixels.
+    half_width : float
+        Pixels.
+
+    Returns
+    -------
+    float
+    """
+    r2 = res * res
+    valid = ~behind & (np.abs(res) < half_width)
+    u0 = 1.0 / (2.0 * half_width)
+    sigma, pi = float(sigma0), 0.9
+    for _ in range(iterations):
+        g = np.where(valid, np.exp(r2 * (-0.5 / (sigma * sigma))), 0.0) * (pi / (np.sqrt(2 * np.pi) * sigma))
+        p = g / (g + (1.0 - pi) * u0)
+        sp = float(p.sum())
+        if sp < 1.0:
+            break
+        new_sigma = max(float(np.sqrt((p @ r2) / sp)), 1e-6 * sigma0)
+        pi = min(max(sp / len(res), 1e-9), 1.0 - 1e-9)
+        converged = abs(new_sigma - sigma) < 1e-7 * sigma
+        sigma = new_sigma
+        if converged:
+            break
+    g = np.where(valid, np.exp(r2 * (-0.5 / (sigma * sigma))), 0.0) * (pi / (np.sqrt(2 * np.pi) * sigma))
+    return float(-2.0 * np.sum(np.log(g + (1.0 - pi) * u0)))
+
+
+def _rotation_only_test(lT, rT, R_rot, res_px, inv_l, inv_r):
+    """F test of the rotation-only model (``r = R l``) against the general one on the inliers.
+
+    Rotation only: each pair's 2-D discrepancy ``r x R l`` (radians) with the noise of both
+    images, ``chi2_rot = sum |r x R l|^2 / (1/s_l^2 + 1/s_r^2)`` in px^2 (2 dof a pair, 3
+    parameters: ``2N - 3``). General: ``chi2_gen = sum e^2`` of the Sampson distances (1 dof
+    a pair once its depth is fitted, 5 parameters: ``N - 5``). Rotation only is the general
+    model with every point at infinity, so the excess ``chi2_rot - chi2_gen`` has ``N + 2``
+    degrees of freedom under pure rotation, and ``F = (excess / (N + 2)) / (chi2_gen / (N - 5))``
+    follows ``F(N + 2, N - 5)`` whatever the noise scale.
+
+    Returns
+    -------
+    F, limit : float
+        The statistic and its ``ROTATION_TEST_LEVEL`` quantile (pure rotation is not rejected
+        below it); ``inf, 0`` with fewer than 7 pairs.
+    """
+    from scipy.special import fdtri
+
+    n = lT.shape[1]
+    if n < 7:
+        return np.inf, 0.0
+    c = solver._cross_rows(rT, R_rot @ lT)
+    chi2_rot = float(np.sum(np.einsum("in,in->n", c, c) / (inv_l + inv_r)))
+    chi2_gen = float(res_px @ res_px)
+    excess = max(chi2_rot - chi2_gen, 0.0) / (n + 2)
+    F = excess / max(chi2_gen / (n - 5), 1e-300) if chi2_gen > 0 else (np.inf if excess > 0 else 0.0)
+    return float(F), float(fdtri(n + 2, n - 5, ROTATION_TEST_LEVEL))
+
+
+def _compete(solution, inliers, sigma, cut, refit, rng, lT, rT, inv_l, inv_r, search_cut):
+    """The answer among every minimum of Horn's global search, and the competing minima.
+
+    The final stage starts from one basin (the RANSAC model's, or the near-planar
+    candidates'). Where the minimal samples are ill-conditioned (a narrow field of view, a
+    small object: the rotation/translation confusion) every all-inlier sample can land in
+    the basin of a wrong minimum, and the stopping bound of RANSAC, which promises an
+    all-inlier sample and not the global basin, stops there. Horn's multi-start search (its
+    cost does not grow with the number of rays) on the pairs within ``search_cut`` of the
+    answer (the RANSAC threshold: a wrong minimum's EM keeps only the pairs near it, while
+    the search needs those of the others too) finds the other minima; each is judged
+    on all pairs by :func:`_mixture_deviance` with pairs behind a camera beyond their noise
+    counted as outliers (cheirality is part of the criterion), those within
+    ``COMPETITOR_REFIT_CHI2`` of the answer are re-fitted by EM (``refit``) from there, and
+    the lowest deviance is the answer.
+
+    Parameters
+    ----------
+    solution, inliers, sigma, cut
+        The answer so far (:func:`estimate_relative_orientation`'s soft()).
+    refit : callable
+        ``refit(pose) -> (solution, inliers, sigma, cut, extra)``: EM from a pose.
+    rng : numpy.random.Generator
+        For the search's starts.
+    lT, rT : (3, N) ndarray
+    inv_l, inv_r : (N,) ndarray
+    search_cut : float
+        Pixels: the search runs on the inliers and the pairs within this of the answer.
+
+    Returns
+    -------
+    solution, inliers, sigma, cut, extra
+        The answer (``extra`` is None when it is the one given).
+    competitors : list of dict
+        See :attr:`RobustResult.competing_minima`.
+    """
+    noise_l, noise_r = sigma * np.sqrt(inv_l), sigma * np.sqrt(inv_r)
+    half_width = 25.0 * sigma  # one outlier range for every deviance compared
+
+    def judge(R, t):
+        res = _sampson_pose_px(R, t, lT, rT, inv_l, inv_r)
+        behind = geometry.behind_beyond_noise(lT, rT, R, t, noise_l, noise_r)
+        return _mixture_deviance(res, behind, sigma, half_width), res, behind
+
+    def same(a, b, ref):
+        rot = np.rad2deg(geometry.rotation_angle(a[0], b[0]))
+        base = np.rad2deg(geometry.direction_angle(a[1], b[1]))
+        return (rot < max(0.1 * ref.rotation_sigma_deg, np.rad2deg(SAME_POSE_RAD))
+                and base < max(0.1 * ref.baseline_sigma_deg, np.rad2deg(SAME_POSE_RAD)))
+
+    res0 = _sampson_pose_px(solution.R, solution.t, lT, rT, inv_l, inv_r)
+    mask = inliers | (np.abs(res0) < search_cut)
+    lT_s, rT_s = np.ascontiguousarray(lT[:, mask]), np.ascontiguousarray(rT[:, mask])
+    found = []
+    for m in solver.search_families(lT_s, rT_s, rng, max_starts=COMPETITOR_MAX_STARTS)[:COMPETITOR_FAMILIES]:
+        # The unit-weight minima of a narrow field are far from the weighted ones (the
+        # unit-weight error favours a baseline along the line of sight): each is refined.
+        R1, b1 = _refine_on(lT_s.T, rT_s.T, inv_l[mask], inv_r[mask], m.R, -m.t)
+        found.append((R1, -b1))
+    current = {"solution": solution, "inliers": inliers, "sigma": sigma, "cut": cut, "extra": None,
+               "pose": (solution.R, solution.t), "refitted": True}
+    current["deviance"] = judge(*current["pose"])[0]
+    entries = [current]
+    for pose in found:
+        if any(same(pose, e["pose"], solution) for e in entries):
+            continue
+        entries.append({"pose": pose, "deviance": judge(*pose)[0], "refitted": False, "cut": INLIER_SIGMAS * sigma})
+    for e in entries[1:]:
+        if e["deviance"] > current["deviance"] + COMPETITOR_REFIT_CHI2:
+            continue
+        sol_k, inl_k, sig_k, cut_k, extra = refit(e["pose"])
+        e.update(solution=sol_k, inliers=inl_k, sigma=sig_k, cut=cut_k, extra=extra, pose=(sol_k.R, sol_k.t),
+                 refitted=True, deviance=judge(sol_k.R, sol_k.t)[0])
+    # Refits that came back to a pose already listed are that minimum.
+    unique = []
+    for e in sorted(entries, key=lambda e: e["deviance"]):
+        if not any(same(e["pose"], u["pose"], u.get("solution") or solution) for u in unique):
+            unique.append(e)
+    best = next(e for e in unique if e["refitted"])
+    answer = best["solution"]
+    d_best, res_best, behind_best = judge(*best["pose"])
+    behind_answer = int(np.sum(behind_best & (np.abs(res_best) < best["cut"])))
+    competitors = []
+    for e in unique:
+        if e is best:
+            continue
+        R, t = e["pose"]
+        _, res, behind = judge(R, t)
+        within = np.abs(res) < e["cut"]
+        n_behind = int(np.sum(behind & within))
+        rot = float(np.rad2deg(geometry.rotation_angle(R, answer.R)))
+        base = float(np.rad2deg(geometry.direction_angle(t, answer.t)))
+        competitors.append({
+            "R": R, "t": t, "q": quat.from_matrix(R), "delta_chi2": float(e["deviance"] - d_best),
+            "inliers": int(within.sum()), "behind": n_behind, "in_front": int(within.sum()) - n_behind,
+            "physical": n_behind <= behind_answer,
+            "rotation_diff_deg": rot, "baseline_diff_deg": base,
+            "distinct": bool(rot > DISTINCT_SIGMAS * answer.rotation_sigma_deg
+                             or base > DISTINCT_SIGMAS * answer.baseline_sigma_deg),
+            "refitted": bool(e["refitted"]),
+        })
+    return answer, best["inliers"], best["sigma"], best["cut"], best["extra"], competitors
 
 
 def _front_and_parallax(lT, rT, R, t):

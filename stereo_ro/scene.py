@@ -14,7 +14,7 @@ from . import geometry
 
 __all__ = ["Scene", "make_scene", "SCENE_KINDS", "pinhole_rays", "project"]
 
-SCENE_KINDS = ("general", "sideways", "forward", "near_planar", "narrow_field", "unequal_cameras")
+SCENE_KINDS = ("general", "sideways", "forward", "near_planar", "narrow_field", "unequal_cameras", "object_orbit")
 
 
 @dataclass
@@ -116,6 +116,50 @@ def _look_at(center, target, up_jitter, rng):
     return np.stack([x, y, z])  # rows: camera axes in left coordinates
 
 
+def _object_orbit(n, rng):
+    """A small object at a distance, seen by a camera that orbits it by 7-8 deg and turns to keep it centred.
+
+    f = 3300 px at 640x480 (a field of view of 11 deg); the object a blob (a sphere of
+    radius ``a`` with +-15 % of relief) spanning 60-90 % of the image height, its points on
+    the part of the surface both cameras see. Units: the baseline is 1, so the object is at
+    ``1 / (2 sin(theta / 2))`` (about 7.5) baselines. Returns ``R, t, points_left, K, size``.
+    """
+    size = (640, 480)
+    f = 3300.0
+    K = _K(f, size)
+    theta = np.deg2rad(rng.uniform(7.0, 8.0))
+    distance = 1.0 / (2.0 * np.sin(theta / 2.0))
+    # The object near the optical axis of the left camera (the photographer centres it).
+    centre = np.array([0.0, 0.0, distance]) + distance * np.r_[rng.normal(0.0, 0.01, 2), 0.0]
+    # Orbit about an axis through the object, near the vertical (a turntable, a walk round).
+    axis = np.array([0.0, 1.0, 0.0]) + 0.15 * rng.standard_normal(3)
+    axis -= (axis @ centre) / (centre @ centre) * centre  # perpendicular to the line of sight
+    axis /= np.linalg.norm(axis)
+    turn = geometry.exp_so3(theta * axis * rng.choice([-1.0, 1.0]))
+    center_right = centre + turn @ (-centre)  # the left centre (the origin) turned about the object
+    target = centre + distance * np.r_[rng.normal(0.0, 0.01, 2), 0.0]
+    R = _look_at(center_right, target, 0.02, rng)
+    t = -R @ center_right
+    scale = 1.0 / np.linalg.norm(t)
+    t, centre, center_right = t * scale, centre * scale, center_right * scale
+    radius = rng.uniform(0.3, 0.45) * size[1] / f * np.linalg.norm(centre)
+    points = np.empty((0, 3))
+    while len(points) < n:
+        m = 8 * n
+        normal = rng.standard_normal((m, 3))
+        normal /= np.linalg.norm(normal, axis=1)[:, None]
+        X = centre + radius * (1.0 + 0.15 * rng.uniform(-1, 1, m))[:, None] * normal
+        # Seen by both: the surface faces both centres.
+        facing = (np.einsum("ij,ij->i", normal, -X) > 0.2 * np.linalg.norm(X, axis=1)) & (
+            np.einsum("ij,ij->i", normal, center_right - X) > 0.2 * np.linalg.norm(center_right - X, axis=1))
+        X = X[facing]
+        inside = np.all((project(K, X) >= 0) & (project(K, X) < size), axis=1)
+        Xr = X @ R.T + t
+        inside &= (Xr[:, 2] > 0) & np.all((project(K, Xr) >= 0) & (project(K, Xr) < size), axis=1)
+        points = np.vstack([points, X[inside]])
+    return R, t, points[:n], K, size
+
+
 def make_scene(kind="general", n=200, sigma_px=1.0, rng=None):
     """Build a seeded synthetic scene.
 
@@ -128,6 +172,9 @@ def make_scene(kind="general", n=200, sigma_px=1.0, rng=None):
         in the image). ``near_planar``: points within 1 % of a tilted plane.
         ``narrow_field``: fx = 4000 px (a field of view of about 18 degrees), depth
         8-12 baselines. ``unequal_cameras``: different K and image size per view.
+        ``object_orbit``: a small object at about 7.5 baselines in a narrow field (f = 3300
+        px at 640x480), the camera orbiting it by 7-8 deg and turning to keep it centred
+        (the rotation/translation confusion of narrow fields: :func:`_object_orbit`).
     n : int
         Number of points, all visible in both images.
     sigma_px : float
@@ -141,6 +188,9 @@ def make_scene(kind="general", n=200, sigma_px=1.0, rng=None):
     if kind not in SCENE_KINDS:
         raise ValueError(f"unknown scene kind {kind!r}; expected one of {SCENE_KINDS}")
     rng = np.random.default_rng(rng)
+    if kind == "object_orbit":
+        R, t, points, K_l, size_l = _object_orbit(n, rng)
+        return _observe(kind, R, t, K_l, K_l, size_l, size_l, points, sigma_px, rng)
     size_l = size_r = (1280, 960)
     f_l = f_r = 800.0
     depth = (3.0, 8.0)
@@ -190,6 +240,11 @@ def make_scene(kind="general", n=200, sigma_px=1.0, rng=None):
         inside[np.flatnonzero(ok)] = np.all((pr >= 0) & (pr < np.array(size_r)), axis=1)
         points = np.vstack([points, X[inside]])
     points = points[:n]
+    return _observe(kind, R, t, K_l, K_r, size_l, size_r, points, sigma_px, rng)
+
+
+def _observe(kind, R, t, K_l, K_r, size_l, size_r, points, sigma_px, rng):
+    """The :class:`Scene` of ``points`` (left coordinates) seen by both cameras with pixel noise."""
     pl_true = project(K_l, points)
     pr_true = project(K_r, points @ R.T + t)
     pl = pl_true + sigma_px * rng.standard_normal(pl_true.shape)

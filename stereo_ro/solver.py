@@ -919,6 +919,33 @@ def _search(P_scaled, scale, starts, start_strategy, start_d, max_starts, rng):
     return q_all, d_all, c_all, labels, reps, stats
 
 
+def search_families(lT, rT, rng, starts=16, max_starts=64):
+    """Every family Horn's unit-weight multi-start search finds, without the weighted refinement.
+
+    The search of :func:`relative_orientation` (§2B-C) on rays laid out (3, N); each family
+    represented by its member with most pairs in front (:func:`_minimum`), lowest unit-weight
+    error first. For callers that refine and judge the minima their own way (the robust
+    estimator's competing minima).
+
+    Returns
+    -------
+    list of Minimum
+        ``cost`` None (not refined).
+    """
+    P = horn._moment_matrix_rows(lT, rT)
+    scale = np.trace(P.reshape(16, 16)) or 1.0
+    q_all, d_all, c_all, labels, reps, _ = _search(P / scale, scale, starts, "random", "best_fit", max_starts,
+                                                   np.random.default_rng(rng))
+    if len(reps) == 0:
+        return []
+    fam_cost = np.array([c_all[labels == k].min() for k in range(len(reps))])
+    minima = []
+    for k in np.argsort(fam_cost):
+        i = np.flatnonzero(labels == k)[np.argmin(c_all[labels == k])]
+        minima.append(_minimum(lT, rT, q_all[i], d_all[i], float(fam_cost[k]), int(np.sum(labels == k)), "search"))
+    return minima
+
+
 def relative_orientation(
     rays_left,
     rays_right,

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from stereo_ro import InputError, geometry
+from stereo_ro import InputError, geometry, robust
 from stereo_ro.robust import STATUSES, estimate_relative_orientation, estimate_sigma, sampson_px
 from stereo_ro.scene import make_scene, pinhole_rays
 
@@ -89,23 +89,55 @@ def test_too_few_inliers():
     assert "12" in out.message
 
 
-def test_low_parallax():
-    # Points 150 baselines away: parallax about 0.4 deg, far above the 0.1 px noise.
-    rng = np.random.default_rng(61)
-    K = np.array([[800.0, 0, 640], [0, 800, 480], [0, 0, 1]])
-    pix_l = rng.uniform([0, 0], [1280, 960], (400, 2))
-    rays_l, jac_l = pinhole_rays(K, pix_l)
-    X = rays_l * (rng.uniform(140, 160, 400) / rays_l[:, 2])[:, None]
-    R = geometry.exp_so3([0.01, -0.02, 0.005])
-    t = np.array([-1.0, 0.05, 0.02])
+def far_scene(depth, sigma, seed, n, forward=False):
+    """Points far away (``depth`` in baselines) seen sideways (f = 800 px) or forward (KITTI-like, f = 720 px)."""
+    rng = np.random.default_rng(seed)
+    if forward:
+        K, size = np.array([[720.0, 0, 620], [0, 720, 188], [0, 0, 1]]), [1241, 376]
+        t = np.array([0.02, 0.01, -1.0])
+    else:
+        K, size = np.array([[800.0, 0, 640], [0, 800, 480], [0, 0, 1]]), [1280, 960]
+        t = np.array([-1.0, 0.05, 0.02])
     t /= np.linalg.norm(t)
+    R = geometry.exp_so3(np.deg2rad([0.3, -1.0, 0.2]))
+    pix_l = rng.uniform([0, 0], size, (4 * n, 2))
+    rays_l, _ = pinhole_rays(K, pix_l)
+    X = rays_l * (rng.uniform(*depth, 4 * n) / rays_l[:, 2])[:, None]
     Xr = X @ R.T + t
-    pix_r = (Xr @ K.T)[:, :2] / (Xr @ K.T)[:, 2:] + 0.1 * rng.standard_normal((400, 2))
-    rays_l, jac_l = pinhole_rays(K, pix_l + 0.1 * rng.standard_normal((400, 2)))
-    rays_r, jac_r = pinhole_rays(K, pix_r)
+    pix_r = (Xr @ K.T)[:, :2] / (Xr @ K.T)[:, 2:]
+    seen = (Xr[:, 2] > 0) & np.all((pix_r >= 0) & (pix_r < size), axis=1)
+    pix_l, pix_r = pix_l[seen][:n], pix_r[seen][:n]
+    rays_l, jac_l = pinhole_rays(K, pix_l + sigma * rng.standard_normal((n, 2)))
+    rays_r, jac_r = pinhole_rays(K, pix_r + sigma * rng.standard_normal((n, 2)))
+    return rays_l, jac_l, rays_r, jac_r, R, t
+
+
+def test_low_parallax_is_a_baseline_the_covariance_does_not_determine():
+    # 60 points 150-200 baselines away at 0.5 px: a rotation alone is rejected (the parallax,
+    # about 0.25 deg = 3.5 px, is there), but the baseline direction's 1-sigma error exceeds 5 deg.
+    rays_l, jac_l, rays_r, jac_r, R, t = far_scene((150, 200), 0.5, seed=2, n=60)
     out = estimate_relative_orientation(rays_l, rays_r, ray_jacobian_left=jac_l, ray_jacobian_right=jac_r, rng=0)
     assert out.status == "low_parallax", out.message
+    assert out.baseline_sigma_deg > robust.BASELINE_SIGMA_MAX_DEG
+    assert out.diagnostics["rotation_only_F"] > out.diagnostics["rotation_only_F_limit"]
+    # The pose is still the estimate, within its own (wide) uncertainty.
+    assert np.rad2deg(geometry.rotation_angle(out.R, R)) < 5 * out.rotation_sigma_deg
+    assert np.rad2deg(geometry.direction_angle(out.t, t)) < 5 * out.baseline_sigma_deg
+    assert not out.ok
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_forward_motion_with_low_parallax_and_a_determined_baseline_is_ok(seed):
+    # KITTI-like: a camera driving forward, points 8-100 baselines ahead, 0.5 px. The median
+    # parallax is below 0.5 deg (the old parallax rule called this low_parallax and exited 3),
+    # yet the baseline is determined to a few tenths of a degree: the status is ok.
+    rays_l, jac_l, rays_r, jac_r, R, t = far_scene((8, 100), 0.5, seed=seed, n=400, forward=True)
+    out = estimate_relative_orientation(rays_l, rays_r, ray_jacobian_left=jac_l, ray_jacobian_right=jac_r, rng=0)
     assert out.diagnostics["median_parallax_deg"] < 0.5
+    assert out.status == "ok", out.message
+    assert out.baseline_sigma_deg < 1.0
+    assert np.rad2deg(geometry.rotation_angle(out.R, R)) < 5 * out.rotation_sigma_deg
+    assert np.rad2deg(geometry.direction_angle(out.t, t)) < 5 * out.baseline_sigma_deg
 
 
 def test_twisted_pair_ambiguity_is_reported():
@@ -125,8 +157,8 @@ def test_twisted_pair_ambiguity_is_reported():
 
 
 def test_every_status_is_documented():
-    assert set(STATUSES) == {"ok", "near_planar", "pure_rotation", "low_parallax", "ambiguous_twisted_pair",
-                             "too_few_inliers"}
+    assert set(STATUSES) == {"ok", "near_planar", "pure_rotation", "ambiguous", "low_parallax",
+                             "ambiguous_twisted_pair", "too_few_inliers"}
 
 
 def test_deterministic_for_a_seed():

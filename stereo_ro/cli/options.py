@@ -123,7 +123,9 @@ def run_pipeline(call, verbosity, describe=None):
         text = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
         click.echo(f"stereo-ro: internal error: {text} (run with -v for the traceback; please report it)", err=True)
         raise SystemExit(EXIT_INTERNAL) from None
-    usable = result["status"] in ("ok", "near_planar")
+    from ..robust import status_exit_code  # the one table of statuses and their exit codes
+
+    usable = status_exit_code(result["status"]) == 0
     if verbosity >= 0 and usable:
         click.echo((describe or summary)(result))
         for line in result.get("warnings", []):  # a failure says its reason in one line, below
