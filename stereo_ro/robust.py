@@ -189,9 +189,13 @@ DISTINCT_SIGMAS = 2.0
 # with tight sigmas a five-pair sample lands in the global basin (scripts/bench_robust.py).
 COMPETITOR_SEARCH = "loose"
 COMPETITOR_SIGMA_DEG = 0.5
-# The search's starts at most (solver.search_families), and the families refined, lowest
-# unit-weight error first.
-COMPETITOR_MAX_STARTS = 64
+# The search's starts (solver.search_families): the 60 rotations of the icosahedral group, an
+# even cover (in a narrow field the unit-weight basin of the truth's family can be small: 16
+# random starts missed it in 2 of 24 object_orbit trials; a step costs the same for 60 starts
+# as for 16), extended by random batches up to COMPETITOR_MAX_STARTS; the families refined,
+# lowest unit-weight error first.
+COMPETITOR_STARTS = 60
+COMPETITOR_MAX_STARTS = 120
 COMPETITOR_FAMILIES = 6
 # The chosen member of the family must beat the next by this fraction of the inliers.
 CHEIRALITY_MARGIN = 0.1
@@ -969,7 +973,7 @@ def estimate_relative_orientation(
     elif close:
         c = min(close, key=lambda c: c["delta_chi2"])
         status = "ambiguous"
-        message = (f"{len(close)} other physical minimum{'s' if len(close) > 1 else ''} explain the data as well: "
+        message = (f"{len(close)} other physical {'minima' if len(close) > 1 else 'minimum'} explain the data as well: "
                    f"the nearest in cost differs by chi-square {c['delta_chi2']:.3g} (below {AMBIGUITY_CHI2:.4g}, the "
                    f"95 % point for 5 dof), {c['rotation_diff_deg']:.3g} deg in rotation and "
                    f"{c['baseline_diff_deg']:.3g} deg in baseline")
@@ -1130,7 +1134,8 @@ def _compete(solution, inliers, sigma, cut, refit, rng, lT, rT, inv_l, inv_r, se
     mask = inliers | (np.abs(res0) < search_cut)
     lT_s, rT_s = np.ascontiguousarray(lT[:, mask]), np.ascontiguousarray(rT[:, mask])
     found = []
-    for m in solver.search_families(lT_s, rT_s, rng, max_starts=COMPETITOR_MAX_STARTS)[:COMPETITOR_FAMILIES]:
+    for m in solver.search_families(lT_s, rT_s, rng, starts=COMPETITOR_STARTS, max_starts=COMPETITOR_MAX_STARTS,
+                                    start_strategy="group")[:COMPETITOR_FAMILIES]:
         # The unit-weight minima of a narrow field are far from the weighted ones (the
         # unit-weight error favours a baseline along the line of sight): each is refined.
         R1, b1 = _refine_on(lT_s.T, rT_s.T, inv_l[mask], inv_r[mask], m.R, -m.t)
@@ -1146,7 +1151,10 @@ def _compete(solution, inliers, sigma, cut, refit, rng, lT, rT, inv_l, inv_r, se
     for e in entries[1:]:
         if e["deviance"] > current["deviance"] + COMPETITOR_REFIT_CHI2:
             continue
-        sol_k, inl_k, sig_k, cut_k, extra = refit(e["pose"])
+        try:
+            sol_k, inl_k, sig_k, cut_k, extra = refit(e["pose"])
+        except InputError:  # EM from there keeps too few pairs to solve on: reported as judged
+            continue
         e.update(solution=sol_k, inliers=inl_k, sigma=sig_k, cut=cut_k, extra=extra, pose=(sol_k.R, sol_k.t),
                  refitted=True, deviance=judge(sol_k.R, sol_k.t)[0])
     # Refits that came back to a pose already listed are that minimum.

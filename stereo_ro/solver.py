@@ -64,6 +64,13 @@ SEARCH_MERGE_TOLERANCE = 1e-6
 SEARCH_MIN_PROGRESS = 0.05
 SEARCH_PATIENCE = 2
 WEIGHTINGS = ("exact", "paper", "none")
+# Competing minima: a chi-square difference below the 95 % point for 5 dof (the pose's)
+# cannot tell two minima apart; minima closer than DISTINCT_SIGMAS predicted sigmas are one.
+AMBIGUITY_CHI2 = 11.0705
+DISTINCT_SIGMAS = 2.0
+# Refined candidates closer than this (radians, rotation and baseline) are one minimum (the
+# refinement stops at 1/100 of a sigma, so two routes into one minimum differ by about that).
+SAME_MINIMUM_RAD = 1e-4
 # The floor of a variance; np.finfo's lookup costs more than the rest of a row operation.
 _TINY = np.finfo(float).tiny
 
@@ -94,6 +101,15 @@ class Minimum:
         ``"search"`` (Horn's multi-start iteration), ``"homography"`` (a decomposition
         of the best-fit homography, added for near-planar scenes) or ``"initial"`` (the
         ``initial_pose`` given).
+    chi2 : float or None
+        The criterion the answer is chosen by (refined minima only): ``cost / s^2`` plus,
+        for every pair that triangulates behind a camera, ``(rho / sigma_rho)^2`` (its inverse
+        depth over its noise: the chi-square of moving it to infinity, the nearest physical
+        point), ``s^2`` the best minimum's ``cost / (N - 5)`` (:func:`_cheirality_chi2`).
+    delta_chi2 : float or None
+        ``chi2`` above the answer's (0 for the answer).
+    behind : int or None
+        Pairs behind a camera beyond their noise (:func:`geometry.behind_beyond_noise`).
     """
 
     q: np.ndarray
@@ -106,6 +122,9 @@ class Minimum:
     starts: int
     cheirality_refined: np.ndarray | None = None
     source: str = "search"
+    chi2: float | None = None
+    delta_chi2: float | None = None
+    behind: int | None = None
 
 
 @dataclass
@@ -153,6 +172,13 @@ class RelativeOrientation:
     info : dict
         ``starts`` run, ``converged``, ``abandoned``, ``families``, ``batches``,
         ``weighting``, ``start_strategy``, ``timings`` (seconds per stage).
+    ambiguous : bool
+        Another refined minimum, physical (no pair behind a camera beyond its noise) and
+        further from the answer than ``DISTINCT_SIGMAS`` of its predicted sigmas, has a
+        ``chi2`` within ``AMBIGUITY_CHI2`` (the 95 % point of chi-square with 5 dof) of
+        the answer's: the data cannot tell the two apart.
+    ambiguity : str
+        One line about it ("" when not ambiguous).
     """
 
     R: np.ndarray
@@ -173,6 +199,8 @@ class RelativeOrientation:
     baseline_sigma_deg: float
     noise_scale: float
     info: dict = field(default_factory=dict)
+    ambiguous: bool = False
+    ambiguity: str = ""
 
 
 # ---------------------------------------------------------------------------
@@ -747,6 +775,26 @@ def _family_cheirality(lT, rT, R, t):
     return counts, np.stack([R, R, R_twisted, R_twisted]), np.stack([t, -t, -t, t])
 
 
+def _cheirality_chi2(lT, rT, R, t, cost, noise2, noise_l, noise_r):
+    """The chi-square of a minimum with cheirality: ``cost / noise2`` plus the pairs behind a camera.
+
+    A pair whose inverse depth ``rho`` (:func:`geometry.inverse_depths`) is negative is
+    explained only by a point behind a camera; the nearest physical explanation moves it
+    along its epipolar line to infinity (``rho = 0``), which costs ``(rho / sigma_rho)^2`` in
+    chi-square (``sigma_rho`` its inverse depth's noise). A far point within its noise of
+    infinity costs next to nothing, one well behind a camera a great deal.
+
+    Returns
+    -------
+    chi2 : float
+    behind : int
+        Pairs behind by more than ``geometry.BEHIND_SIGMAS`` of their noise.
+    """
+    rho, sigma_rho = geometry.inverse_depths(lT, rT, R, t, noise_l, noise_r)
+    z = np.minimum(rho, 0.0) / np.maximum(sigma_rho, 1e-300)
+    return float(cost / max(noise2, 1e-300) + z @ z), int(np.sum(z < -geometry.BEHIND_SIGMAS))
+
+
 def _triangulate(lT, rT, R, t):
     """:func:`geometry.triangulate_midpoint` on rays laid out (3, N): a third of the time.
 
@@ -919,7 +967,7 @@ def _search(P_scaled, scale, starts, start_strategy, start_d, max_starts, rng):
     return q_all, d_all, c_all, labels, reps, stats
 
 
-def search_families(lT, rT, rng, starts=16, max_starts=64):
+def search_families(lT, rT, rng, starts=16, max_starts=64, start_strategy="random"):
     """Every family Horn's unit-weight multi-start search finds, without the weighted refinement.
 
     The search of :func:`relative_orientation` (§2B-C) on rays laid out (3, N); each family
@@ -934,7 +982,7 @@ def search_families(lT, rT, rng, starts=16, max_starts=64):
     """
     P = horn._moment_matrix_rows(lT, rT)
     scale = np.trace(P.reshape(16, 16)) or 1.0
-    q_all, d_all, c_all, labels, reps, _ = _search(P / scale, scale, starts, "random", "best_fit", max_starts,
+    q_all, d_all, c_all, labels, reps, _ = _search(P / scale, scale, starts, start_strategy, "best_fit", max_starts,
                                                    np.random.default_rng(rng))
     if len(reps) == 0:
         return []
@@ -1133,6 +1181,7 @@ def relative_orientation(
 
     best = None
     refined = []
+    outs = []  # (minimum, refine's output) of every distinct refined candidate
 
     def consider(m):
         nonlocal best
@@ -1145,8 +1194,13 @@ def relative_orientation(
             if float(res0 @ res0) > HOPELESS_COST_RATIO * best[0]:
                 return
         out = refine(m)
-        duplicate = any(_same_family(m.q, m.d, qo, do, 1e-12) for qo, do in refined)
+        # Candidates refined into the same minimum count once.
+        duplicate = any(_same_family(m.q, m.d, qo, do, 1e-12) for qo, do in refined) or any(
+            geometry.rotation_angle(out[1], o[1]) < SAME_MINIMUM_RAD and geometry.direction_angle(out[2], o[2]) < SAME_MINIMUM_RAD
+            for _, o in outs)
         refined.append((m.q, m.d))
+        if not duplicate:
+            outs.append((m, out))
         if not duplicate and (best is None or out[0] < best[0]):
             best = out
 
@@ -1199,6 +1253,17 @@ def relative_orientation(
         for m in planar:
             minima.append(m)
             consider(m)
+    # The answer: the lowest cost once the pairs a minimum puts behind a camera are paid for
+    # (cheirality is part of the criterion; a far point within its noise of infinity costs
+    # next to nothing).
+    noise2_best = best[0] / max(n - 5, 1)
+    noise_l = np.sqrt(noise2_best * 0.5 * (cov_l[0, 0] + cov_l[1, 1] + cov_l[2, 2]))
+    noise_r = np.sqrt(noise2_best * 0.5 * (cov_r[0, 0] + cov_r[1, 1] + cov_r[2, 2]))
+    for m, out in outs:
+        m.chi2, m.behind = _cheirality_chi2(lT, rT, out[1], -out[2], out[0], noise2_best, noise_l, noise_r)
+    chosen_m, best = min(outs, key=lambda mo: mo[0].chi2)
+    for m, _ in outs:
+        m.delta_chi2 = m.chi2 - chosen_m.chi2
     cost, R, b, iterations, (res, J), q, d = best
     timings["refine"] = time.perf_counter() - t_ref
 
@@ -1221,6 +1286,20 @@ def relative_orientation(
         same = best_pose[0] is R and best_pose[1] is b
         rms_px = best_rms if same else _rms(_sampson(data1, R, b)[0])
     t = -b  # q, d: horn_from_pose(R, t), from the refinement
+    ambiguity = ""
+    close = []
+    for m, _ in outs:
+        if m is chosen_m or m.behind > 0 or m.delta_chi2 >= AMBIGUITY_CHI2:
+            continue
+        rot = np.rad2deg(geometry.rotation_angle(m.R, R))
+        base = np.rad2deg(geometry.direction_angle(m.t, t))
+        if rot > DISTINCT_SIGMAS * np.rad2deg(rot_sigma) or base > DISTINCT_SIGMAS * np.rad2deg(base_sigma):
+            close.append((m.delta_chi2, rot, base))
+    if close:
+        dc, rot, base = min(close)
+        ambiguity = (f"{len(close)} other physical {'minima' if len(close) > 1 else 'minimum'} within chi-square "
+                     f"{AMBIGUITY_CHI2:.4g} (95 %, 5 dof): the nearest in cost differs by {dc:.3g}, "
+                     f"{rot:.3g} deg in rotation and {base:.3g} deg in baseline")
     points, zl, zr = _triangulate(lT, rT, R, t)
     timings["covariance"] = time.perf_counter() - t_cov
     timings["total"] = time.perf_counter() - t_start
@@ -1239,4 +1318,5 @@ def relative_orientation(
         iterations=int(iterations), minima=minima, depths=np.stack([zl, zr], axis=1), points=points,
         covariance=covariance, covariance_basis=basis, rotation_sigma_deg=float(np.rad2deg(rot_sigma)),
         baseline_sigma_deg=float(np.rad2deg(base_sigma)), noise_scale=float(np.sqrt(noise2)), info=info,
+        ambiguous=bool(close), ambiguity=ambiguity,
     )

@@ -311,7 +311,7 @@ def test_estimate_relative_orientation_has_a_status_or_raises_input_error(rays):
         return
     event(out.status)
     assert out.status in STATUSES
-    if out.status in ("ok", "near_planar", "low_parallax", "ambiguous_twisted_pair"):
+    if out.status in ("ok", "near_planar", "low_parallax", "ambiguous", "ambiguous_twisted_pair"):
         _assert_rotation(out.R)
         assert np.all(np.isfinite(out.t)) and abs(np.linalg.norm(out.t) - 1.0) <= 1e-9
     elif out.status == "pure_rotation":

@@ -7,6 +7,8 @@ from stereo_ro import InputError, geometry, robust
 from stereo_ro.robust import STATUSES, estimate_relative_orientation, estimate_sigma, sampson_px
 from stereo_ro.scene import make_scene, pinhole_rays
 
+from shared_data import SHARED
+
 
 def contaminate(scene, fraction, seed):
     """Replace a fraction of the right pixels by uniform random pixels; rays and Jacobians for all."""
@@ -76,6 +78,8 @@ def test_pure_rotation_reports_rotation_and_no_baseline():
     rays_r, jac_r = pinhole_rays(s.K_right, pix_r)
     out = solve(s, rays_r, jac_r)
     assert out.status == "pure_rotation", out.message
+    # The evidence: the F test of the rotation-only model does not reject it.
+    assert out.diagnostics["rotation_only_F"] < out.diagnostics["rotation_only_F_limit"]
     assert np.all(np.isnan(out.t))
     # The rotation of a rotation-only fit: 0.5 px over an 800 px focal length and 300 rays.
     assert np.rad2deg(geometry.rotation_angle(out.R, R)) < 0.05
@@ -630,3 +634,70 @@ def test_depth_ratio_stays_finite_where_a_pair_has_no_depth(monkeypatch):
     ratio = robust.depth_likelihood_ratio(s.rays_left.T.copy(), rays_r.T.copy(), R, t, w, noise, noise,
                                           np.ones(300, bool))
     assert np.all(np.isfinite(ratio)) and np.all(ratio >= 0)
+
+
+# ---------------------------------------------------------------------------
+# Narrow fields: the rotation/translation confusion (issue 15)
+
+OBJECT_RING = SHARED / "data" / "object_ring_matches" / "matches.npz"
+needs_object_ring = pytest.mark.skipif(not OBJECT_RING.is_file(), reason="shared object_ring_matches not available")
+
+
+def errors_deg(out, R_true, t_true):
+    return (np.rad2deg(geometry.rotation_angle(out.R, R_true)), np.rad2deg(geometry.direction_angle(out.t, t_true)))
+
+
+@needs_object_ring
+@pytest.mark.parametrize("pair, status", [("pair02", "ok"), ("pair21", "low_parallax"), ("pair28", "ok")])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_object_ring_pairs_are_not_taken_for_a_rotation(pair, status, seed):
+    # Real SIFT matches of a small object in a narrow field (f ~ 3300 px), the camera orbiting it
+    # by 7.7 deg. Before the search for competing minima, RANSAC's basin won on these seeds:
+    # R ~ I (7.4-7.8 deg off, the truth's own angle) with a tiny parallax. pair21's data leave
+    # its baseline undetermined (1-sigma about 7 deg): low_parallax, with the pose within its sigmas.
+    data = np.load(OBJECT_RING)
+    rays_l, jac_l = pinhole_rays(data[f"{pair}/K_left"], data[f"{pair}/points_left"])
+    rays_r, jac_r = pinhole_rays(data[f"{pair}/K_right"], data[f"{pair}/points_right"])
+    out = estimate_relative_orientation(rays_l, rays_r, ray_jacobian_left=jac_l, ray_jacobian_right=jac_r, rng=seed)
+    assert out.status == status, out.message
+    rot, base = errors_deg(out, data[f"{pair}/R_true"], data[f"{pair}/t_true_unit"])
+    # Within 3 predicted sigmas of a truth that is itself measured (the data set's calibration).
+    assert rot < 3 * out.rotation_sigma_deg and base < 3 * out.baseline_sigma_deg, (rot, base)
+    assert out.diagnostics["competitor_search"]
+    # The R ~ I minimum is among the competitors, far worse once cheirality counts.
+    rotation_only = [c for c in out.competing_minima if np.rad2deg(geometry.rotation_angle(c["R"], np.eye(3))) < 1.0]
+    assert rotation_only and min(c["delta_chi2"] for c in rotation_only) > robust.AMBIGUITY_CHI2
+
+
+@pytest.mark.parametrize("n, seed", [(60, 1), (60, 6), (60, 7), (150, 4), (150, 9)])
+def test_object_orbit_finds_the_minimum_the_ransac_basin_misses(n, seed):
+    # The synthetic twin of the object ring (scene kind object_orbit, sigma 0.4 px): on these
+    # seeds the RANSAC model's basin is R ~ I (7.7-8.3 deg off, with COMPETITOR_SEARCH = "never").
+    s = make_scene("object_orbit", n=n, sigma_px=0.4, rng=seed)
+    out = solve(s, s.rays_right, s.ray_jacobian_right)
+    assert out.status == "ok", out.message
+    rot, base = errors_deg(out, s.R_right_from_left, s.t_right_from_left)
+    assert rot < 5 * out.rotation_sigma_deg and base < 5 * out.baseline_sigma_deg, (rot, base)
+    # sigma from the data: relative standard error 1 / sqrt(2 n), allow 5.
+    assert abs(out.sigma_px - 0.4) < 0.4 * 5 / np.sqrt(2 * n)
+    for c in out.competing_minima:
+        assert c["delta_chi2"] > 0 and c["inliers"] == c["behind"] + c["in_front"]
+
+
+def test_object_orbit_with_outliers():
+    s = make_scene("object_orbit", n=150, sigma_px=0.4, rng=3)
+    rays_r, jac_r, truth = contaminate(s, 0.2, seed=4)
+    out = solve(s, rays_r, jac_r)
+    assert out.status == "ok", out.message
+    rot, base = errors_deg(out, s.R_right_from_left, s.t_right_from_left)
+    assert rot < 5 * out.rotation_sigma_deg and base < 5 * out.baseline_sigma_deg, (rot, base)
+    assert np.sum(truth & ~out.inliers) <= 0.01 * truth.sum() + 3
+
+
+def test_the_status_table_is_the_one_place():
+    assert robust.USABLE_STATUSES == ("ok", "near_planar")
+    assert set(robust.POOLABLE_STATUSES) == {"ok", "near_planar", "ambiguous", "low_parallax"}
+    for status in STATUSES:
+        assert robust.status_exit_code(status) == (0 if status in robust.USABLE_STATUSES else 3)
+    with pytest.raises(ValueError):
+        robust.status_exit_code("fine")

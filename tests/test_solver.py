@@ -13,7 +13,8 @@ from scipy.spatial.transform import Rotation
 
 import stereo_ro
 from stereo_ro import InputError, relative_orientation
-from stereo_ro import geometry, horn
+from stereo_ro import geometry, horn, solver
+from stereo_ro.geometry import direction_angle, rotation_angle
 from stereo_ro import quaternion as quat
 from stereo_ro.scene import SCENE_KINDS, make_scene, pinhole_rays
 from stereo_ro.solver import STEP_IN_SIGMAS, family_members, sampson_residuals
@@ -841,3 +842,40 @@ def test_a_given_homography_replaces_the_planar_tests_own_fit(kind):
         relative_orientation(s.rays_left, s.rays_right, homography=H)
     with pytest.raises(InputError, match="finite"):
         relative_orientation(s.rays_left, s.rays_right, homography=np.full((3, 3), np.nan), **kw)
+
+
+# ---------------------------------------------------------------------------
+# Distinct minima: cheirality in the choice, every minimum reported (issue 15)
+
+
+def test_the_lower_cost_minimum_that_needs_points_behind_a_camera_is_not_the_answer():
+    # A near-planar scene (500 rays, 1 px, exact Jacobians) whose two refined minima are the
+    # planar pair: the one of lower weighted cost puts pairs behind a camera beyond their noise,
+    # the other (the truth's) has every pair in front.
+    s = make_scene("near_planar", n=500, sigma_px=1.0, rng=164)
+    ro = relative_orientation(s.rays_left, s.rays_right, ray_jacobian_left=s.ray_jacobian_left,
+                              ray_jacobian_right=s.ray_jacobian_right, sigma_left=1.0, sigma_right=1.0, rng=0)
+    refined = [m for m in ro.minima if m.chi2 is not None]
+    assert len(refined) >= 2
+    lower = min(refined, key=lambda m: m.cost)
+    assert lower.cost < ro.cost and lower.behind > 0 and lower.delta_chi2 > solver.AMBIGUITY_CHI2
+    answer = [m for m in refined if m.delta_chi2 == 0.0]
+    assert len(answer) == 1 and answer[0].behind == 0
+    assert np.rad2deg(rotation_angle(ro.R, s.R_right_from_left)) < 5 * ro.rotation_sigma_deg
+    assert np.rad2deg(direction_angle(ro.t, s.t_right_from_left)) < 5 * ro.baseline_sigma_deg
+    assert not ro.ambiguous and ro.ambiguity == ""
+
+
+def test_two_physical_minima_the_data_cannot_tell_apart_are_ambiguous():
+    # A near-planar scene whose planar twin has every pair in front and a chi-square only 7.8
+    # above the answer's (below 11.07, the 95 % point for 5 dof): both are reported, the flag set.
+    s = make_scene("near_planar", n=500, sigma_px=1.0, rng=156)
+    ro = relative_orientation(s.rays_left, s.rays_right, ray_jacobian_left=s.ray_jacobian_left,
+                              ray_jacobian_right=s.ray_jacobian_right, sigma_left=1.0, sigma_right=1.0, rng=0)
+    assert ro.ambiguous and "chi-square" in ro.ambiguity
+    others = [m for m in ro.minima if m.delta_chi2 is not None and m.delta_chi2 > 0]
+    close = [m for m in others if m.delta_chi2 < solver.AMBIGUITY_CHI2 and m.behind == 0]
+    assert close
+    assert all(np.rad2deg(rotation_angle(m.R, ro.R)) > solver.DISTINCT_SIGMAS * ro.rotation_sigma_deg
+               or np.rad2deg(direction_angle(m.t, ro.t)) > solver.DISTINCT_SIGMAS * ro.baseline_sigma_deg
+               for m in close)
