@@ -14,6 +14,8 @@ Data
   the sub-pixel chessboard corners of ``corners.npz`` and SIFT matches, per pair and pooled
   (all pairs' correspondences together: they share one R, t). Pooled sets are solved with
   ``--repeats`` seeds; the statistics are over the seeds.
+* ``object_ring``: the three pairs of ``../shared/data/object_ring_matches`` (SIFT matches only, a
+  small object in a narrow field, f ~ 3300 px at 640x480; methods only, no front end or pipelines).
 * ``rendered``: ``stereo_ro.render.render_scene(seed, noise_sigma=--render-noise)`` (two different
   distorted cameras of :func:`stereo_ro.render.default_cameras`), seeds 0..N-1, written as PNG.
 
@@ -26,6 +28,9 @@ settings, see ``--detector --max-features --ratio --matcher``)
   normalised units, prob=0.999, maxIters=1000)`` + ``recoverPose``), ``cv2.setRNGSeed(seed)``.
 * ``PoseLib``: ``poselib.estimate_relative_pose`` on undistorted pixels (``K @ undistort(p)``)
   with a PINHOLE camera of each K, ``max_epipolar_error = 1 px``, ``seed``.
+* ``pycolmap``: ``pycolmap.estimate_relative_pose`` (LO-RANSAC on the tangent Sampson error) on the
+  same undistorted pixels and PINHOLE cameras, ``RANSACOptions(max_error = 1 px, random_seed = seed)``,
+  then ``pycolmap.refine_relative_pose`` on its inliers (the estimate itself is returned unrefined).
 Times include each method's undistortion.
 
 Whole pipelines on the same image files
@@ -90,13 +95,20 @@ try:
     import poselib
 except ImportError:  # PoseLib is optional: its rows are then left out
     poselib = None
+try:
+    import pycolmap
+except ImportError:  # pycolmap is optional too (the "bench" extra)
+    pycolmap = None
 
 DATA = Path(os.environ.get("STEREO_RO_SHARED", ROOT.parent / "shared")) / "data"
 THRESHOLD_PX = 1.0
 PROB = 0.999
 MAX_ITERS = 1000
 FAIL_DEG = 180.0  # a missing pose counts as this error (both rotation and baseline)
-METHODS = ("stereo_ro", "RANSAC", "USAC_MAGSAC", "PoseLib")
+METHODS = ("stereo_ro", "RANSAC", "USAC_MAGSAC", "PoseLib", "pycolmap")
+OPTIONAL = {"PoseLib": lambda: poselib, "pycolmap": lambda: pycolmap}  # left out when not installed
+OFF_DEG = 5.0  # a pair "off" when its rotation or baseline error exceeds this
+DETERMINED_DEG = 5.0  # a baseline "determined" below this 1-sigma (the issue-15 target)
 PIPELINES = ("OpenCV-only (BF)", "OpenCV-only (FLANN)", "stereo_ro")
 
 
@@ -118,6 +130,7 @@ class Pair:
     group: str = ""
     corners: tuple | None = None  # (pl, pr) target corners, when the data set has them
     info: dict = field(default_factory=dict)
+    matches: tuple | None = None  # (pl, pr): a data set of matches only (no images)
 
 
 def load_kitti(root=DATA / "kitti_forward"):
@@ -149,6 +162,31 @@ def load_chessboard(root=DATA / "chessboard_rig"):
         pairs.append(Pair(f"{int(i):02d}", str(left), str(right), ref.left, ref.right, np.asarray(ref.R, float),
                           np.asarray(ref.T, float) / np.linalg.norm(ref.T), "chessboard", corners))
     return pairs
+
+
+def load_object_ring(root=DATA / "object_ring_matches"):
+    """The three object-ring pairs: SIFT matches only, pinhole cameras without distortion."""
+    z = np.load(root / "matches.npz")
+    pairs = []
+    for name in ("pair02", "pair21", "pair28"):
+        size = tuple(int(v) for v in z[f"{name}/image_size"])
+        cam_l = Camera(np.asarray(z[f"{name}/K_left"], float), None, size)
+        cam_r = Camera(np.asarray(z[f"{name}/K_right"], float), None, size)
+        pairs.append(Pair(name, "", "", cam_l, cam_r, np.asarray(z[f"{name}/R_true"], float),
+                          np.asarray(z[f"{name}/t_true_unit"], float), "object ring",
+                          matches=(np.asarray(z[f"{name}/points_left"], float),
+                                   np.asarray(z[f"{name}/points_right"], float))))
+    return pairs
+
+
+class GivenMatches:
+    """The matches of a matches-only data set, in detect_and_match's shape."""
+
+    def __init__(self, pl, pr):
+        self.points_left, self.points_right = pl, pr
+
+    def __len__(self):
+        return len(self.points_left)
 
 
 def make_rendered(seeds, folder, noise_sigma):
@@ -199,6 +237,8 @@ class DetectTimer:
 
 def front_end(pair, settings):
     """stereo_ro's matches of a pair and the time split ``(matches, detect_s, match_s)``."""
+    if pair.matches is not None:
+        return GivenMatches(*pair.matches), 0.0, 0.0
     with DetectTimer() as dt:
         t0 = time.perf_counter()
         m = features.detect_and_match(pair.left, pair.right, settings["detector"],
@@ -254,6 +294,34 @@ def run_method(method, pl, pr, cam_l, cam_r, seed):
         if not np.linalg.norm(t) > 0:
             return None, None, dt, {"error": "no pose"}
         return R, t / np.linalg.norm(t), dt, {"inliers": int(np.sum(info.get("inliers", [])))}
+    if method == "pycolmap":
+        ul, vl = undistorted_pixels(cam_l, pl)
+        ur, vr = undistorted_pixels(cam_r, pr)
+        v = vl & vr
+        if v.sum() < 5:
+            return None, None, time.perf_counter() - t0, {"error": "fewer than 5 valid points"}
+
+        def ccam(c):
+            return pycolmap.Camera(model="PINHOLE", width=int(c.size[0]), height=int(c.size[1]),
+                                   params=[c.fx, c.fy, c.cx, c.cy])
+
+        c1, c2 = ccam(cam_l), ccam(cam_r)
+        options = pycolmap.RANSACOptions()
+        options.max_error = THRESHOLD_PX
+        options.random_seed = int(seed)
+        out = pycolmap.estimate_relative_pose(c1, ul[v], c2, ur[v], options)
+        if out is None:
+            return None, None, time.perf_counter() - t0, {"error": "no pose"}
+        # COLMAP's LO-RANSAC returns its pose without a final refinement on its own inliers
+        # (its docstring says so): refine_relative_pose does that, as COLMAP's pipeline does.
+        mask = np.asarray(out["inlier_mask"], bool).reshape(-1)
+        refined = pycolmap.refine_relative_pose(out["cam2_from_cam1"], c1, ul[v], c2, ur[v], mask)
+        pose = refined["cam2_from_cam1"] if refined else out["cam2_from_cam1"]
+        dt = time.perf_counter() - t0
+        R, t = np.asarray(pose.rotation.matrix()), np.asarray(pose.translation)  # x2 = R x1 + t
+        if not np.linalg.norm(t) > 0:
+            return None, None, dt, {"error": "no pose"}
+        return R, t / np.linalg.norm(t), dt, {"inliers": int(out["num_inliers"])}
     raise ValueError(method)
 
 
@@ -427,6 +495,34 @@ def method_rows(results, methods):
     return rows
 
 
+def summary_rows(results, extras, methods):
+    """Per method: pairs, pairs off by more than OFF_DEG, and for stereo_ro its statuses and the
+    pairs whose baseline is determined and whose pose is within 3 of its own predicted sigmas
+    but whose status is a failure (the issue-15 target: none)."""
+    from stereo_ro.robust import USABLE_STATUSES
+
+    rows = []
+    for m in methods:
+        r = results.get(m, [])
+        if not r:
+            continue
+        off = sum(1 for x in r if x[0] > OFF_DEG or x[1] > OFF_DEG)
+        statuses, wrongly_failed = "", ""
+        if m == "stereo_ro":
+            counts = {}
+            bad = 0
+            for x, e in zip(r, extras.get(m, [])):
+                st = e.get("status", "error")
+                counts[st] = counts.get(st, 0) + 1
+                sr, sb = e.get("rotation_sigma_deg", np.nan), e.get("baseline_sigma_deg", np.nan)
+                if st not in USABLE_STATUSES and sb < DETERMINED_DEG and x[0] < 3 * sr and x[1] < 3 * sb:
+                    bad += 1
+            statuses = ", ".join(f"{k} {v}" for k, v in sorted(counts.items(), key=lambda kv: -kv[1]))
+            wrongly_failed = str(bad)
+        rows.append([m, len(r), off, statuses, wrongly_failed])
+    return rows
+
+
 METHOD_HEADER = ["method", "estimates", "failed", "rot median (deg)", "rot p90 (deg)", "baseline median (deg)",
                  "baseline p90 (deg)", "time median (ms)"]
 
@@ -540,6 +636,10 @@ def section_methods(name, pairs, settings, methods, args, front):
         lines.append(table(METHOD_HEADER, method_rows(res_corner, methods)) + "\n")
     lines.append(f"#### {name}: per pair, {feat_label}\n")
     lines.append(table(METHOD_HEADER, method_rows(res_feat, methods)) + "\n")
+    lines.append(f"#### {name}: pairs off by more than {OFF_DEG:g} deg, and stereo_ro's statuses\n")
+    lines.append(table(["method", "pairs", f"off > {OFF_DEG:g} deg", "statuses",
+                        "determined (baseline sigma < 5 deg), within 3 sigma, failure status"],
+                       summary_rows(res_feat, extras, methods)) + "\n")
     if pairs[0].group.startswith("gap"):  # kitti: one camera, forward motion
         lines.append(f"#### {name}: the epipole against the ground truth's (px; systematic part of the baseline "
                      "error)\n")
@@ -761,8 +861,8 @@ def section_sweep(name, pairs, settings, args):
 def parse(argv):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--datasets", nargs="+", default=["kitti", "chessboard", "rendered"],
-                    choices=["kitti", "chessboard", "rendered"])
+    ap.add_argument("--datasets", nargs="+", default=["kitti", "object_ring", "chessboard", "rendered"],
+                    choices=["kitti", "object_ring", "chessboard", "rendered"])
     ap.add_argument("--quick", action="store_true", help="a few pairs of each data set, 1 repeat")
     ap.add_argument("--repeats", type=int, default=3, help="timing runs per pair (median); seeds of pooled sets")
     ap.add_argument("--pairs", type=int, default=None, help="only the first N pairs of each data set")
@@ -803,14 +903,14 @@ def default_settings(args):
 
 def main(argv=None):
     args = parse(argv)
-    if poselib is None:
-        args.methods = [m for m in args.methods if m != "PoseLib"]
+    args.methods = [m for m in args.methods if m not in OPTIONAL or OPTIONAL[m]() is not None]
     settings = default_settings(args)
     t_start = time.perf_counter()
     out = [f"### Run of {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}\n",
            f"`{' '.join(['scripts/bench_real.py'] + (sys.argv[1:] if argv is None else list(argv)))}`; "
            f"OpenCV {cv2.__version__}, NumPy {np.__version__}"
            + (f", PoseLib {getattr(poselib, '__version__', '?')}" if poselib else "")
+           + (f", pycolmap {getattr(pycolmap, '__version__', '?')}" if pycolmap else "")
            + f"; front end: {settings['detector']} max_features={settings['max_features']} ratio={settings['ratio']} "
              f"matcher={settings['matcher']} mutual={settings['mutual']}; repeats {args.repeats}; "
              f"errors in degrees against the ground truth (a failed estimate counts as {FAIL_DEG:.0f} deg).\n"]
@@ -822,6 +922,11 @@ def main(argv=None):
                     log(f"  {DATA / 'kitti_forward'} missing: skipped")
                     continue
                 pairs = load_kitti()
+            elif name == "object_ring":
+                if not (DATA / "object_ring_matches").is_dir():
+                    log(f"  {DATA / 'object_ring_matches'} missing: skipped")
+                    continue
+                pairs = load_object_ring()
             elif name == "chessboard":
                 if not (DATA / "chessboard_rig").is_dir():
                     log(f"  {DATA / 'chessboard_rig'} missing: skipped")
@@ -833,15 +938,21 @@ def main(argv=None):
                 pairs = pairs[: args.pairs]
             out.append(f"### {name}\n")
             # Warm-up (first SIFT call, imports) so the first timed pair is not an outlier.
-            front_end(pairs[0], settings)
+            if pairs[0].matches is None:
+                front_end(pairs[0], settings)
             if args.methods_section:
                 front = {}
                 for pair in pairs:
                     front[pair.name] = front_end(pair, settings)
                 lines, _ = section_methods(name, pairs, settings, args.methods, args, front)
                 out += lines
-                out.append(f"{name} front end: detection {1e3 * np.median([v[1] for v in front.values()]):.0f} ms, "
-                           f"matching {1e3 * np.median([v[2] for v in front.values()]):.0f} ms per pair (median).\n")
+                if pairs[0].matches is None:
+                    out.append(f"{name} front end: detection {1e3 * np.median([v[1] for v in front.values()]):.0f} ms, "
+                               f"matching {1e3 * np.median([v[2] for v in front.values()]):.0f} ms per pair (median).\n")
+            if pairs[0].matches is not None:  # matches only: no images for the pipelines and the front end
+                print("\n".join(out), flush=True)
+                out = []
+                continue
             if args.pipelines:
                 lines, _ = section_pipelines(name, pairs, settings, args, tmp)
                 out += lines

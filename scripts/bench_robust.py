@@ -8,7 +8,10 @@ Protocol
 Scenes ``general``, ``sideways``, ``forward``, ``near_planar``, ``narrow_field`` (fx 4000 px)
 and ``unequal_cameras`` (different K and image size per view) from
 ``stereo_ro.scene.make_scene``; n = 200 and 1000 correspondences in total, of which a
-fraction 0, 30, 50 or 70 % are outliers; pixel noise sigma = 1 px; 20 trials per setting.
+fraction 0, 30, 50 or 70 % are outliers; pixel noise sigma = 1 px; 40 trials per setting.
+``object_orbit`` (a small object at ~7.5 baselines, f = 3300 px at 640x480, the camera orbiting
+it by 7-8 deg and turning to keep it centred: the object-ring pairs' character) has its own
+settings (``KIND_SETTINGS``): n = 60 and 150, 0 and 20 % outliers, sigma = 0.4 px.
 A trial's seed comes from ``(kind, n, outlier %, trial)`` (:func:`trial_seed`), so any trial
 can be rerun alone (``--kinds K --sizes N --outliers P --trial-ids 19``).
 
@@ -35,8 +38,12 @@ Methods, all on the same pairs in the same run, single-threaded
   other options at PoseLib's defaults). Its ``CameraPose`` maps camera-1 coordinates to
   camera 2, ``x2 = R x1 + t``, the package's convention (checked at start-up on a noise-free
   scene, :func:`check_poselib_convention`).
-* ``BA``: the accuracy limit, ``stereo_ro.bundle.two_view_bundle_adjustment`` on the true
-  inliers started from the true pose and points.
+* ``pycolmap``: ``pycolmap.estimate_relative_pose(camera1, pixels_l, camera2, pixels_r,
+  RANSACOptions(max_error=1 px, random_seed=seed))`` with PINHOLE cameras, then
+  ``pycolmap.refine_relative_pose`` on its inliers (the estimate comes back unrefined).
+* ``BA``: the accuracy limit, the maximum-likelihood pose: ``stereo_ro.bundle.two_view_bundle_adjustment``
+  on the true inliers started from the true pose and points, or the one started from stereo_ro's
+  answer (points triangulated) where that ends lower with every point in front of both cameras.
 
 Metrics per method and setting: median rotation error and baseline-direction error
 (degrees; a missing pose or an exception counts as an infinite error), the AUC of the pose
@@ -44,9 +51,13 @@ error ``max(rotation, baseline)`` at 1, 2 and 5 degrees (area under the recall c
 the threshold, divided by it), gross failures (rotation > 5 deg or baseline > 30 deg, or no
 pose) and the median time per pair.
 
-Targets, in every setting: stereo_ro's median rotation and baseline errors at most 1.2x the
-BA's and no larger than the best of USAC_MAGSAC, USAC_ACCURATE and PoseLib; at most 1 gross
-failure in 20 trials; median time at most 2x USAC_MAGSAC's (the goal beyond that is 1x).
+Targets, restated (issue 15; the first ones could not tell ties apart), in every setting: the
+geometric mean of the per-trial error ratio stereo_ro / limit at most 1.10 (rotation and
+baseline); against each reference (USAC_MAGSAC, USAC_ACCURATE, PoseLib, pycolmap) the geometric
+mean of the per-trial ratio at most 1, or its 95 % bootstrap interval contains 1 (a tie, counted
+as a tie); gross failures (rotation > 5 deg or baseline > 30 deg) only where the limit itself is
+gross. The first targets stay in their table: medians at most 1.2x the BA's and no larger than
+the best reference's; at most 1 gross failure in 20 trials; median time at most 2x USAC_MAGSAC's.
 
 Diagnostics (not targets): stereo_ro's statuses, estimated sigma, final inlier cut, samples drawn, stage
 times and ``stale`` trials (the returned pose was solved on a different number of pairs
@@ -55,8 +66,8 @@ error into inlier selection (accepted outliers) and solver (:func:`decompose`).
 
 Usage
 -----
-    python scripts/bench_robust.py                       # the full protocol (20 trials), 8-14 min
-    python scripts/bench_robust.py --quick               # a smoke run, ~15 s
+    python scripts/bench_robust.py                       # the full protocol (40 trials), 20-30 min
+    python scripts/bench_robust.py --quick               # a smoke run (object_orbit at n = 60), ~30 s
     python scripts/bench_robust.py --trials 5 --kinds general forward --outliers 0 70 --sizes 200
     python scripts/bench_robust.py --methods stereo_ro BA --decompose
     python scripts/bench_robust.py --kinds sideways --sizes 1000 --outliers 70 --trial-ids 19   # one trial
@@ -95,6 +106,11 @@ try:  # PoseLib is an optional reference (the "bench" extra).
     import poselib
 except ImportError:  # pragma: no cover - depends on the environment
     poselib = None
+try:  # pycolmap too.
+    import pycolmap
+except ImportError:  # pragma: no cover - depends on the environment
+    pycolmap = None
+from stereo_ro.geometry import triangulate_midpoint  # noqa: E402
 
 cv2.setNumThreads(1)
 
@@ -102,12 +118,23 @@ DEFAULT_KINDS = SCENE_KINDS
 DEFAULT_OUTLIERS = (0, 30, 50, 70)  # percent
 DEFAULT_SIZES = (200, 1000)
 SIGMA_PX = 1.0
+# object_orbit (a small object in a narrow field, the camera orbiting it: the real object-ring
+# pairs' character) has its own settings: few matches, SIFT-like noise, few outliers.
+KIND_SETTINGS = {"object_orbit": {"sizes": (60, 150), "outliers": (0, 20), "sigma_px": 0.4}}
+
+
+def sigma_of(kind):
+    """The pixel noise of a scene kind's trials."""
+    return KIND_SETTINGS.get(kind, {}).get("sigma_px", SIGMA_PX)
 THRESHOLD_PX = 1.0  # OpenCV and PoseLib inlier threshold
 PROB = 0.999  # OpenCV confidence
 CV_MAX_ITERS = 1000  # OpenCV's default maxIters
 OPENCV_METHODS = ("RANSAC", "LMEDS", "USAC_MAGSAC", "USAC_ACCURATE")
-METHODS = ("stereo_ro",) + OPENCV_METHODS + ("PoseLib", "BA")
-REFERENCES = ("USAC_MAGSAC", "USAC_ACCURATE", "PoseLib")  # "the best of OpenCV USAC and PoseLib"
+METHODS = ("stereo_ro",) + OPENCV_METHODS + ("PoseLib", "pycolmap", "BA")
+REFERENCES = ("USAC_MAGSAC", "USAC_ACCURATE", "PoseLib", "pycolmap")  # each compared trial by trial
+# The restated targets: the geometric mean over the trials of stereo_ro's error over the limit
+# (the maximum-likelihood pose: BA) at most this, rotation and baseline each.
+GEOMEAN_LIMIT_TARGET = 1.10
 AUC_THRESHOLDS = (1.0, 2.0, 5.0)  # degrees
 GROSS_ROT_DEG, GROSS_TRANS_DEG = 5.0, 30.0
 BA_RATIO_TARGET = 1.2
@@ -145,7 +172,7 @@ def make_problem(kind, n, outlier_pct, seed):
     inliers : (n,) ndarray of bool
         The pairs whose right pixel was kept.
     """
-    scene = make_scene(kind, n=n, sigma_px=SIGMA_PX, rng=seed)
+    scene = make_scene(kind, n=n, sigma_px=sigma_of(kind), rng=seed)
     rng = np.random.default_rng([seed, 1])
     n_out = n - int(round(n * (1.0 - outlier_pct / 100.0)))
     inliers = np.ones(n, bool)
@@ -224,13 +251,58 @@ def run_poselib(scene, pl, pr, seed):
     return np.asarray(pose.R), np.asarray(pose.t), extra, elapsed, elapsed
 
 
-def run_ba(scene, pl, pr, inliers):
+def run_ba(scene, pl, pr, inliers, start=None):
+    """The accuracy limit: the maximum-likelihood pose on the true inliers.
+
+    The bundle adjustment from the truth; and, with ``start`` (stereo_ro's answer), the one
+    from there too, which is the limit instead where it ends lower with every point in front
+    of both cameras (the data's own minimum is then elsewhere than the truth's basin).
+    """
+    sigma = sigma_of(scene.kind)
     t0 = time.perf_counter()
     ba = two_view_bundle_adjustment(pl[inliers], pr[inliers], scene.K_left, scene.K_right, scene.R_right_from_left,
-                                    scene.t_right_from_left, scene.points_left[inliers], sigma_px=SIGMA_PX)
+                                    scene.t_right_from_left, scene.points_left[inliers], sigma_px=sigma)
     elapsed = time.perf_counter() - t0
-    extra = {"status": ba.status, "cost": ba.cost, "dof": int(inliers.sum()) - 5}
+    source = "truth"
+    if start is not None and start[0] is not None and np.all(np.isfinite(start[0])) and np.all(np.isfinite(start[1])):
+        rays_l, _ = pinhole_rays(scene.K_left, pl[inliers])
+        rays_r, _ = pinhole_rays(scene.K_right, pr[inliers])
+        X, zl, zr = triangulate_midpoint(rays_l, rays_r, *start)
+        if np.all(np.isfinite(X)) and np.all(X[:, 2] != 0):
+            try:
+                alt = two_view_bundle_adjustment(pl[inliers], pr[inliers], scene.K_left, scene.K_right, start[0],
+                                                 start[1], X, sigma_px=sigma)
+            except Exception:  # noqa: BLE001  (a start the BA refuses: the truth's stands)
+                alt = None
+            if alt is not None and alt.cost < ba.cost - 1e-6 * ba.cost:
+                Xa = alt.points_left
+                in_front = np.all(Xa[:, 2] > 0) and np.all((Xa @ alt.R.T + alt.t)[:, 2] > 0)
+                if in_front:
+                    ba, source = alt, "stereo_ro"
+    extra = {"status": ba.status, "cost": ba.cost, "dof": int(inliers.sum()) - 5, "source": source}
     return ba.R, ba.t, extra, elapsed, elapsed
+
+
+def run_pycolmap(scene, pl, pr, seed):
+    """pycolmap's LO-RANSAC (max_error 1 px) and its refinement on its own inliers."""
+    def ccam(K, size):
+        return pycolmap.Camera(model="PINHOLE", width=int(size[0]), height=int(size[1]),
+                               params=[float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])])
+
+    c1, c2 = ccam(scene.K_left, scene.size_left), ccam(scene.K_right, scene.size_right)
+    options = pycolmap.RANSACOptions()
+    options.max_error = THRESHOLD_PX
+    options.random_seed = int(seed) % (2**31)
+    t0 = time.perf_counter()
+    out = pycolmap.estimate_relative_pose(c1, pl, c2, pr, options)
+    if out is None:
+        elapsed = time.perf_counter() - t0
+        return None, None, {"error": "no pose"}, elapsed, elapsed
+    mask = np.asarray(out["inlier_mask"], bool).reshape(-1)
+    refined = pycolmap.refine_relative_pose(out["cam2_from_cam1"], c1, pl, c2, pr, mask)
+    pose = refined["cam2_from_cam1"] if refined else out["cam2_from_cam1"]
+    elapsed = time.perf_counter() - t0
+    return np.asarray(pose.rotation.matrix()), np.asarray(pose.translation), {"inliers": mask}, elapsed, elapsed
 
 
 def check_poselib_convention():
@@ -284,10 +356,10 @@ def decompose(scene, pl, pr, inliers, est, sigma, seed):
     rays_l, jac_l = pinhole_rays(scene.K_left, pl)
     rays_r, jac_r = pinhole_rays(scene.K_right, pr)
     est = np.asarray(est, bool)
-    sigma = sigma if np.isfinite(sigma) and sigma > 0 else SIGMA_PX
+    sigma = sigma if np.isfinite(sigma) and sigma > 0 else sigma_of(scene.kind)
     out = {"false_positives": int(np.sum(est & ~inliers))}
     for name, mask, sig in (("resolved", est, sigma), ("minus_false_positives", est & inliers, sigma),
-                            ("true_inliers", inliers, SIGMA_PX)):
+                            ("true_inliers", inliers, sigma_of(scene.kind))):
         if mask.sum() < 5:
             out[name] = (np.inf, np.inf)
             continue
@@ -320,8 +392,11 @@ def run_trial(kind, n, outlier_pct, trial, methods, base_seed=0, cv_max_iters=CV
                 R, t, extra, tm, call = run_opencv(method, scene, pl, pr, seed, cv_max_iters)
             elif method == "PoseLib":
                 R, t, extra, tm, call = run_poselib(scene, pl, pr, seed)
+            elif method == "pycolmap":
+                R, t, extra, tm, call = run_pycolmap(scene, pl, pr, seed)
             elif method == "BA":
-                R, t, extra, tm, call = run_ba(scene, pl, pr, inliers)
+                ro = out["methods"].get("stereo_ro", {}).get("pose")
+                R, t, extra, tm, call = run_ba(scene, pl, pr, inliers, ro)
             else:  # pragma: no cover - guarded by argparse
                 raise ValueError(method)
         except Exception as exc:  # report, never hide: the benchmark goes on
@@ -332,6 +407,8 @@ def run_trial(kind, n, outlier_pct, trial, methods, base_seed=0, cv_max_iters=CV
             continue
         rec["rot"], rec["trans"] = pose_errors_deg(R, t, scene)
         rec["time"], rec["call_time"] = tm, call
+        if method == "stereo_ro":
+            rec["pose"] = (R, t)  # the BA's second start (not kept in --json)
         if extra.get("error"):
             rec["error"] = extra["error"]
         if "inliers" in extra and len(extra["inliers"]) == n:
@@ -339,7 +416,7 @@ def run_trial(kind, n, outlier_pct, trial, methods, base_seed=0, cv_max_iters=CV
             rec["recall"] = float(np.sum(est & inliers) / max(inliers.sum(), 1))
             rec["precision"] = float(np.sum(est & inliers) / max(est.sum(), 1))
         for key in ("status", "message", "sigma_px", "threshold_px", "timings", "samples", "iterations", "cost", "dof",
-                    "stale"):
+                    "stale", "source"):
             if key in extra:
                 rec[key] = extra[key]
         if method == "stereo_ro" and with_decomposition:
@@ -393,6 +470,7 @@ def summarize(results, methods):
         st = {"rot": float(np.median(rot)), "trans": float(np.median(trans)), "rot_all": rot, "trans_all": trans,
               "auc": pose_auc(np.maximum(rot, trans)),
               "gross": int(sum(gross(x) for x in recs)), "trials": len(recs),
+              "gross_all": np.array([gross(x) for x in recs], bool),
               "errors": int(sum(x["error"] is not None for x in recs)),
               "time": float(np.nanmedian(times)) if np.isfinite(times).any() else np.nan,
               "call_time": float(np.nanmedian(calls)) if np.isfinite(calls).any() else np.nan,
@@ -443,6 +521,57 @@ def targets(stats):
     if "USAC_MAGSAC" in stats:
         r = _ratio(ro["time"], stats["USAC_MAGSAC"]["time"])
         out["time"] = (r, bool(r <= TIME_TARGET))
+    return out
+
+
+def geomean_ratio(ours, theirs, draws=BOOTSTRAP_DRAWS, level=0.95):
+    """Geometric mean over the trials of ``ours / theirs`` and its 95 % bootstrap interval.
+
+    Per-trial ratios of errors on the same data (paired); a trial where either error is not
+    finite is left out of the mean (it is counted as gross elsewhere), errors floored at
+    1e-9 deg. Returns ``(geomean, lo, hi, trials used)``; seeded.
+    """
+    ours, theirs = np.asarray(ours, float), np.asarray(theirs, float)
+    ok = np.isfinite(ours) & np.isfinite(theirs)
+    if not ok.any():
+        return np.nan, np.nan, np.nan, 0
+    logs = np.log(np.maximum(ours[ok], 1e-9)) - np.log(np.maximum(theirs[ok], 1e-9))
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    means = logs[rng.integers(0, len(logs), size=(draws, len(logs)))].mean(axis=1)
+    a = (1.0 - level) / 2.0
+    lo, hi = np.quantile(means, [a, 1.0 - a])
+    return float(np.exp(logs.mean())), float(np.exp(lo)), float(np.exp(hi)), int(ok.sum())
+
+
+def restated_targets(stats):
+    """The restated protocol's targets for one setting (issue 15).
+
+    ``limit``: the geometric mean of the per-trial ratio stereo_ro / limit (the ML pose, BA) at
+    most ``GEOMEAN_LIMIT_TARGET``, rotation and baseline. Per reference: the geometric mean of
+    the per-trial ratio stereo_ro / reference at most 1, or a tie (its 95 % bootstrap interval
+    contains 1). ``gross``: stereo_ro's gross failures only in trials where the limit is gross.
+    Returns {name: (values, verdict)} with verdict True, False or "tie".
+    """
+    ro = stats.get("stereo_ro")
+    out = {}
+    if ro is None:
+        return out
+    ba = stats.get("BA")
+    if ba is not None:
+        g = [geomean_ratio(ro[k], ba[k]) for k in ("rot_all", "trans_all")]
+        out["limit"] = (g, bool(all(x[0] <= GEOMEAN_LIMIT_TARGET for x in g)))
+        out["gross"] = (int(np.sum(ro["gross_all"] & ~ba["gross_all"])), bool(not np.any(ro["gross_all"] & ~ba["gross_all"])))
+    for m in REFERENCES:
+        if m not in stats:
+            continue
+        g = [geomean_ratio(ro[k], stats[m][k]) for k in ("rot_all", "trans_all")]
+        if all(x[0] <= 1.0 for x in g):
+            verdict = True
+        elif all(x[0] <= 1.0 or x[1] <= 1.0 <= x[2] for x in g):
+            verdict = "tie"
+        else:
+            verdict = False
+        out[m] = (g, verdict)
     return out
 
 
@@ -518,7 +647,8 @@ METHOD_HEADER = ["scene", "n", "out %", "method", "rot", "base", "AUC@1", "AUC@2
 def report(settings, methods, args, elapsed, problems, convention, environment):
     lines = ["# stereo_ro robust estimation benchmark", ""] + environment + [""]
     lines += [f"Settings: kinds {' '.join(args.kinds)}; n {' '.join(map(str, args.sizes))}; outliers "
-              f"{' '.join(map(str, args.outliers))} %; sigma {SIGMA_PX} px; {args.trials} trials each"
+              f"{' '.join(map(str, args.outliers))} %; sigma {SIGMA_PX} px (object_orbit: its own n, outliers "
+              f"and sigma, {KIND_SETTINGS['object_orbit']}); {args.trials} trials each"
               f"{' (trial ids ' + ' '.join(map(str, args.trial_ids)) + ')' if args.trial_ids else ''}; base seed "
               f"{args.seed}; OpenCV maxIters {args.cv_max_iters}.", ""]
     if convention is not None:
@@ -655,6 +785,44 @@ def report(settings, methods, args, elapsed, problems, convention, environment):
                       f"gross failures {held['gross']}/{k}, time <= 2x USAC_MAGSAC "
                       f"{held['time']}/{k} (<= 1x: {held['time1']}/{k}); all four {held['all']}/{k}.**", ""]
 
+    if "stereo_ro" in methods and "BA" in methods:
+        refs = [m for m in REFERENCES if m in methods]
+        lines += ["## Targets, restated (issue 15)", "",
+                  "limit: the geometric mean over the trials of stereo_ro's error over the limit's on the same data "
+                  "(the limit: the maximum-likelihood pose, the BA on the true inliers from the truth, or from "
+                  "stereo_ro's answer where that ends lower with every point in front), rotation / baseline, with "
+                  f"the 95 % bootstrap intervals (target <= {GEOMEAN_LIMIT_TARGET}). Per reference: the geometric "
+                  "mean of stereo_ro's error over the reference's, trial by trial (target <= 1, or a tie: the "
+                  "interval contains 1). gross: stereo_ro's gross failures in trials where the limit is not gross "
+                  "(target 0).", ""]
+        rows, held = [], collections.Counter()
+        for s_ in settings:
+            tg = restated_targets(s_["stats"])
+            if "limit" not in tg:
+                continue
+            g, ok = tg["limit"]
+            row = [s_["kind"], s_["n"], s_["outliers"],
+                   f"{_f(g[0][0], 2)} ({_f(g[0][1], 2)}-{_f(g[0][2], 2)}) / {_f(g[1][0], 2)} ({_f(g[1][1], 2)}-"
+                   f"{_f(g[1][2], 2)})", _yes(ok)]
+            held["limit"] += ok
+            for m in refs:
+                if m not in tg:
+                    row.append("n/a")
+                    continue
+                g, verdict = tg[m]
+                word = {True: "yes", "tie": "tie", False: "**NO**"}[verdict]
+                row.append(f"{_f(g[0][0], 2)} / {_f(g[1][0], 2)} {word}")
+                held[m] += verdict is not False
+            row += [str(tg["gross"][0]), _yes(tg["gross"][1])]
+            held["gross"] += tg["gross"][1]
+            rows.append(row)
+        lines += markdown_table(["scene", "n", "out %", "limit: geomean (95 %) rot / base", f"<= {GEOMEAN_LIMIT_TARGET}"]
+                                + [f"vs {m}" for m in refs] + ["gross where the limit is not", "0"], rows)
+        k = len(rows)
+        lines += ["", f"**Restated targets held in {k} settings: limit {held['limit']}/{k}; "
+                  + "; ".join(f"no worse than {m} (or a tie) {held[m]}/{k}" for m in refs)
+                  + f"; gross {held['gross']}/{k}.**", ""]
+
     lines += ["## Problems", "",
               "Exceptions and missing poses of every method, and every stereo_ro gross failure or status other "
               f"than {' / '.join(USABLE)} (counted in the diagnostics table), with the seed of the trial.", ""]
@@ -700,14 +868,14 @@ def warm_up(methods):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--trials", type=int, default=20, help="trials per setting (default 20)")
+    parser.add_argument("--trials", type=int, default=40, help="trials per setting (default 40)")
     parser.add_argument("--trial-ids", nargs="+", type=int,
                         help="run only these trial indices (0-based; overrides --trials)")
     parser.add_argument("--kinds", nargs="+", choices=SCENE_KINDS, default=list(DEFAULT_KINDS))
-    parser.add_argument("--outliers", nargs="+", type=int, default=list(DEFAULT_OUTLIERS),
-                        help="outlier percentages (default 0 30 50 70)")
-    parser.add_argument("--sizes", nargs="+", type=int, default=list(DEFAULT_SIZES),
-                        help="correspondences per pair, outliers included (default 200 1000)")
+    parser.add_argument("--outliers", nargs="+", type=int, default=None,
+                        help="outlier percentages (default 0 30 50 70; object_orbit: 0 20)")
+    parser.add_argument("--sizes", nargs="+", type=int, default=None,
+                        help="correspondences per pair, outliers included (default 200 1000; object_orbit: 60 150)")
     parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     parser.add_argument("--cv-max-iters", type=int, default=CV_MAX_ITERS,
@@ -719,14 +887,22 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true",
                         help="smoke run: every kind, n = 200, outliers 0 and 70 %%, 2 trials")
     args = parser.parse_args(argv)
+    explicit = {"sizes": args.sizes is not None, "outliers": args.outliers is not None}
+    args.sizes = list(DEFAULT_SIZES) if args.sizes is None else args.sizes
+    args.outliers = list(DEFAULT_OUTLIERS) if args.outliers is None else args.outliers
     if args.quick:
-        args.trials, args.sizes, args.outliers = 2, [200], [0, 70]
+        args.trials = 2
+        args.sizes = args.sizes if explicit["sizes"] else [200]
+        args.outliers = args.outliers if explicit["outliers"] else [0, 70]
     trial_ids = list(args.trial_ids) if args.trial_ids else list(range(args.trials))
     args.trials = len(trial_ids)
     methods = [m for m in METHODS if m in args.methods]
     if poselib is None and "PoseLib" in methods:
         print("PoseLib is not installed: its rows are left out", file=sys.stderr)
         methods.remove("PoseLib")
+    if pycolmap is None and "pycolmap" in methods:
+        print("pycolmap is not installed: its rows are left out", file=sys.stderr)
+        methods.remove("pycolmap")
 
     # Date, commit and load at the start: the code under test is the one imported now.
     environment = environment_lines()
@@ -734,10 +910,19 @@ def main(argv=None):
     convention = check_poselib_convention() if "PoseLib" in methods else None
     warm_up(methods)
     settings, problems, records = [], [], []
-    total = len(args.kinds) * len(args.sizes) * len(args.outliers)
+    def grid(kind):
+        """The (n, outlier %) settings of a kind: its own unless --sizes / --outliers were given."""
+        own = KIND_SETTINGS.get(kind, {})
+        sizes = args.sizes if explicit["sizes"] or "sizes" not in own else list(own["sizes"])
+        outliers = args.outliers if explicit["outliers"] or "outliers" not in own else list(own["outliers"])
+        if args.quick and "sizes" in own and not explicit["sizes"]:
+            sizes = sizes[:1]
+        return [(n, o) for n in sizes for o in outliers]
+
+    total = sum(len(grid(kind)) for kind in args.kinds)
     for kind in args.kinds:
-        for n in args.sizes:
-            for outlier_pct in args.outliers:
+        for n, outlier_pct in grid(kind):
+            if True:
                 t0 = time.perf_counter()
                 results = [run_trial(kind, n, outlier_pct, k, methods, args.seed, args.cv_max_iters, args.decompose)
                            for k in trial_ids]

@@ -32,9 +32,17 @@ Stages
    inliers than not, in front of both cameras and without a parallax far beyond the
    others' (near-epipolar random matches that triangulate far too near, the outliers
    with the largest pull).
-7. Degeneracy: pure rotation (a rotation-only model explains the inliers), near-planar
-   scenes (a homography does), too few inliers or too little parallax, and a close
-   twisted-pair ambiguity (cheirality margin), each with a ``status`` and a message.
+7. Competing minima (:func:`_compete`): where the answer's covariance leaves the pose
+   loose, Horn's multi-start search on the pairs near the answer; every minimum refined,
+   judged on all pairs by the mixture's deviance (pairs behind a camera cannot be
+   inliers), the best re-fitted by EM; the lowest deviance is the answer, the others are
+   reported (the rotation/translation confusion of narrow fields puts RANSAC in the wrong
+   basin: ``docs/METHOD.md``).
+8. Statuses from evidence (:data:`STATUS_TABLE`): pure rotation by an F test of the
+   rotation-only model, ``ambiguous`` by the competing minima's chi-square, low parallax
+   by the baseline's covariance, near-planar scenes (a homography explains the inliers),
+   too few inliers, a close twisted-pair ambiguity (cheirality margin); each with a
+   message.
 """
 
 from __future__ import annotations
@@ -176,8 +184,9 @@ ROTATION_TEST_LEVEL = 0.999
 # worse exceeds the better's by at least the 95 % point of chi-square with 5 degrees of
 # freedom (the pose's), 11.07; below it the status is ambiguous.
 AMBIGUITY_CHI2 = 11.0705
-# Minima this much worse (deviance) than the answer are reported but not re-fitted with EM.
-COMPETITOR_REFIT_CHI2 = 4.0 * AMBIGUITY_CHI2
+# Minima this much worse (deviance) than the answer are reported but not re-fitted with EM (the
+# refit moves a minimum judged at its isotropic refinement by a few units at most).
+COMPETITOR_REFIT_CHI2 = 2.0 * AMBIGUITY_CHI2
 # Two minima within this many of the answer's predicted sigmas (rotation and baseline) are
 # one answer (the covariance covers the difference).
 DISTINCT_SIGMAS = 2.0
@@ -192,11 +201,11 @@ COMPETITOR_SIGMA_DEG = 0.5
 # The search's starts (solver.search_families): the 60 rotations of the icosahedral group, an
 # even cover (in a narrow field the unit-weight basin of the truth's family can be small: 16
 # random starts missed it in 2 of 24 object_orbit trials; a step costs the same for 60 starts
-# as for 16), extended by random batches up to COMPETITOR_MAX_STARTS; the families refined,
-# lowest unit-weight error first.
+# as for 16), one batch (COMPETITOR_MAX_STARTS); the COMPETITOR_FAMILIES families of lowest
+# unit-weight error refined.
 COMPETITOR_STARTS = 60
-COMPETITOR_MAX_STARTS = 120
-COMPETITOR_FAMILIES = 6
+COMPETITOR_MAX_STARTS = 60
+COMPETITOR_FAMILIES = 4
 # The chosen member of the family must beat the next by this fraction of the inliers.
 CHEIRALITY_MARGIN = 0.1
 
@@ -208,10 +217,11 @@ class RobustResult:
     Attributes
     ----------
     status : str
-        One of :data:`STATUSES`. ``"ok"`` and ``"near_planar"`` carry a usable pose
-        (near-planar is flagged because the solution then rests on the scene's relief);
-        ``"pure_rotation"`` carries a rotation and ``t`` = NaN (the baseline cannot be
-        determined); the others carry the best pose found, not to be trusted.
+        One of :data:`STATUSES` (:data:`STATUS_TABLE` says when). ``"ok"`` and
+        ``"near_planar"`` carry a usable pose (near-planar is flagged because the solution
+        then rests on the scene's relief); ``"pure_rotation"`` carries a rotation and
+        ``t`` = NaN (the baseline cannot be determined); the others carry the best pose
+        found, not to be trusted.
     message : str
         One line saying what was found, and why the status is what it is.
     R, t : (3, 3), (3,) ndarray
@@ -1042,7 +1052,7 @@ def _mixture_deviance(res, behind, sigma0, half_width, iterations=30):
             break
         new_sigma = max(float(np.sqrt((p @ r2) / sp)), 1e-6 * sigma0)
         pi = min(max(sp / len(res), 1e-9), 1.0 - 1e-9)
-        converged = abs(new_sigma - sigma) < 1e-7 * sigma
+        converged = abs(new_sigma - sigma) < 1e-5 * sigma  # the deviance to ~1e-4 of a unit
         sigma = new_sigma
         if converged:
             break

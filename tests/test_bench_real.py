@@ -50,7 +50,7 @@ def test_every_method_recovers_the_rendered_pose(bench, pair):
     settings = bench.default_settings(bench.parse([]))
     m, detect_s, match_s = bench.front_end(pair, settings)
     assert len(m) > 50 and detect_s > 0 and match_s > 0
-    methods = [x for x in bench.METHODS if x != "PoseLib" or bench.poselib is not None]
+    methods = [x for x in bench.METHODS if x not in bench.OPTIONAL or bench.OPTIONAL[x]() is not None]
     for name in methods:
         R, t, _, extra = bench.run_method(name, m.points_left, m.points_right, pair.cam_l, pair.cam_r, 0)
         rot, base = bench.errors_deg(R, t, pair)
