@@ -1109,6 +1109,15 @@ def _pair_section(i, view, flagged, figures, quality, max_width, budget):
         if simple:
             out.append("<details><summary>diagnostics</summary>" +
                        _kv_table([(k, _fmt(v, 4) if isinstance(v, float) else v) for k, v in simple]) + "</details>")
+    competing = rec.get("competing_minima") or []
+    if competing:
+        head = ("<tr><th>rotation from the answer</th><th>baseline from the answer</th><th>chi-square above the "
+                "answer</th><th>inliers (behind a camera)</th><th>physical</th></tr>")
+        body = "".join(f"<tr><td>{_e(_fmt(c.get('rotation_diff_deg')))}°</td><td>{_e(_fmt(c.get('baseline_diff_deg')))}°"
+                       f"</td><td>{_e(_fmt(c.get('delta_chi2')))}</td><td>{_e(c.get('inliers'))} ({_e(c.get('behind'))})"
+                       f"</td><td>{'yes' if c.get('physical') else 'no'}</td></tr>" for c in competing)
+        out.append(f"<details><summary>competing minima ({len(competing)}; below 11.07 above the answer a physical "
+                   f"one makes the status ambiguous)</summary><table>{head}{body}</table></details>")
     if not figures:
         out.append("<p class=note>Figures omitted for this pair (only some pairs get figures in a long report: "
                    "see figures_for).</p>")

@@ -70,7 +70,8 @@ STATUS_TABLE = {
                                 "the scene's relief"),
     "pure_rotation": (False, False, "the F test does not reject a rotation alone (no baseline) at its "
                                     "ROTATION_TEST_LEVEL point: R of the rotation-only fit, t = NaN"),
-    "ambiguous": (False, True, "another physical minimum, further than DISTINCT_SIGMAS of the answer's sigmas, "
+    "ambiguous": (False, True, "another physical minimum, outside the answer's 95 % confidence region and 2 of "
+                               "its sigmas, "
                                "has a deviance within AMBIGUITY_CHI2 (chi-square 95 % point, 5 dof): "
                                "competing_minima lists them"),
     "low_parallax": (False, True, "the baseline direction is not determined: its 1-sigma error exceeds "
@@ -187,9 +188,13 @@ AMBIGUITY_CHI2 = 11.0705
 # Minima this much worse (deviance) than the answer are reported but not re-fitted with EM (the
 # refit moves a minimum judged at its isotropic refinement by a few units at most).
 COMPETITOR_REFIT_CHI2 = 2.0 * AMBIGUITY_CHI2
-# Two minima within this many of the answer's predicted sigmas (rotation and baseline) are
-# one answer (the covariance covers the difference).
-DISTINCT_SIGMAS = 2.0
+# A distinct minimum: outside the answer's own 95 % confidence region (squared Mahalanobis
+# distance under its covariance above AMBIGUITY_CHI2: solver.pose_mahalanobis2) and further
+# than DISTINCT_SIGMAS of its predicted sigmas (rotation or baseline). Either alone misleads:
+# in the curved valley of a narrow field two EM fits with slightly different inliers end
+# 0.3 deg apart at a Mahalanobis distance of 5; and a tight covariance does not cover a
+# minimum 2 RMS sigmas away in its narrow direction.
+DISTINCT_SIGMAS = solver.DISTINCT_SIGMAS
 # Horn's global search for competing minima in the final stage (:func:`_compete`): "loose"
 # runs it where the answer's covariance leaves the pose loose (either predicted sigma above
 # COMPETITOR_SIGMA_DEG: the regime of the rotation/translation confusion, where RANSAC's
@@ -265,8 +270,10 @@ class RobustResult:
         cut), ``behind`` (of them, pairs behind a camera beyond their noise:
         :func:`geometry.behind_beyond_noise`) and ``in_front``; ``physical`` (no more pairs
         behind than the answer has); ``rotation_diff_deg``, ``baseline_diff_deg`` (from the
-        answer); ``distinct`` (further from the answer than ``DISTINCT_SIGMAS`` of its predicted
-        sigmas); ``refitted`` (EM re-fitted from it, or judged as found). A physical, distinct
+        answer); ``mahalanobis2`` (its squared distance under the answer's covariance,
+        :func:`solver.pose_mahalanobis2`) and ``distinct`` (that above ``AMBIGUITY_CHI2``: outside
+        the answer's 95 % confidence region, and further than ``DISTINCT_SIGMAS`` of its
+        predicted sigmas); ``refitted`` (EM re-fitted from it, or judged as found). A physical, distinct
         one with ``delta_chi2 < AMBIGUITY_CHI2`` makes the status ``"ambiguous"``.
     """
 
@@ -1186,13 +1193,15 @@ def _compete(solution, inliers, sigma, cut, refit, rng, lT, rT, inv_l, inv_r, se
         n_behind = int(np.sum(behind & within))
         rot = float(np.rad2deg(geometry.rotation_angle(R, answer.R)))
         base = float(np.rad2deg(geometry.direction_angle(t, answer.t)))
+        mahalanobis2 = solver.pose_mahalanobis2(answer.R, answer.t, answer.covariance, answer.covariance_basis, R, t)
         competitors.append({
             "R": R, "t": t, "q": quat.from_matrix(R), "delta_chi2": float(e["deviance"] - d_best),
             "inliers": int(within.sum()), "behind": n_behind, "in_front": int(within.sum()) - n_behind,
             "physical": n_behind <= behind_answer,
             "rotation_diff_deg": rot, "baseline_diff_deg": base,
-            "distinct": bool(rot > DISTINCT_SIGMAS * answer.rotation_sigma_deg
-                             or base > DISTINCT_SIGMAS * answer.baseline_sigma_deg),
+            "mahalanobis2": mahalanobis2,
+            "distinct": bool(mahalanobis2 > AMBIGUITY_CHI2 and (rot > DISTINCT_SIGMAS * answer.rotation_sigma_deg
+                                                                or base > DISTINCT_SIGMAS * answer.baseline_sigma_deg)),
             "refitted": bool(e["refitted"]),
         })
     return answer, best["inliers"], best["sigma"], best["cut"], best["extra"], competitors

@@ -65,7 +65,10 @@ SEARCH_MIN_PROGRESS = 0.05
 SEARCH_PATIENCE = 2
 WEIGHTINGS = ("exact", "paper", "none")
 # Competing minima: a chi-square difference below the 95 % point for 5 dof (the pose's)
-# cannot tell two minima apart; minima closer than DISTINCT_SIGMAS predicted sigmas are one.
+# cannot tell two minima apart; a minimum inside the answer's own 95 % confidence region (its
+# squared Mahalanobis distance under the answer's covariance below the same point) is not a
+# distinct answer (pose_mahalanobis2), nor is one within DISTINCT_SIGMAS of its predicted
+# sigmas (rotation and baseline): both are required.
 AMBIGUITY_CHI2 = 11.0705
 DISTINCT_SIGMAS = 2.0
 # Refined candidates closer than this (radians, rotation and baseline) are one minimum (the
@@ -174,9 +177,9 @@ class RelativeOrientation:
         ``weighting``, ``start_strategy``, ``timings`` (seconds per stage).
     ambiguous : bool
         Another refined minimum, physical (no pair behind a camera beyond its noise) and
-        further from the answer than ``DISTINCT_SIGMAS`` of its predicted sigmas, has a
-        ``chi2`` within ``AMBIGUITY_CHI2`` (the 95 % point of chi-square with 5 dof) of
-        the answer's: the data cannot tell the two apart.
+        outside the answer's own 95 % confidence region (:func:`pose_mahalanobis2` above
+        ``AMBIGUITY_CHI2``) and further than ``DISTINCT_SIGMAS`` of its predicted sigmas, has a ``chi2`` within ``AMBIGUITY_CHI2`` (the 95 % point of
+        chi-square with 5 dof) of the answer's: the data cannot tell the two apart.
     ambiguity : str
         One line about it ("" when not ambiguous).
     """
@@ -775,6 +778,32 @@ def _family_cheirality(lT, rT, R, t):
     return counts, np.stack([R, R, R_twisted, R_twisted]), np.stack([t, -t, -t, t])
 
 
+def pose_mahalanobis2(R, t, covariance, basis, R_other, t_other):
+    """Squared Mahalanobis distance of the pose ``(R_other, t_other)`` from ``(R, t)`` under ``covariance``.
+
+    In the coordinates of :attr:`RelativeOrientation.covariance`: ``R_other = exp([omega]x) R`` and
+    ``b_other = normalize(b + basis @ beta)`` with ``b = -t / |t|``; ``inf`` when the baselines are
+    90 deg or more apart or the covariance is singular in that direction. Below the 95 % point of
+    chi-square with 5 dof (11.07) the other pose lies inside the answer's own confidence region.
+    """
+    W = R_other @ R.T
+    cos = np.clip((np.trace(W) - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.arccos(cos)
+    axis = np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]])
+    sin = np.sin(angle)
+    omega = axis * (0.5 if sin < 1e-12 else angle / (2.0 * sin))
+    b, b_other = -t / np.linalg.norm(t), -t_other / np.linalg.norm(t_other)
+    along = float(b @ b_other)
+    if along <= 1e-12:
+        return np.inf
+    beta = basis.T @ b_other / along
+    delta = np.r_[omega, beta]
+    try:
+        return float(delta @ np.linalg.solve(covariance, delta))
+    except np.linalg.LinAlgError:
+        return np.inf
+
+
 def _cheirality_chi2(lT, rT, R, t, cost, noise2, noise_l, noise_r):
     """The chi-square of a minimum with cheirality: ``cost / noise2`` plus the pairs behind a camera.
 
@@ -1293,7 +1322,10 @@ def relative_orientation(
             continue
         rot = np.rad2deg(geometry.rotation_angle(m.R, R))
         base = np.rad2deg(geometry.direction_angle(m.t, t))
-        if rot > DISTINCT_SIGMAS * np.rad2deg(rot_sigma) or base > DISTINCT_SIGMAS * np.rad2deg(base_sigma):
+        # Inside the answer's own 95 % confidence region, a second minimum adds no doubt the
+        # covariance does not already state.
+        far = rot > DISTINCT_SIGMAS * np.rad2deg(rot_sigma) or base > DISTINCT_SIGMAS * np.rad2deg(base_sigma)
+        if far and pose_mahalanobis2(R, t, covariance, basis, m.R, m.t) > AMBIGUITY_CHI2:
             close.append((m.delta_chi2, rot, base))
     if close:
         dc, rot, base = min(close)

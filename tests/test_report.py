@@ -246,6 +246,18 @@ def test_records_without_a_pose_render_without_pose_figures(scene_pair, tmp_path
         assert needle in text
 
 
+def test_an_ambiguous_record_lists_its_competing_minima(scene_pair, tmp_path):
+    rec = copy.deepcopy(scene_pair["record"])
+    rec.update(status="ambiguous", message="1 other physical minimum explain the data as well",
+               competing_minima=[{"rotation_diff_deg": 5.52, "baseline_diff_deg": 31.7, "delta_chi2": 3.42,
+                                  "inliers": 480, "behind": 0, "physical": True}])
+    text = write_report(tmp_path / "r.html", [view_of(scene_pair, record=rec)]).read_text(encoding="utf-8")
+    assert not parse(text).errors
+    for needle in ("competing minima (1;", "<td>5.52°</td>", "<td>31.7°</td>", "<td>3.42</td>", "<td>480 (0)</td>",
+                   "class='verdict bad'"):
+        assert needle in text, needle
+
+
 def test_text_is_escaped(scene_pair, tmp_path):
     rec = copy.deepcopy(scene_pair["record"])
     rec["message"] = "a & b <i>not italic</i>"

@@ -701,3 +701,23 @@ def test_the_status_table_is_the_one_place():
         assert robust.status_exit_code(status) == (0 if status in robust.USABLE_STATUSES else 3)
     with pytest.raises(ValueError):
         robust.status_exit_code("fine")
+
+
+def test_result_json_carries_the_competing_minima(tmp_path):
+    # The pipeline writes every competing minimum (pose, chi-square difference, cheirality) into result.json.
+    import json
+
+    from stereo_ro.camera import Camera
+    from stereo_ro.pipeline import solve_matches
+
+    s = make_scene("object_orbit", n=60, sigma_px=0.4, rng=1)
+    cam = Camera(s.K_left, np.zeros(5), s.size_left)
+    record = solve_matches(s.pixels_left, s.pixels_right, cam, out_dir=tmp_path / "run", rng=0)
+    saved = json.loads((tmp_path / "run" / "result.json").read_text())
+    assert saved["status"] == record["status"] == "ok"
+    assert saved["diagnostics"]["competitor_search"] is True
+    assert saved["competing_minima"], "the R ~ I minimum of this seed at least"
+    for c in saved["competing_minima"]:
+        assert np.asarray(c["R"]).shape == (3, 3) and len(c["t"]) == 3 and len(c["q"]) == 4
+        assert c["delta_chi2"] > 0 and c["inliers"] == c["behind"] + c["in_front"]
+        assert isinstance(c["physical"], bool) and isinstance(c["distinct"], bool)

@@ -876,6 +876,21 @@ def test_two_physical_minima_the_data_cannot_tell_apart_are_ambiguous():
     others = [m for m in ro.minima if m.delta_chi2 is not None and m.delta_chi2 > 0]
     close = [m for m in others if m.delta_chi2 < solver.AMBIGUITY_CHI2 and m.behind == 0]
     assert close
-    assert all(np.rad2deg(rotation_angle(m.R, ro.R)) > solver.DISTINCT_SIGMAS * ro.rotation_sigma_deg
-               or np.rad2deg(direction_angle(m.t, ro.t)) > solver.DISTINCT_SIGMAS * ro.baseline_sigma_deg
-               for m in close)
+    # ... and outside the answer's own 95 % confidence region, and 2 of its sigmas.
+    assert all(solver.pose_mahalanobis2(ro.R, ro.t, ro.covariance, ro.covariance_basis, m.R, m.t)
+               > solver.AMBIGUITY_CHI2 for m in close)
+
+
+def test_pose_mahalanobis2_inverts_the_covariance_coordinates():
+    # A pose built from tangent coordinates (omega, beta) has exactly delta^T C^-1 delta.
+    s = make_scene("general", n=200, sigma_px=1.0, rng=3)
+    ro = relative_orientation(s.rays_left, s.rays_right, ray_jacobian_left=s.ray_jacobian_left,
+                              ray_jacobian_right=s.ray_jacobian_right, sigma_left=1.0, sigma_right=1.0, rng=0)
+    rng = np.random.default_rng(4)
+    C = ro.covariance
+    for delta in rng.multivariate_normal(np.zeros(5), C, size=5):
+        R2 = geometry.exp_so3(delta[:3]) @ ro.R
+        b2 = ro.baseline + ro.covariance_basis @ delta[3:]
+        d2 = solver.pose_mahalanobis2(ro.R, ro.t, C, ro.covariance_basis, R2, -b2 / np.linalg.norm(b2))
+        assert d2 == pytest.approx(float(delta @ np.linalg.solve(C, delta)), rel=1e-6)
+    assert solver.pose_mahalanobis2(ro.R, ro.t, C, ro.covariance_basis, ro.R, -ro.t) == np.inf
