@@ -205,11 +205,12 @@ COMPETITOR_SEARCH = "loose"
 COMPETITOR_SIGMA_DEG = 0.5
 # The search's starts (solver.search_families): the 60 rotations of the icosahedral group, an
 # even cover (in a narrow field the unit-weight basin of the truth's family can be small: 16
-# random starts missed it in 2 of 24 object_orbit trials; a step costs the same for 60 starts
-# as for 16), one batch (COMPETITOR_MAX_STARTS); the COMPETITOR_FAMILIES families of lowest
-# unit-weight error refined.
-COMPETITOR_STARTS = 60
-COMPETITOR_MAX_STARTS = 60
+# random starts missed it in 2 of 24 object_orbit trials), and COMPETITOR_RANDOM_STARTS random
+# ones (the group alone missed it in 1 of 2 other trials), in one batch (a step costs about
+# the same for 76 starts as for 16); the COMPETITOR_FAMILIES families of lowest unit-weight
+# error refined (a family found on both sets once).
+COMPETITOR_MAX_STARTS = 76
+COMPETITOR_RANDOM_STARTS = 16
 COMPETITOR_FAMILIES = 4
 # The chosen member of the family must beat the next by this fraction of the inliers.
 CHEIRALITY_MARGIN = 0.1
@@ -1124,7 +1125,8 @@ def _compete(solution, inliers, sigma, cut, refit, rng, lT, rT, inv_l, inv_r, se
     lT, rT : (3, N) ndarray
     inv_l, inv_r : (N,) ndarray
     search_cut : float
-        Pixels: the search runs on the inliers and the pairs within this of the answer.
+        Pixels: the search runs on the inliers, and on them with the pairs within this of the
+        answer.
 
     Returns
     -------
@@ -1148,15 +1150,27 @@ def _compete(solution, inliers, sigma, cut, refit, rng, lT, rT, inv_l, inv_r, se
                 and base < max(0.1 * ref.baseline_sigma_deg, np.rad2deg(SAME_POSE_RAD)))
 
     res0 = _sampson_pose_px(solution.R, solution.t, lT, rT, inv_l, inv_r)
-    mask = inliers | (np.abs(res0) < search_cut)
-    lT_s, rT_s = np.ascontiguousarray(lT[:, mask]), np.ascontiguousarray(rT[:, mask])
-    found = []
-    for m in solver.search_families(lT_s, rT_s, rng, starts=COMPETITOR_STARTS, max_starts=COMPETITOR_MAX_STARTS,
-                                    start_strategy="group")[:COMPETITOR_FAMILIES]:
-        # The unit-weight minima of a narrow field are far from the weighted ones (the
-        # unit-weight error favours a baseline along the line of sight): each is refined.
-        R1, b1 = _refine_on(lT_s.T, rT_s.T, inv_l[mask], inv_r[mask], m.R, -m.t)
-        found.append((R1, -b1))
+    wide = inliers | (np.abs(res0) < search_cut)
+    found, seen = [], []
+    # The search on the inliers, and on the wider set where it differs: a wrong minimum's EM
+    # keeps only the pairs near it (the object ring's pair21: 43 of 94), while a few outliers
+    # in the wider set can hide a narrow unit-weight basin (object_orbit n = 60 at 20 %).
+    for mask in (inliers, wide) if wide.sum() > inliers.sum() else (inliers,):
+        lT_s, rT_s = np.ascontiguousarray(lT[:, mask]), np.ascontiguousarray(rT[:, mask])
+        # The group's rotations and a random cover in one batch: the unit-weight basin of the
+        # truth's family can be narrow enough to fall between the group's rotations
+        # (object_orbit n = 60: 1 of 2 misses).
+        families = solver.search_families(lT_s, rT_s, rng, starts=COMPETITOR_RANDOM_STARTS,
+                                          max_starts=COMPETITOR_MAX_STARTS, start_strategy="group+random")
+        for m in families[:COMPETITOR_FAMILIES]:
+            # The same family found on the other set needs no second refinement.
+            if any(solver._same_family(m.q, m.d, q0, d0, 1e-5) for q0, d0 in seen):
+                continue
+            seen.append((m.q, m.d))
+            # The unit-weight minima of a narrow field are far from the weighted ones (the
+            # unit-weight error favours a baseline along the line of sight): each is refined.
+            R1, b1 = _refine_on(lT_s.T, rT_s.T, inv_l[mask], inv_r[mask], m.R, -m.t)
+            found.append((R1, -b1))
     current = {"solution": solution, "inliers": inliers, "sigma": sigma, "cut": cut, "extra": None,
                "pose": (solution.R, solution.t), "refitted": True}
     current["deviance"] = judge(*current["pose"])[0]

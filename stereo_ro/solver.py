@@ -905,6 +905,9 @@ def _group_families(q, d, member_same, tol=1e-7):
 
 
 def _starts(strategy, count, batch, rng):
+    if strategy == "group+random":  # (search_families) the group's 60 rotations and `count` random ones
+        group = horn.rotation_group("icosahedral") if batch == 0 else np.empty((0, 4))
+        return np.concatenate([group, horn.random_quaternions(count, rng)])
     if strategy == "random" or (batch > 0 and strategy not in START_STRATEGIES):
         return horn.random_quaternions(count, rng)
     if strategy == "group":
@@ -1003,6 +1006,9 @@ def search_families(lT, rT, rng, starts=16, max_starts=64, start_strategy="rando
     represented by its member with most pairs in front (:func:`_minimum`), lowest unit-weight
     error first. For callers that refine and judge the minima their own way (the robust
     estimator's competing minima).
+
+    ``start_strategy`` may also be ``"group+random"``: the 60 rotations of the icosahedral
+    group and ``starts`` random ones in one batch (one iteration of all of them at once).
 
     Returns
     -------
