@@ -1112,7 +1112,8 @@ def _compete(solution, inliers, sigma, cut, refit, rng, lT, rT, inv_l, inv_r, se
     on all pairs by :func:`_mixture_deviance` with pairs behind a camera beyond their noise
     counted as outliers (cheirality is part of the criterion), those within
     ``COMPETITOR_REFIT_CHI2`` of the answer are re-fitted by EM (``refit``) from there, and
-    the lowest deviance is the answer.
+    the lowest deviance is the answer, provided the MSAC judgement with cheirality on all
+    pairs (:func:`_msac_judge`) agrees that it beats the answer it replaces.
 
     Parameters
     ----------
@@ -1194,6 +1195,16 @@ def _compete(solution, inliers, sigma, cut, refit, rng, lT, rT, inv_l, inv_r, se
         if not any(same(e["pose"], u["pose"], u.get("solution") or solution) for u in unique):
             unique.append(e)
     best = next(e for e in unique if e["refitted"])
+    if best is not current:
+        # Leaving the answer takes the MSAC judgement with cheirality on all pairs too (the
+        # near-planar stage's criterion): where the two disagree the answer stays, and the
+        # competitor (a negative delta_chi2) makes it ambiguous.
+        l_all, r_all = lT.T, rT.T
+        cut3 = INLIER_SIGMAS * sigma
+        stay = _msac_judge(*current["pose"], l_all, r_all, lT, rT, inv_l, inv_r, cut3)[0]
+        move = _msac_judge(*best["pose"], l_all, r_all, lT, rT, inv_l, inv_r, cut3)[0]
+        if move >= stay:
+            best = current
     answer = best["solution"]
     d_best, res_best, behind_best = judge(*best["pose"])
     behind_answer = int(np.sum(behind_best & (np.abs(res_best) < best["cut"])))
