@@ -38,6 +38,7 @@ import numpy as np
 
 from .camera import Camera, estimate_from_pixels
 from .errors import InputError, RunCutShort
+from .statuses import USABLE_STATUSES
 
 __all__ = [
     "OUTPUT_FILES",
@@ -60,8 +61,7 @@ __all__ = [
 
 # The files a run writes; result.json last (it marks a complete run).
 OUTPUT_FILES = ("extrinsics.yml", "matches.npz", "report.html", "result.json")
-# Statuses whose pose can be used as it is (RobustResult.ok).
-USABLE_STATUSES = ("ok", "near_planar")
+# USABLE_STATUSES (from stereo_ro.robust, the one table of statuses): the pose can be used as it is.
 
 
 # ---------------------------------------------------------------------------
@@ -498,6 +498,7 @@ def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, 
         "baseline_mm": baseline_mm, "T_units": "unit" if baseline_mm is None else "mm",
         "baseline_source": baseline_source, "calibration": cameras.record(),
         "diagnostics": {k: v for k, v in result.diagnostics.items() if k != "timings"},
+        "competing_minima": result.competing_minima,
         "opencv": opencv, "inputs": inputs, "cameras": {"left": repr(cam_l), "right": repr(cam_r)},
         "warnings": warnings, "files": [], "timings": timings, "versions": versions(),
     }

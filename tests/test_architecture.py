@@ -7,7 +7,7 @@ import pytest
 
 import stereo_ro
 
-CORE = ["quaternion", "horn", "solver", "minimal", "robust", "geometry", "scene", "bundle", "rig", "reduction", "pairing",
+CORE = ["statuses", "quaternion", "horn", "solver", "minimal", "robust", "geometry", "scene", "bundle", "rig", "reduction", "pairing",
         "errors"]
 FORBIDDEN = {"cv2", "click", "yaml"}
 

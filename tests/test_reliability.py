@@ -19,7 +19,8 @@ import pytest
 from click.testing import CliRunner
 
 from stereo_ro.cli import main
-from stereo_ro.errors import STATUS_EXIT, ExitCode, exit_code_for_status
+from stereo_ro.errors import ExitCode
+from stereo_ro.statuses import STATUS_TABLE, exit_code_for_status
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_hardening import hidden, make_rig  # noqa: E402  (the rendered rigs of issue 9)
@@ -100,8 +101,12 @@ def test_usage_errors_are_one_line_exit_2(args, pattern):
 def test_every_status_maps_to_one_exit_code():
     from stereo_ro.pipeline import USABLE_STATUSES
 
-    for status, code in STATUS_EXIT.items():
-        assert exit_code_for_status(status) == code
+    assert set(USABLE_STATUSES) == {"ok", "near_planar"}
+    for status in ("too_few_matches", "identical_views", "ambiguous", "low_parallax", "pure_rotation"):
+        assert status in STATUS_TABLE
+    for status, (usable, _, _) in STATUS_TABLE.items():
+        code = exit_code_for_status(status)
+        assert code == (ExitCode.OK if usable else ExitCode.ESTIMATE_FAILED), status
         assert (code == ExitCode.OK) == (status in USABLE_STATUSES), status
     assert exit_code_for_status("a status added later") == ExitCode.ESTIMATE_FAILED  # never 0 by accident
     assert [int(c) for c in ExitCode] == [0, 1, 2, 3, 4, 130, 143]

@@ -3,9 +3,11 @@
 import numpy as np
 import pytest
 
-from stereo_ro import InputError, geometry
+from stereo_ro import InputError, geometry, robust
 from stereo_ro.robust import STATUSES, estimate_relative_orientation, estimate_sigma, sampson_px
 from stereo_ro.scene import make_scene, pinhole_rays
+
+from shared_data import SHARED
 
 
 def contaminate(scene, fraction, seed):
@@ -76,6 +78,8 @@ def test_pure_rotation_reports_rotation_and_no_baseline():
     rays_r, jac_r = pinhole_rays(s.K_right, pix_r)
     out = solve(s, rays_r, jac_r)
     assert out.status == "pure_rotation", out.message
+    # The evidence: the F test of the rotation-only model does not reject it.
+    assert out.diagnostics["rotation_only_F"] < out.diagnostics["rotation_only_F_limit"]
     assert np.all(np.isnan(out.t))
     # The rotation of a rotation-only fit: 0.5 px over an 800 px focal length and 300 rays.
     assert np.rad2deg(geometry.rotation_angle(out.R, R)) < 0.05
@@ -89,23 +93,55 @@ def test_too_few_inliers():
     assert "12" in out.message
 
 
-def test_low_parallax():
-    # Points 150 baselines away: parallax about 0.4 deg, far above the 0.1 px noise.
-    rng = np.random.default_rng(61)
-    K = np.array([[800.0, 0, 640], [0, 800, 480], [0, 0, 1]])
-    pix_l = rng.uniform([0, 0], [1280, 960], (400, 2))
-    rays_l, jac_l = pinhole_rays(K, pix_l)
-    X = rays_l * (rng.uniform(140, 160, 400) / rays_l[:, 2])[:, None]
-    R = geometry.exp_so3([0.01, -0.02, 0.005])
-    t = np.array([-1.0, 0.05, 0.02])
+def far_scene(depth, sigma, seed, n, forward=False):
+    """Points far away (``depth`` in baselines) seen sideways (f = 800 px) or forward (KITTI-like, f = 720 px)."""
+    rng = np.random.default_rng(seed)
+    if forward:
+        K, size = np.array([[720.0, 0, 620], [0, 720, 188], [0, 0, 1]]), [1241, 376]
+        t = np.array([0.02, 0.01, -1.0])
+    else:
+        K, size = np.array([[800.0, 0, 640], [0, 800, 480], [0, 0, 1]]), [1280, 960]
+        t = np.array([-1.0, 0.05, 0.02])
     t /= np.linalg.norm(t)
+    R = geometry.exp_so3(np.deg2rad([0.3, -1.0, 0.2]))
+    pix_l = rng.uniform([0, 0], size, (4 * n, 2))
+    rays_l, _ = pinhole_rays(K, pix_l)
+    X = rays_l * (rng.uniform(*depth, 4 * n) / rays_l[:, 2])[:, None]
     Xr = X @ R.T + t
-    pix_r = (Xr @ K.T)[:, :2] / (Xr @ K.T)[:, 2:] + 0.1 * rng.standard_normal((400, 2))
-    rays_l, jac_l = pinhole_rays(K, pix_l + 0.1 * rng.standard_normal((400, 2)))
-    rays_r, jac_r = pinhole_rays(K, pix_r)
+    pix_r = (Xr @ K.T)[:, :2] / (Xr @ K.T)[:, 2:]
+    seen = (Xr[:, 2] > 0) & np.all((pix_r >= 0) & (pix_r < size), axis=1)
+    pix_l, pix_r = pix_l[seen][:n], pix_r[seen][:n]
+    rays_l, jac_l = pinhole_rays(K, pix_l + sigma * rng.standard_normal((n, 2)))
+    rays_r, jac_r = pinhole_rays(K, pix_r + sigma * rng.standard_normal((n, 2)))
+    return rays_l, jac_l, rays_r, jac_r, R, t
+
+
+def test_low_parallax_is_a_baseline_the_covariance_does_not_determine():
+    # 60 points 150-200 baselines away at 0.5 px: a rotation alone is rejected (the parallax,
+    # about 0.25 deg = 3.5 px, is there), but the baseline direction's 1-sigma error exceeds 5 deg.
+    rays_l, jac_l, rays_r, jac_r, R, t = far_scene((150, 200), 0.5, seed=2, n=60)
     out = estimate_relative_orientation(rays_l, rays_r, ray_jacobian_left=jac_l, ray_jacobian_right=jac_r, rng=0)
     assert out.status == "low_parallax", out.message
+    assert out.baseline_sigma_deg > robust.BASELINE_SIGMA_MAX_DEG
+    assert out.diagnostics["rotation_only_F"] > out.diagnostics["rotation_only_F_limit"]
+    # The pose is still the estimate, within its own (wide) uncertainty.
+    assert np.rad2deg(geometry.rotation_angle(out.R, R)) < 5 * out.rotation_sigma_deg
+    assert np.rad2deg(geometry.direction_angle(out.t, t)) < 5 * out.baseline_sigma_deg
+    assert not out.ok
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_forward_motion_with_low_parallax_and_a_determined_baseline_is_ok(seed):
+    # KITTI-like: a camera driving forward, points 8-100 baselines ahead, 0.5 px. The median
+    # parallax is below 0.5 deg (the old parallax rule called this low_parallax and exited 3),
+    # yet the baseline is determined to a few tenths of a degree: the status is ok.
+    rays_l, jac_l, rays_r, jac_r, R, t = far_scene((8, 100), 0.5, seed=seed, n=400, forward=True)
+    out = estimate_relative_orientation(rays_l, rays_r, ray_jacobian_left=jac_l, ray_jacobian_right=jac_r, rng=0)
     assert out.diagnostics["median_parallax_deg"] < 0.5
+    assert out.status == "ok", out.message
+    assert out.baseline_sigma_deg < 1.0
+    assert np.rad2deg(geometry.rotation_angle(out.R, R)) < 5 * out.rotation_sigma_deg
+    assert np.rad2deg(geometry.direction_angle(out.t, t)) < 5 * out.baseline_sigma_deg
 
 
 def test_twisted_pair_ambiguity_is_reported():
@@ -125,8 +161,8 @@ def test_twisted_pair_ambiguity_is_reported():
 
 
 def test_every_status_is_documented():
-    assert set(STATUSES) == {"ok", "near_planar", "pure_rotation", "low_parallax", "ambiguous_twisted_pair",
-                             "too_few_inliers"}
+    assert set(STATUSES) == {"ok", "near_planar", "pure_rotation", "ambiguous", "low_parallax",
+                             "ambiguous_twisted_pair", "too_few_inliers"}
 
 
 def test_deterministic_for_a_seed():
@@ -598,3 +634,90 @@ def test_depth_ratio_stays_finite_where_a_pair_has_no_depth(monkeypatch):
     ratio = robust.depth_likelihood_ratio(s.rays_left.T.copy(), rays_r.T.copy(), R, t, w, noise, noise,
                                           np.ones(300, bool))
     assert np.all(np.isfinite(ratio)) and np.all(ratio >= 0)
+
+
+# ---------------------------------------------------------------------------
+# Narrow fields: the rotation/translation confusion (issue 15)
+
+OBJECT_RING = SHARED / "data" / "object_ring_matches" / "matches.npz"
+needs_object_ring = pytest.mark.skipif(not OBJECT_RING.is_file(), reason="shared object_ring_matches not available")
+
+
+def errors_deg(out, R_true, t_true):
+    return (np.rad2deg(geometry.rotation_angle(out.R, R_true)), np.rad2deg(geometry.direction_angle(out.t, t_true)))
+
+
+@needs_object_ring
+@pytest.mark.parametrize("pair, status", [("pair02", "ok"), ("pair21", "low_parallax"), ("pair28", "ok")])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_object_ring_pairs_are_not_taken_for_a_rotation(pair, status, seed):
+    # Real SIFT matches of a small object in a narrow field (f ~ 3300 px), the camera orbiting it
+    # by 7.7 deg. Before the search for competing minima, RANSAC's basin won on these seeds:
+    # R ~ I (7.4-7.8 deg off, the truth's own angle) with a tiny parallax. pair21's data leave
+    # its baseline undetermined (1-sigma about 7 deg): low_parallax, with the pose within its sigmas.
+    data = np.load(OBJECT_RING)
+    rays_l, jac_l = pinhole_rays(data[f"{pair}/K_left"], data[f"{pair}/points_left"])
+    rays_r, jac_r = pinhole_rays(data[f"{pair}/K_right"], data[f"{pair}/points_right"])
+    out = estimate_relative_orientation(rays_l, rays_r, ray_jacobian_left=jac_l, ray_jacobian_right=jac_r, rng=seed)
+    assert out.status == status, out.message
+    rot, base = errors_deg(out, data[f"{pair}/R_true"], data[f"{pair}/t_true_unit"])
+    # Within 3 predicted sigmas of a truth that is itself measured (the data set's calibration).
+    assert rot < 3 * out.rotation_sigma_deg and base < 3 * out.baseline_sigma_deg, (rot, base)
+    assert out.diagnostics["competitor_search"]
+    # The R ~ I minimum is among the competitors, far worse once cheirality counts.
+    rotation_only = [c for c in out.competing_minima if np.rad2deg(geometry.rotation_angle(c["R"], np.eye(3))) < 1.0]
+    assert rotation_only and min(c["delta_chi2"] for c in rotation_only) > robust.AMBIGUITY_CHI2
+
+
+@pytest.mark.parametrize("n, seed", [(60, 1), (60, 6), (60, 7), (150, 4), (150, 9)])
+def test_object_orbit_finds_the_minimum_the_ransac_basin_misses(n, seed):
+    # The synthetic twin of the object ring (scene kind object_orbit, sigma 0.4 px): on these
+    # seeds the RANSAC model's basin is R ~ I (7.7-8.3 deg off, with COMPETITOR_SEARCH = "never").
+    s = make_scene("object_orbit", n=n, sigma_px=0.4, rng=seed)
+    out = solve(s, s.rays_right, s.ray_jacobian_right)
+    assert out.status == "ok", out.message
+    rot, base = errors_deg(out, s.R_right_from_left, s.t_right_from_left)
+    assert rot < 5 * out.rotation_sigma_deg and base < 5 * out.baseline_sigma_deg, (rot, base)
+    # sigma from the data: relative standard error 1 / sqrt(2 n), allow 5.
+    assert abs(out.sigma_px - 0.4) < 0.4 * 5 / np.sqrt(2 * n)
+    for c in out.competing_minima:
+        assert c["delta_chi2"] > 0 and c["inliers"] == c["behind"] + c["in_front"]
+
+
+def test_object_orbit_with_outliers():
+    s = make_scene("object_orbit", n=150, sigma_px=0.4, rng=3)
+    rays_r, jac_r, truth = contaminate(s, 0.2, seed=4)
+    out = solve(s, rays_r, jac_r)
+    assert out.status == "ok", out.message
+    rot, base = errors_deg(out, s.R_right_from_left, s.t_right_from_left)
+    assert rot < 5 * out.rotation_sigma_deg and base < 5 * out.baseline_sigma_deg, (rot, base)
+    assert np.sum(truth & ~out.inliers) <= 0.01 * truth.sum() + 3
+
+
+def test_the_status_table_is_the_one_place():
+    assert robust.USABLE_STATUSES == ("ok", "near_planar")
+    assert set(robust.POOLABLE_STATUSES) == {"ok", "near_planar", "ambiguous", "low_parallax"}
+    for status in STATUSES:
+        assert robust.status_exit_code(status) == (0 if status in robust.USABLE_STATUSES else 3)
+    with pytest.raises(ValueError):
+        robust.status_exit_code("fine")
+
+
+def test_result_json_carries_the_competing_minima(tmp_path):
+    # The pipeline writes every competing minimum (pose, chi-square difference, cheirality) into result.json.
+    import json
+
+    from stereo_ro.camera import Camera
+    from stereo_ro.pipeline import solve_matches
+
+    s = make_scene("object_orbit", n=60, sigma_px=0.4, rng=1)
+    cam = Camera(s.K_left, np.zeros(5), s.size_left)
+    record = solve_matches(s.pixels_left, s.pixels_right, cam, out_dir=tmp_path / "run", rng=0)
+    saved = json.loads((tmp_path / "run" / "result.json").read_text())
+    assert saved["status"] == record["status"] == "ok"
+    assert saved["diagnostics"]["competitor_search"] is True
+    assert saved["competing_minima"], "the R ~ I minimum of this seed at least"
+    for c in saved["competing_minima"]:
+        assert np.asarray(c["R"]).shape == (3, 3) and len(c["t"]) == 3 and len(c["q"]) == 4
+        assert c["delta_chi2"] > 0 and c["inliers"] == c["behind"] + c["in_front"]
+        assert isinstance(c["physical"], bool) and isinstance(c["distinct"], bool)

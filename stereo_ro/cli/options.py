@@ -3,7 +3,7 @@
 The exit statuses are :class:`stereo_ro.errors.ExitCode` (README, "Exit status"): 0 success; 2 bad
 input (one line ``stereo-ro: error: <file>: <problem>`` on stderr, the traceback only with ``-v``);
 3 the estimate failed or is degenerate (one line with the status and the reason; ``result.json``
-is still written; :func:`stereo_ro.errors.exit_code_for_status`); 4 cut short by the environment
+is still written; :func:`stereo_ro.statuses.exit_code_for_status`); 4 cut short by the environment
 (a worker killed, out of memory, a full disk: finished pairs are kept); 1 a bug of stereo_ro (one
 line, the traceback with ``-v``); 130 Ctrl-C, 143 SIGTERM.
 """
@@ -19,7 +19,8 @@ import warnings
 
 import click
 
-from ..errors import ExitCode, InputError, RunCutShort, Terminated, exit_code_for_status
+from ..errors import ExitCode, InputError, RunCutShort, Terminated
+from ..statuses import exit_code_for_status
 
 # errno values that mean the environment ran out (the input is fine): exit 4, not 2.
 EXHAUSTED_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.ENOMEM, errno.EFBIG}
