@@ -146,11 +146,12 @@ class Executor:
         return False
 
 
-def _init_process():
-    """Start of a reduction worker process: the same settings as the pair pool's workers."""
+def _init_process(parent_pid=None):
+    """Start of a reduction worker process: the same settings as the pair pool's workers
+    (it dies with its parent, ignores Ctrl-C, uses one BLAS thread)."""
     from .batch import _init_worker
 
-    _init_worker(None)
+    _init_worker(None, parent_pid)
 
 
 class LocalExecutor(Executor):
@@ -215,7 +216,7 @@ class LocalExecutor(Executor):
             with _single_threaded_environment():
                 self._pool = ProcessPoolExecutor(max_workers=self.jobs,
                                                  mp_context=multiprocessing.get_context("spawn"),
-                                                 initializer=_init_process)
+                                                 initializer=_init_process, initargs=(os.getpid(),))
                 # Start the workers now, while the environment says one thread each.
                 list(self._pool.map(_noop, range(self.jobs)))
         return self._pool

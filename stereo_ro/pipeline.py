@@ -220,6 +220,7 @@ class _NoEstimate:
         self.rms_px = self.sigma_px = self.threshold_px = np.nan
         self.rotation_sigma_deg = self.baseline_sigma_deg = np.nan
         self.diagnostics = {}
+        self.competing_minima = []  # no search was made
 
 
 def _check_out_dir(out_dir, overwrite):
