@@ -43,7 +43,7 @@ from scipy.special import gammaincc, gammainccinv
 
 from .errors import InputError
 from .geometry import direction_angle, exp_so3, rotation_angle, tangent_basis
-from .rig import DOF, PooledResult, _pair_test
+from .rig import DOF, PooledResult, _pair_test, check_pooling_options
 
 __all__ = ["PairSums", "PooledSolution", "PairSource", "MemorySource", "pair_sums", "robust_average_pose",
            "solve_by_reduction", "pool_by_reduction", "LMOptions"]
@@ -386,12 +386,7 @@ def pool_by_reduction(source, names, rays, sigmas, poses, *, flag_probability=0.
     names = list(names)
     if not names:
         raise InputError("pairs: no pairs to pool")
-    if len(set(names)) != len(names):
-        raise InputError("pairs: pair names must be unique")
-    if not 0.0 < flag_probability < 1.0:
-        raise InputError(f"flag_probability: expected a number in (0, 1), got {flag_probability!r}")
-    if not 0.0 <= max_flagged_fraction < 1.0:
-        raise InputError(f"max_flagged_fraction: expected a number in [0, 1), got {max_flagged_fraction!r}")
+    check_pooling_options(names, flag_probability, max_flagged_fraction)
     rays = [int(n) for n in rays]
     if sum(rays) < 5:
         raise InputError(f"pairs: {sum(rays)} inlier rays in all, need at least 5")

@@ -160,6 +160,16 @@ def _pair_test(o, R, t):
     return max(0.0, chi_pooled - float(own.cost)), rms_px
 
 
+def check_pooling_options(names, flag_probability, max_flagged_fraction):
+    """InputError unless the pair names are unique and the flagging options in their ranges."""
+    if len(set(names)) != len(names):
+        raise InputError("pairs: pair names must be unique")
+    if not 0.0 < flag_probability < 1.0:
+        raise InputError(f"flag_probability: expected a number in (0, 1), got {flag_probability!r}")
+    if not 0.0 <= max_flagged_fraction < 1.0:
+        raise InputError(f"max_flagged_fraction: expected a number in [0, 1), got {max_flagged_fraction!r}")
+
+
 def pool_pairs(observations, *, flag_probability=0.999, max_flagged_fraction=0.5, rng=0, **solver_options):
     """Pool the inliers of all pairs of a rig into one weighted solve; flag disagreeing pairs.
 
@@ -201,13 +211,7 @@ def pool_pairs(observations, *, flag_probability=0.999, max_flagged_fraction=0.5
         raise InputError("pairs: no pairs to pool")
     if not all(isinstance(o, PairObservations) for o in obs):
         raise InputError("pairs: expected PairObservations")
-    names = [o.name for o in obs]
-    if len(set(names)) != len(names):
-        raise InputError("pairs: pair names must be unique")
-    if not 0.0 < flag_probability < 1.0:
-        raise InputError(f"flag_probability: expected a number in (0, 1), got {flag_probability!r}")
-    if not 0.0 <= max_flagged_fraction < 1.0:
-        raise InputError(f"max_flagged_fraction: expected a number in [0, 1), got {max_flagged_fraction!r}")
+    check_pooling_options([o.name for o in obs], flag_probability, max_flagged_fraction)
     total = sum(len(o.rays_left) for o in obs)
     if total < 5:
         raise InputError(f"pairs: {total} inlier rays in all, need at least 5")

@@ -179,6 +179,11 @@ def read_filestorage(path):
     """Every top-level key of a FileStorage file as a dict (``node_value``); a repeated key is an InputError."""
     fs = open_filestorage(path)
     _refuse_repeated_keys(path)
+    return _top_level_fields(fs, path)
+
+
+def _top_level_fields(fs, path):
+    """The top-level keys of an open FileStorage as a dict; the storage is released."""
     try:
         root = fs.root()
         keys = root.keys() if root.isMap() else ()
@@ -208,15 +213,7 @@ def read_filestorage_text(path, text):
         raise InputError(f"{p}: not a valid OpenCV FileStorage file ({msg[:160]})") from None
     if not fs.isOpened():
         raise InputError(f"{p}: cv2.FileStorage cannot open it")
-    try:
-        root = fs.root()
-        keys = root.keys() if root.isMap() else ()
-        out = {k: node_value(root.getNode(k)) for k in keys}
-    finally:
-        fs.release()
-    if not out:
-        raise InputError(f"{p}: no keys (an empty or non-mapping FileStorage file)")
-    return out
+    return _top_level_fields(fs, p)
 
 
 def _write_filestorage(path, items, header):
