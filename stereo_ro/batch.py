@@ -70,6 +70,14 @@ def _solve_one(name, left, right, cameras, out_dir, features, robust, baseline_m
     """
     from .pipeline import solve_pair
 
+    if fingerprint is not None:
+        from .runstate import differences
+
+        existing = _read_existing(out_dir)
+        if existing is not None and not differences(existing.get("fingerprint"), fingerprint):
+            # Tasks run at least once: an executor retries a pair whose worker died after it
+            # had committed the pair's folder. That committed result is this pair's answer.
+            return name, existing, None
     try:
         record = solve_pair(left, right, cameras, out_dir=out_dir, features=features, robust=robust,
                             baseline_mm=baseline_mm, rng=seed, overwrite=overwrite, report=False, name=name,

@@ -164,3 +164,25 @@ def test_workers_of_another_version_get_no_task(monkeypatch):
     monkeypatch.setattr(stereo_ro, "__version__", "0.0.0")
     with pytest.raises(InputError, match=r"workers run stereo_ro .*this client runs stereo_ro 0.0.0"):
         DaskExecutor("local:1", DaskOptions(processes=True))
+
+
+def test_a_pair_task_run_again_after_its_commit_returns_the_committed_result(tmp_path):
+    """At-least-once executors (Dask retries the task of a worker that died after committing):
+    a second run of the same pair task returns the committed record; another fingerprint does not."""
+    from stereo_ro.batch import _solve_one, pair_fingerprint
+    from stereo_ro.pairing import pair_images
+    from stereo_ro.pipeline import load_calibration
+
+    cam_l, cam_r, _ = load_calibration(SAMPLE / "intrinsics.yml")
+    p = pair_images(SAMPLE / "left", SAMPLE / "right").pairs[0]
+    fp = pair_fingerprint(p, (cam_l, cam_r), None, None, None, 0, "calibrate")
+    folder = tmp_path / p.name
+    args = (p.name, str(p.left), str(p.right), (cam_l, cam_r), str(folder), None, None, None, 0, False)
+    name, first, error = _solve_one(*args, fp)
+    assert error is None and first["status"] == "ok"
+    again_name, again, again_error = _solve_one(*args, fp)
+    assert again_error is None and again_name == name
+    assert again["R"] == first["R"] and again["fingerprint"]["digest"] == fp["digest"]
+    other = pair_fingerprint(p, (cam_l, cam_r), None, None, None, 1, "calibrate")  # another seed
+    _, none, refused = _solve_one(*args[:-2], 1, False, other)
+    assert none is None and "already holds results" in refused
