@@ -134,3 +134,16 @@ def test_metric_writers_refuse_a_unit_baseline_in_one_line(tmp_path):
         msg = str(info.value)
         assert "\n" not in msg and name in msg and "needs a metric baseline" in msg and "--baseline" in msg
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("model", ["ds", "eucm", "omni"])
+def test_ros_refuses_a_camera_its_distortion_models_cannot_hold(tmp_path, model):
+    """ROS readers take plumb_bob / rational_polynomial as OpenCV's: a wide model written there
+    would be read as another lens. Refused in one line, nothing written."""
+    from stereo_ro.io import write_ros_camera_info
+
+    with pytest.raises(InputError) as info:
+        write_ros_camera_info(tmp_path / "left.yaml", tmp_path / "right.yaml", _calib(PAIRS[model]))
+    msg = str(info.value)
+    assert "\n" not in msg and f"cannot hold a {model} camera" in msg
+    assert list(tmp_path.iterdir()) == []

@@ -301,6 +301,11 @@ def _ros_distortion(cam, path):
     d = np.asarray(cam.dist, dtype=float)
     if cam.model == "fisheye":
         return "equidistant", d
+    if cam.model != "pinhole":
+        # ROS's distortion models are OpenCV's: a ds, eucm or omni camera written as plumb_bob
+        # would be read as a different lens by every ROS node.
+        raise InputError(f"{path}: ROS camera_info cannot hold a {cam.model} camera (plumb_bob, "
+                         "rational_polynomial and equidistant only); write kalibr or basalt instead")
     if d.size == 0:
         return "plumb_bob", np.zeros(5)
     if d.size == 4:
