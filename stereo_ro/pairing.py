@@ -264,6 +264,17 @@ def _auto_rule(left, right):
     return "frame_number"
 
 
+def sequence_frame_files(folder, step):
+    """The frame images of ``folder`` in order; InputError for a bad ``step`` or too few frames."""
+    if isinstance(step, bool) or not isinstance(step, int) or step < 1:
+        raise InputError(f"step: expected a positive integer, got {step!r}")
+    frames = _images(folder, "frames")
+    if len(frames) <= step:
+        raise InputError(f"{folder}: {len(frames)} frame{'s' if len(frames) != 1 else ''}, "
+                         f"need at least {step + 1} for step {step}")
+    return frames
+
+
 def sequence_frames(folder, step=1):
     """Consecutive frame pairs of one camera: image ``i`` with image ``i + step``.
 
@@ -284,11 +295,6 @@ def sequence_frames(folder, step=1):
     InputError
         No images, fewer than ``step + 1`` frames, a bad step.
     """
-    if isinstance(step, bool) or not isinstance(step, int) or step < 1:
-        raise InputError(f"step: expected a positive integer, got {step!r}")
-    frames = _images(folder, "frames")
-    if len(frames) <= step:
-        raise InputError(f"{folder}: {len(frames)} frame{'s' if len(frames) != 1 else ''}, "
-                         f"need at least {step + 1} for step {step}")
+    frames = sequence_frame_files(folder, step)
     names = _unique([_safe_name(f"{a.stem}_{b.stem}") for a, b in zip(frames, frames[step:])])
     return [ImagePair(n, a, b) for n, a, b in zip(names, frames, frames[step:])]

@@ -61,15 +61,9 @@ def iter_sequence_pairs(frames, step):
 
 
 def _frames(folder, step):
-    from .pairing import _images
+    from .pairing import sequence_frame_files
 
-    if isinstance(step, bool) or not isinstance(step, int) or step < 1:
-        raise InputError(f"step: expected a positive integer, got {step!r}")
-    frames = _images(folder, "frames")
-    if len(frames) <= step:
-        raise InputError(f"{folder}: {len(frames)} frame{'s' if len(frames) != 1 else ''}, "
-                         f"need at least {step + 1} for step {step}")
-    return frames
+    return sequence_frame_files(folder, step)
 
 
 def count_pairs(folder, step):

@@ -109,15 +109,20 @@ def open_filestorage(path):
                          "(refused unread)")
     if p.suffix.lower() not in (".yml", ".yaml", ".xml", ".json"):
         raise InputError(f"{p}: cv2.FileStorage needs a .yml, .yaml, .xml or .json name")
+    return _open_storage(p, str(p), cv2.FILE_STORAGE_READ)
+
+
+def _open_storage(path, source, flags):
+    """``cv2.FileStorage(source, flags)`` opened for reading; OpenCV's errors as one InputError naming ``path``."""
     try:
-        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+        fs = cv2.FileStorage(source, flags)
     except (cv2.error, SystemError) as exc:
         cause = exc.__cause__ if isinstance(exc, SystemError) and exc.__cause__ is not None else exc
         msg = " ".join(str(cause).split())
         msg = msg.split("error: ")[-1] if "error: " in msg else msg
-        raise InputError(f"{p}: not a valid OpenCV FileStorage file ({msg[:160]})") from None
+        raise InputError(f"{path}: not a valid OpenCV FileStorage file ({msg[:160]})") from None
     if not fs.isOpened():
-        raise InputError(f"{p}: cv2.FileStorage cannot open it")
+        raise InputError(f"{path}: cv2.FileStorage cannot open it")
     return fs
 
 
@@ -204,16 +209,7 @@ def read_filestorage_text(path, text):
     p = Path(path)
     if p.suffix.lower() in (".yml", ".yaml", ".xml", ".json"):
         return read_filestorage(p)
-    try:
-        fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
-    except (cv2.error, SystemError) as exc:
-        cause = exc.__cause__ if isinstance(exc, SystemError) and exc.__cause__ is not None else exc
-        msg = " ".join(str(cause).split())
-        msg = msg.split("error: ")[-1] if "error: " in msg else msg
-        raise InputError(f"{p}: not a valid OpenCV FileStorage file ({msg[:160]})") from None
-    if not fs.isOpened():
-        raise InputError(f"{p}: cv2.FileStorage cannot open it")
-    return _top_level_fields(fs, p)
+    return _top_level_fields(_open_storage(p, text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY), p)
 
 
 def _write_filestorage(path, items, header):
