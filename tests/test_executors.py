@@ -97,28 +97,57 @@ def test_unreachable_scheduler_is_one_line_and_exit_2(tmp_path):
     assert not (tmp_path / "o" / "result.json").exists()
 
 
-def _kill_a_busy_worker(executor, state):
-    """A progress callback that SIGKILLs a worker running a pair, once (at the first finished pair)."""
-    def progress(outcome, done, total):
-        if state:
+class _KillOnceMidTask:
+    """A worker plugin that SIGKILLs its own worker as a pair task starts executing, once per run.
+
+    The kill comes from inside the worker at the task's transition to "executing", so the task
+    is certainly running (a kill chosen from the client's view of the cluster can land after the
+    task has finished, and a finished result that is lost is recomputed, not failed). "Once" is a
+    marker file created with O_EXCL: the first worker to create it dies, no other. With
+    ``task_index`` only the task of that pair index (the key's last field) triggers it.
+    """
+
+    name = "stereo_ro-test-kill-once"
+
+    def __init__(self, marker, task_index=None):
+        self.marker = str(marker)
+        self.task_index = task_index
+
+    def setup(self, worker):
+        pass
+
+    def teardown(self, worker):
+        pass
+
+    def transition(self, key, start, finish, **kwargs):
+        if finish != "executing" or not str(key).startswith("stereo_ro-"):
             return
-        busy = [w for w, keys in executor.client.processing().items() if keys]
-        if busy:
-            pids = executor.client.run(os.getpid, workers=busy[:1])
-            os.kill(next(iter(pids.values())), signal.SIGKILL)
-            state["killed"] = busy[:1]
-    return progress
+        if self.task_index is not None and not str(key).endswith(f"-{self.task_index}"):
+            return
+        try:
+            os.close(os.open(self.marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        except FileExistsError:
+            return
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _kill_one_worker_mid_task(executor, marker, task_index=None):
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    plugin = type("KillOnceMidTask", (_KillOnceMidTask, WorkerPlugin), {})(marker, task_index)
+    executor.client.register_plugin(plugin, name=_KillOnceMidTask.name)
 
 
 @pytest.mark.parametrize("processes", [True, False], ids=["processes", "threads"])
 def test_local_cluster_gives_the_local_pools_results(local_run, tmp_path, processes):
-    """With processes, one is killed mid-run: its pair is retried elsewhere, the results are the same."""
+    """With processes, one is killed mid-task: its pair is retried elsewhere, the results are the same."""
     out = tmp_path / "dask"
-    state = {}
+    marker = tmp_path / "killed"
     with DaskExecutor("local:2", DaskOptions(processes=processes)) as ex:
-        record = calibrate_rig(SAMPLE / "rig.yaml", out, executor=ex,
-                               progress=_kill_a_busy_worker(ex, state) if processes else None)
-    assert bool(state.get("killed")) == processes
+        if processes:
+            _kill_one_worker_mid_task(ex, marker)
+        record = calibrate_rig(SAMPLE / "rig.yaml", out, executor=ex)
+    assert marker.exists() == processes
     assert record["executor"]["kind"] == "dask" and record["executor"]["workers"] == 2
     assert set(record["executor"]["worker_versions"].values()) == {record["versions"]["stereo_ro"]}
     assert not [p for p in (out / "pairs").iterdir() if p.name.startswith(".")]
@@ -129,13 +158,15 @@ def test_a_worker_killed_mid_run_leaves_whole_pairs_and_resume_completes(local_r
     import dask
 
     out = tmp_path / "killed"
-    state = {}
+    marker = tmp_path / "killed-marker"
     # No retry: the pair whose worker is killed ends the run (RunCutShort, exit 4).
     with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
         with DaskExecutor("local:2") as ex:
+            # The last pair starts only after one of the first two (two one-thread workers) ended.
+            _kill_one_worker_mid_task(ex, marker, task_index=2)
             with pytest.raises(RunCutShort, match="--resume"):
-                calibrate_rig(SAMPLE / "rig.yaml", out, executor=ex, progress=_kill_a_busy_worker(ex, state))
-    assert state["killed"]
+                calibrate_rig(SAMPLE / "rig.yaml", out, executor=ex)
+    assert marker.exists()
     assert not (out / "result.json").exists()
     for folder in (out / "pairs").iterdir():  # whole pair folders, or none
         assert folder.name.startswith(".") or (folder / "result.json").is_file()
