@@ -152,7 +152,7 @@ def drift(R, t, covariance, previous):
     """
     from scipy.special import gammaincc
 
-    from .geometry import direction_angle, rotation_angle, tangent_basis
+    from .geometry import direction_angle, log_so3, rotation_angle, tangent_basis
 
     R = np.asarray(R, float)
     t = np.asarray(t, float) / np.linalg.norm(t)
@@ -165,15 +165,16 @@ def drift(R, t, covariance, previous):
     if cov0 is None or covariance is None:
         return out
     cov0 = np.asarray(cov0, float).reshape(5, 5)
-    import cv2
-
-    omega = cv2.Rodrigues(R @ R0.T)[0].ravel()  # R = exp([omega]x) R0 (right-camera frame)
+    omega = log_so3(R @ R0.T)  # R = exp([omega]x) R0 (right-camera frame)
     b, b0 = -t, -t0
     B, B0 = tangent_basis(b), tangent_basis(b0)
     # beta: b0 seen from b, in b's tangent basis (the log map of the sphere)
-    c = float(np.clip(b @ b0, -1.0, 1.0))
+    c = float(b @ b0)
     v = b0 - c * b
-    beta = B.T @ (v / max(np.linalg.norm(v), 1e-300) * math.acos(c)) if c < 1.0 else np.zeros(2)
+    # The angle from its sine and cosine: arccos is ill-conditioned where the directions agree.
+    angle = math.atan2(float(np.linalg.norm(np.cross(b, b0))), c)
+    norm_v = float(np.linalg.norm(v))
+    beta = B.T @ (v / norm_v * angle) if norm_v > 0.0 else np.zeros(2)
     delta = np.r_[omega, -beta]  # the new pose's offset from the previous one
     T = np.eye(5)
     T[3:, 3:] = B.T @ B0

@@ -135,6 +135,18 @@ def exp_so3(omega):
     return quat.to_matrix(quat.from_rotation_vector(omega))
 
 
+def log_so3(R):
+    """Rotation vector ``omega`` (3,), radians, of the rotation matrix ``R``: ``exp_so3(omega) = R``.
+
+    Through the unit quaternion (``omega = 2 atan2(|v|, w) v / |v|``), accurate to rounding
+    near the identity, where the trace formula's arccos is not.
+    """
+    q = quat.canonical(quat.from_matrix(np.asarray(R, dtype=np.float64)))
+    v = q[1:]
+    s = float(np.linalg.norm(v))
+    return 2.0 * v if s == 0.0 else (2.0 * np.arctan2(s, q[0]) / s) * v
+
+
 def tangent_basis(v):
     """Two unit vectors (3, 2) spanning the plane orthogonal to the unit vector ``v`` (3,).
 

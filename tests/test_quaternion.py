@@ -389,3 +389,15 @@ def test_convention_quaternion_order_wxyz():
     wrong = quat.to_matrix(np.array([0.0, 0.0, s, c]))
     assert not np.allclose(wrong, Rz90, atol=1e-3)
     assert np.max(np.abs(wrong - Rz90)) > 0.5
+
+
+def test_log_so3_inverts_exp_so3_near_and_far_from_the_identity():
+    from stereo_ro.geometry import exp_so3, log_so3
+
+    rng = np.random.default_rng(11)
+    for scale in (1e-12, 1e-6, 1e-2, 1.0, 3.0):
+        for _ in range(5):
+            omega = rng.standard_normal(3)
+            omega *= scale / np.linalg.norm(omega)
+            np.testing.assert_allclose(log_so3(exp_so3(omega)), omega, rtol=1e-9, atol=1e-15)
+    np.testing.assert_array_equal(log_so3(np.eye(3)), np.zeros(3))
