@@ -23,7 +23,7 @@ import numpy as np
 from .errors import InputError
 from .reduction import CHUNK, PairSource, chunks, pair_sums, sum_in_order
 
-__all__ = ["RAYS_FILE", "FolderSource", "load_pair_rays"]
+__all__ = ["RAYS_FILE", "FolderSource", "load_pair_sigma_scale", "load_pair_rays"]
 
 RAYS_FILE = "inlier_rays.npz"
 # Per worker process: 144 bytes a ray (two rays and two 3x2 Jacobians), ~5000 pairs of 400 rays.
@@ -84,13 +84,28 @@ def load_pair_rays(folder, cameras):
     return _make_rays_file(folder, cameras, stamp)
 
 
+def load_pair_sigma_scale(folder):
+    """Each inlier's noise relative to the pair's sigma, (N,), from ``matches.npz``; None
+    where the file has none (written before the two-scale noise model) or all are 1."""
+    path = Path(folder) / "matches.npz"
+    try:
+        with np.load(path) as z:
+            if "sigma_scale" not in z.files:
+                return None
+            scale = np.asarray(z["sigma_scale"], float)[np.asarray(z["inliers"], bool)]
+    except (OSError, KeyError, ValueError) as exc:
+        raise InputError(f"{path}: cannot read the matches of the pair ({exc})") from None
+    return None if np.all(scale == 1.0) else scale
+
+
 def _observations(folder, cameras, sigma_px, cache=True):
     """The pair's PairObservations, from this worker's cache (when ``cache``) or its folder."""
     global _cache_bytes
     from .rig import PairObservations
 
     if not cache:
-        return PairObservations(Path(folder).name, *load_pair_rays(folder, cameras), sigma_px)
+        return PairObservations(Path(folder).name, *load_pair_rays(folder, cameras), sigma_px,
+                                sigma_scale=load_pair_sigma_scale(folder))
     try:
         stamp = tuple(_stamp(Path(folder) / "matches.npz").tolist())  # a pair solved again is read again
     except OSError:
@@ -101,7 +116,8 @@ def _observations(folder, cameras, sigma_px, cache=True):
         if hit is not None:
             _cache.move_to_end(key)
             return hit[0]
-    obs = PairObservations(Path(folder).name, *load_pair_rays(folder, cameras), sigma_px)
+    obs = PairObservations(Path(folder).name, *load_pair_rays(folder, cameras), sigma_px,
+                           sigma_scale=load_pair_sigma_scale(folder))
     size = 144 * len(obs.rays_left)
     with _lock:
         if key not in _cache and size <= CACHE_BYTES:

@@ -855,6 +855,12 @@ def _pose_summary(record):
     for key, label in (("rms_px", "RMS"), ("sigma_px", "sigma"), ("threshold_px", "inlier threshold")):
         if _num(record.get(key)) is not None:
             rows.append((label, f"{_fmt(record.get(key), 3)} px"))
+    model = (record.get("diagnostics") or {}).get("noise_model") or {}
+    if model.get("components") == 2:
+        # The inliers' two noise scales (stereo_ro.noise): each pair weighted by its own.
+        scales = ", ".join(f"{_fmt(s, 3)} px ({_fmt(100 * f, 2)} %)"
+                           for s, f in zip(model.get("sigmas_px", []), model.get("fractions", [])))
+        rows.append(("inlier noise, two scales", scales))
     return rows
 
 

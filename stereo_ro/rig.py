@@ -53,6 +53,9 @@ class PairObservations:
         The pair's noise estimate, pixels per coordinate.
     R, t : ndarray or None
         The pair's own pose, for the record (``X_right = R @ X_left + t``).
+    sigma_scale : (N,) ndarray or None
+        Each ray's noise relative to ``sigma_px`` (the pair's noise model gives each inlier
+        its own where the inliers have two scales: :mod:`stereo_ro.noise`); None: all 1.
     """
 
     name: str
@@ -63,6 +66,7 @@ class PairObservations:
     sigma_px: float
     R: np.ndarray | None = None
     t: np.ndarray | None = None
+    sigma_scale: np.ndarray | None = None
 
     def __post_init__(self):
         n = len(self.rays_left)
@@ -78,10 +82,21 @@ class PairObservations:
         if not np.isfinite(s) or s <= 0:
             raise InputError(f"{self.name}: sigma_px: expected a positive number, got {self.sigma_px!r}")
         self.sigma_px = s
+        if self.sigma_scale is not None:
+            a = np.asarray(self.sigma_scale, dtype=np.float64)
+            if a.shape != (n,) or not np.all(np.isfinite(a)) or np.any(a <= 0):
+                raise InputError(f"{self.name}: sigma_scale: expected {n} positive finite values")
+            self.sigma_scale = a
+
+    @property
+    def sigmas_px(self):
+        """Each ray's noise, pixels per coordinate, (N,)."""
+        sigma = np.full(len(self.rays_left), self.sigma_px)
+        return sigma if self.sigma_scale is None else sigma * self.sigma_scale
 
     def covariances(self):
         """Direction covariances ``sigma^2 J J^T`` of both rays, (N, 3, 3) each."""
-        s2 = self.sigma_px ** 2
+        s2 = self.sigma_px ** 2 if self.sigma_scale is None else (self.sigmas_px ** 2)[:, None, None]
         return (s2 * np.einsum("nik,njk->nij", self.jacobian_left, self.jacobian_left),
                 s2 * np.einsum("nik,njk->nij", self.jacobian_right, self.jacobian_right))
 
@@ -125,7 +140,7 @@ def _stack(obs):
     rr = np.concatenate([o.rays_right for o in obs])
     jl = np.concatenate([o.jacobian_left for o in obs])
     jr = np.concatenate([o.jacobian_right for o in obs])
-    sigma = np.concatenate([np.full(len(o.rays_left), o.sigma_px) for o in obs])
+    sigma = np.concatenate([o.sigmas_px for o in obs])
     return rl, rr, jl, jr, sigma
 
 
@@ -154,7 +169,8 @@ def _pair_test(o, R, t):
     rms_px = float(np.sqrt(np.mean(res_pooled ** 2)) * o.sigma_px)
     if len(o.rays_left) <= DOF:
         return 0.0, rms_px  # the pair fits any pose: no evidence against the pooled one
-    own = relative_orientation(o.rays_left, o.rays_right, sigma_left=o.sigma_px, sigma_right=o.sigma_px,
+    sigma = o.sigma_px if o.sigma_scale is None else o.sigmas_px
+    own = relative_orientation(o.rays_left, o.rays_right, sigma_left=sigma, sigma_right=sigma,
                                ray_jacobian_left=o.jacobian_left, ray_jacobian_right=o.jacobian_right,
                                initial_pose=(R, t))
     return max(0.0, chi_pooled - float(own.cost)), rms_px

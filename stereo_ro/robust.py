@@ -18,16 +18,19 @@ Stages
    solver's image-plane weighted Levenberg-Marquardt and re-scored.
 4. Stopping: the usual bound ``log(1 - confidence) / log(1 - w^5)`` on the best inlier
    ratio ``w``, between ``min_samples`` and ``max_samples``.
-5. Noise scale: a two-component mixture (Gaussian inliers, uniform outliers) fitted by
-   EM to the residuals of the best model. A fixed 1 px threshold at sigma = 1 px would
-   drop a third of the inliers.
+5. Noise scale: a mixture (Gaussian inliers, uniform outliers) fitted by EM to the
+   residuals of the best model. A fixed 1 px threshold at sigma = 1 px would drop a
+   third of the inliers. Where the data ask for it (:mod:`stereo_ro.noise`: the Bayesian
+   information criterion, each model at its own maximum-likelihood pose) the inliers
+   have two scales, as real matches of fine and coarse keypoints do.
 6. The answer: near planarity (a robust homography of the inliers comes close), the
    RANSAC model and the two motions of a robust homography of the pairs within
    ``3 sigma``, the motions refined on their own inliers, judged on all pairs (the
    minima of Horn's global weighted solve on those pairs lie there:
    ``NEAR_PLANAR_SEARCH``); otherwise the RANSAC model, in the basin of the global
    minimum. From there EM on the mixture: each pair weighted by its posterior inlier
-   probability (of its studentised residual) in a weighted refinement until the weights
+   probability (of its studentised residual; with two scales, its posterior expected
+   precision) in a weighted refinement until the weights
    settle, then the weighted Horn solve. The final inliers are the pairs more likely
    inliers than not, in front of both cameras and without a parallax far beyond the
    others' (near-epipolar random matches that triangulate far too near, the outliers
@@ -52,7 +55,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import geometry, solver
+from . import geometry, noise, solver
 from . import quaternion as quat
 from .errors import InputError
 from .statuses import (ESTIMATOR_STATUSES, POOLABLE_STATUSES, STATUS_TABLE, USABLE_STATUSES,
@@ -117,6 +120,12 @@ STUDENTISE = True
 # and the largest change of a posterior weight that counts as converged.
 SOFT_PASSES = 4
 SOFT_WEIGHT_TOL = 0.02
+# The inliers' noise by default: one Gaussian scale or, where the data ask for it, two (a scale
+# mixture: real matches mix keypoints of fine and coarse scales, stereo_ro.noise); "auto", 1 or
+# 2. With two scales the weights move further between passes (each pair's precision, not only
+# its inlier probability): up to SCALE_MIXTURE_PASSES passes then.
+NOISE_COMPONENTS = "auto"
+SCALE_MIXTURE_PASSES = 12
 # The depth of a pair in the mixture (:func:`_depth_ratios`): an inlier's inverse depth
 # follows the scene's, an outlier's (a random match that happens to lie near its epipolar
 # line) that of a random point along the line; the likelihood ratio of the two multiplies
@@ -257,6 +266,10 @@ class RobustResult:
         the answer's 95 % confidence region, and further than ``DISTINCT_SIGMAS`` of its
         predicted sigmas); ``refitted`` (EM re-fitted from it, or judged as found). A physical, distinct
         one with ``delta_chi2 < AMBIGUITY_CHI2`` makes the status ``"ambiguous"``.
+    sigma_scale : (N,) ndarray or None
+        Each pair's noise as an inlier relative to ``sigma_px`` (all 1 with one noise scale;
+        with two, :meth:`stereo_ro.noise.NoiseModel.sigma_scale`): a pooled solve weights each
+        inlier by ``sigma_px * sigma_scale``. None where the estimate failed.
     """
 
     status: str
@@ -274,6 +287,7 @@ class RobustResult:
     cheirality: np.ndarray
     diagnostics: dict = field(default_factory=dict)
     competing_minima: list = field(default_factory=list)
+    sigma_scale: np.ndarray = None
 
     @property
     def ok(self):
@@ -363,70 +377,8 @@ def _pose_from_essential(E, l, r):
 # Noise scale
 
 
-def estimate_sigma(residuals, sigma0, iterations=30):
-    """Noise scale from residuals: EM for a Gaussian (inliers) plus a uniform (outliers).
-
-    The inlier residual (a Sampson distance in pixels) is ``N(0, sigma^2)``; outliers are
-    uniform on ``[-L, L]`` with ``L`` the largest residual considered (``25 sigma0``).
-
-    Parameters
-    ----------
-    residuals : (N,) array_like
-    sigma0 : float
-        Starting scale.
-
-    Returns
-    -------
-    sigma : float
-    inlier_fraction : float
-    """
-    r = np.abs(np.asarray(residuals, dtype=np.float64))
-    L = 25.0 * sigma0
-    r = r[r < L]
-    if r.size < 5:
-        return float(sigma0), 0.0
-    sigma, pi = float(sigma0), 0.5
-    r2 = r * r  # the iterations need only the squares: five array operations each
-    for _ in range(iterations):
-        g = np.exp(r2 * (-0.5 / (sigma * sigma)))
-        g *= pi / (np.sqrt(2 * np.pi) * sigma)
-        u = (1.0 - pi) / (2.0 * L)
-        p = g / (g + u)
-        sp = p.sum()
-        if sp < 5:
-            break
-        new_sigma = float(np.sqrt((p @ r2) / sp))
-        pi = float(sp / r.size)
-        converged = abs(new_sigma - sigma) < 1e-6 * sigma
-        sigma = max(new_sigma, 1e-6 * sigma0)
-        if converged:
-            break
-    return sigma, pi
-
-
-def inlier_posterior(residuals, sigma, fraction, half_width):
-    """Posterior probability of being an inlier under the mixture of :func:`estimate_sigma`.
-
-    Parameters
-    ----------
-    residuals : (N,) array_like
-        Sampson distances, pixels.
-    sigma : float
-        Inlier noise, pixels.
-    fraction : float
-        Inlier fraction among the residuals below ``half_width``.
-    half_width : float
-        Outliers are uniform on ``[-half_width, half_width]``, pixels.
-
-    Returns
-    -------
-    (N,) ndarray
-        In ``[0, 1]``; 1/2 at :func:`_posterior_cut`.
-    """
-    r = np.asarray(residuals, dtype=np.float64)
-    g = fraction * np.exp(-0.5 * (r / sigma) ** 2) / (np.sqrt(2.0 * np.pi) * sigma)
-    u = (1.0 - fraction) / (2.0 * half_width)
-    return g / np.maximum(g + u, 1e-300)
+estimate_sigma = noise.estimate_sigma  # (their home is noise; robust's names kept)
+inlier_posterior = noise.inlier_posterior
 
 
 inverse_depths = geometry.inverse_depths  # (its home is geometry; robust's name kept)
@@ -636,10 +588,7 @@ def _dropped_for_depth(ratio, weights):
 
 def _posterior_cut(sigma, fraction, half_width):
     """The |residual| (pixels) where :func:`inlier_posterior` is 1/2, within the cut bounds."""
-    u = (1.0 - fraction) / (2.0 * half_width)
-    ratio = fraction / (np.sqrt(2.0 * np.pi) * sigma * max(u, 1e-300))
-    k = np.sqrt(2.0 * np.log(ratio)) if ratio > 1.0 else 0.0
-    return float(np.clip(k, MIN_CUT_SIGMAS, MAX_CUT_SIGMAS) * sigma)
+    return noise.posterior_cut(sigma, fraction, half_width, MIN_CUT_SIGMAS, MAX_CUT_SIGMAS)
 
 
 # ---------------------------------------------------------------------------
@@ -679,6 +628,7 @@ def estimate_relative_orientation(
     confidence=0.9999,
     min_samples=FIRST_BATCH,
     max_samples=5000,
+    noise_components=NOISE_COMPONENTS,
     rng=None,
 ):
     """Relative orientation from ray pairs with outliers and unknown noise.
@@ -699,6 +649,10 @@ def estimate_relative_orientation(
         Probability of drawing at least one all-inlier sample, for the stopping bound.
     min_samples, max_samples : int
         Bounds on the number of five-pair samples.
+    noise_components : {"auto", 1, 2}
+        Inlier noise scales (:mod:`stereo_ro.noise`): one Gaussian, a mixture of two (real
+        matches of fine and coarse keypoints), or ``"auto"``: two where their maximum
+        likelihood beats one's by the Bayesian information criterion's penalty.
     rng : int or numpy.random.Generator, optional
 
     Returns
@@ -740,6 +694,8 @@ def estimate_relative_orientation(
         raise InputError(f"need at least 5 ray pairs, got {n}")
     if not 0.0 < confidence < 1.0:
         raise InputError(f"confidence must be in (0, 1), got {confidence}")
+    if noise_components not in ("auto", 1, 2):
+        raise InputError(f"noise_components must be 'auto', 1 or 2, got {noise_components!r}")
     if threshold_px is not None and not (np.isfinite(threshold_px) and threshold_px > 0):
         raise InputError(f"threshold_px must be positive, got {threshold_px}")
     s_l = _pixel_scale("left", l, pixel_scale_left, ray_jacobian_left)
@@ -822,30 +778,34 @@ def estimate_relative_orientation(
         timings["final"] = time.perf_counter() - t_fin
         return _failure(l, "too_few_inliers", f"only {int(inliers.sum())} inliers", samples, hypotheses, timings, t0)
     depth_dropped = [None]  # of the last soft(): its count goes into the diagnostics
+    noise_fit = [None]  # of the last soft(): the noise model of its inliers
 
-    def soft(pose, inliers, sigma, solution, homography=None):
-        """The maximum-likelihood pose of the Gaussian-plus-uniform mixture (EM), from ``pose``.
+    def soft(pose, inliers, sigma, solution, homography=None, components=1):
+        """The maximum-likelihood pose of the noise mixture (EM), from ``pose``.
 
-        Each pair weighted by its posterior probability of being an inlier in a weighted
-        refinement, until the weights settle; then the weighted Horn solve on the pairs
-        more likely inliers than not. Without outliers that is least squares on all the
-        pairs (a hard 3-sigma cut drops the largest true residuals and loses 4-13 %); with
-        them, the outliers that happen to lie near the epipolar geometry count for less.
-        Returns ``solution, inliers, sigma, cut``.
+        Each pair weighted by its posterior expected precision (:mod:`stereo_ro.noise`: its
+        posterior probability of being an inlier, times its inlier scale's precision where
+        the inliers have two scales) in a weighted refinement, until the weights settle;
+        then the weighted Horn solve on the pairs more likely inliers than not. Without
+        outliers that is least squares on all the pairs (a hard 3-sigma cut drops the
+        largest true residuals and loses 4-13 %); with them, the outliers that happen to lie
+        near the epipolar geometry count for less. Returns ``solution, inliers, sigma,
+        cut``; the noise model in ``noise_fit[0]``.
         """
-        weights = depth_ratio = depth_dropped[0] = None
+        weights = precision = depth_ratio = depth_dropped[0] = noise_fit[0] = None
         cut = INLIER_SIGMAS * sigma
         leverage = np.zeros(n)
-        for soft_pass in range(SOFT_PASSES):
+        for soft_pass in range(SCALE_MIXTURE_PASSES):
+            if soft_pass >= SOFT_PASSES and (noise_fit[0] is None or noise_fit[0].components == 1):
+                break
             res = _sampson_pose_px(*pose, lT, rT, inv_l, inv_r)
             if STUDENTISE:
                 # Studentised residuals: a pair that drags the fit towards itself (high
                 # leverage) shows a small residual; e / sqrt(1 - h) has the noise's variance.
                 res = res / np.sqrt(1.0 - leverage)
-            new_sigma, fraction = estimate_sigma(res, sigma)
-            half_width = 25.0 * sigma  # estimate_sigma's outlier range for this start
-            new_cut = _posterior_cut(new_sigma, fraction, half_width)
-            new_weights = inlier_posterior(res, new_sigma, fraction, half_width)
+            model = noise.fit_noise(res, sigma, components, start=noise_fit[0])
+            new_sigma, new_cut = model.sigma, model.cut(MIN_CUT_SIGMAS, MAX_CUT_SIGMAS)
+            new_weights = model.posterior(res)
             noise_angle = new_cut * np.sqrt(inv_r)
             front, _, parallax = _front_and_parallax(lT, rT, *pose)
             new = (np.abs(res) < new_cut) & (front | (parallax < np.rad2deg(noise_angle)))
@@ -860,28 +820,60 @@ def estimate_relative_orientation(
             new &= ~_parallax_outliers(parallax, new, noise_angle)
             if new.sum() < 6:
                 break
+            new_precision = new_weights if model.components == 1 else model.weights(res)
+            # Settled: the same inliers, and each weight within SOFT_WEIGHT_TOL (of the largest,
+            # where the weights are precisions rather than probabilities).
             converged = (weights is not None and np.array_equal(new, inliers)
-                         and np.max(np.abs(new_weights - weights)) < SOFT_WEIGHT_TOL)
-            inliers, weights, sigma, cut = new, new_weights, new_sigma, new_cut
-            depth_dropped[0] = dropped  # of the inliers this soft() returns
+                         and np.max(np.abs(new_weights - weights)) < SOFT_WEIGHT_TOL
+                         and (model.components == 1 or np.max(np.abs(new_precision - precision)[new])
+                              < SOFT_WEIGHT_TOL * np.max(new_precision[new])))
+            inliers, weights, precision, sigma, cut = new, new_weights, new_precision, new_sigma, new_cut
+            depth_dropped[0], noise_fit[0] = dropped, model  # of the inliers this soft() returns
             if converged:
                 break
             # The passes use the cheap isotropic-scale refinement; the final solve below
             # is the full weighted Horn solution with the camera model's Jacobians.
-            w = np.maximum(weights[inliers], 1e-12)
+            w = np.maximum(precision[inliers], 1e-12)
             R1, b1, h = _refine_on(l[inliers], r[inliers], inv_l[inliers] / w, inv_r[inliers] / w, pose[0], -pose[1],
                                    leverage=True)
             pose = (R1, -b1)
             leverage = np.zeros(n)
             leverage[inliers] = h
         if weights is not None:
-            sigma_pairs = sigma / np.sqrt(np.maximum(weights[inliers], 1e-12))
-            return solve_on(inliers, pose, sigma_pairs, homography), inliers, sigma, cut
+            sigma_pairs = sigma / np.sqrt(np.maximum(precision[inliers], 1e-12))
+            solution = solve_on(inliers, pose, sigma_pairs, homography)
+            if noise_fit[0].components == 2:
+                solution = _mixture_covariance(solution, noise_fit[0], l[inliers], r[inliers],
+                                               None if jac_l is None else jac_l[inliers],
+                                               None if jac_r is None else jac_r[inliers], s_l[inliers], s_r[inliers])
+            return solution, inliers, sigma, cut
         if solution is None or pose[0] is not solution.R:  # no soft pass: the pose on its 3-sigma set
             res = _sampson_pose_px(*pose, lT, rT, inv_l, inv_r)
             inliers = (np.abs(res) < cut) & _in_front(lT, rT, *pose, cut * np.sqrt(inv_r))
             solution = solve_on(inliers, pose, sigma, homography)
         return solution, inliers, sigma, cut
+
+    def soft_selected(pose, inliers, sigma, solution, homography=None):
+        """soft() with the noise model chosen by the data (``noise_components``).
+
+        One inlier scale first; where two scales fit its residuals better, soft() again with
+        two from its answer, and the two-scale answer is kept when its maximum likelihood
+        beats the one-scale answer's by the Bayesian information criterion's penalty
+        (:func:`stereo_ro.noise.two_scale_gain`: each model at its own pose).
+        """
+        if noise_components != "auto":
+            return soft(pose, inliers, sigma, solution, homography, noise_components)
+        one = soft(pose, inliers, sigma, solution, homography, 1)
+        kept = depth_dropped[0], noise_fit[0]
+        res_one = _sampson_pose_px(one[0].R, one[0].t, lT, rT, inv_l, inv_r)
+        if not noise.may_have_two_scales(res_one, sigma):
+            return one
+        two = soft((one[0].R, one[0].t), one[1], sigma, None, homography, 2)
+        res_two = _sampson_pose_px(two[0].R, two[0].t, lT, rT, inv_l, inv_r)
+        if noise.two_scale_gain(res_one, res_two, sigma) > noise.two_scale_penalty(res_one, sigma):
+            return two
+        depth_dropped[0], noise_fit[0] = kept
+        return one
 
     try:
         solution = None
@@ -895,7 +887,7 @@ def estimate_relative_orientation(
             R0, t0_ = _pose_from_essential(best_E, l, r)
             # The final solve's near-planar test (the safety net of the gate) evaluates the
             # gate's robust homography instead of fitting its own.
-            solution, inl_fast, sigma_fast, cut = soft((R0, t0_), inliers, sigma, None, homography=H_gate)
+            solution, inl_fast, sigma_fast, cut = soft_selected((R0, t0_), inliers, sigma, None, homography=H_gate)
             if not solution.info.get("near_planar"):
                 inliers, sigma = inl_fast, sigma_fast
             else:
@@ -911,14 +903,14 @@ def estimate_relative_orientation(
                                          H_gate)
             # The final solve's near-planar test evaluates this robust homography of the
             # 3-sigma set instead of fitting its own to nearly the same pairs.
-            solution, inliers, sigma, cut = soft(pose, inliers, sigma, None, homography=H)
+            solution, inliers, sigma, cut = soft_selected(pose, inliers, sigma, None, homography=H)
         elif solution is None:
             # Horn's global search once, on the hard 3-sigma set: every minimum (the planar
             # alternatives among them) is then judged on all the pairs, where a model that
             # gathers outliers loses the pairs it puts behind a camera.
             solution = solve_on(inliers, None, sigma)
             pose = _best_candidate(solution, l, r, lT, rT, inv_l, inv_r, INLIER_SIGMAS * sigma, inliers, s_r)
-            solution, inliers, sigma, cut = soft(pose, inliers, sigma, solution)
+            solution, inliers, sigma, cut = soft_selected(pose, inliers, sigma, solution)
     except InputError as exc:  # e.g. fewer than 5 distinct pairs among the inliers
         return _failure(l, "too_few_inliers", f"the inliers do not determine a pose: {exc}",
                         samples, hypotheses, timings, t0)
@@ -931,16 +923,17 @@ def estimate_relative_orientation(
     searched = COMPETITOR_SEARCH == "always" or (COMPETITOR_SEARCH == "loose" and loose)
     if searched:
         try:
-            kept_depth = depth_dropped[0]
+            kept = (depth_dropped[0], noise_fit[0])
 
             def refit(pose):
-                out = soft(pose, inliers_in, sigma_in, None)
-                return (*out, depth_dropped[0])
+                out = soft(pose, inliers_in, sigma_in, None, components=components)
+                return (*out, (depth_dropped[0], noise_fit[0]))
 
             inliers_in, sigma_in = inliers, sigma
+            components = 1 if kept[1] is None else kept[1].components
             solution, inliers, sigma, cut, extra, competitors = _compete(
-                solution, inliers, sigma, cut, refit, rng, lT, rT, inv_l, inv_r, max(T, cut))
-            depth_dropped[0] = kept_depth if extra is None else extra
+                solution, inliers, sigma, cut, refit, rng, lT, rT, inv_l, inv_r, max(T, cut), components)
+            depth_dropped[0], noise_fit[0] = kept if extra is None else extra
         except InputError:  # the inliers do not support a search: the answer stands, unchallenged
             competitors = []
     timings["competitors"] = time.perf_counter() - t_comp
@@ -956,8 +949,12 @@ def estimate_relative_orientation(
     epipolar = np.abs(res_final) < cut
     counts = solver._family_cheirality(lT[:, epipolar], rT[:, epipolar], solution.R, solution.t)[0]
     best_count, second = int(counts[0]), int(np.max(counts[1:]))
+    model = noise_fit[0]
+    # With two inlier scales, each pair's squares weighted by its expected precision (the
+    # statistic is then the weighted least-squares one; one scale: unweighted, as before).
+    precision_in = None if model is None or model.components == 1 else model.weights(res_final[inliers])
     rotation_F, rotation_F_limit = _rotation_only_test(lT_in, rT_in, R_rot, res_final[inliers], inv_l[inliers],
-                                                       inv_r[inliers])
+                                                       inv_r[inliers], precision_in)
     close = [c for c in competitors if c["physical"] and c["distinct"] and c["delta_chi2"] < AMBIGUITY_CHI2]
     status, message = "ok", f"{n_in} of {len(l)} pairs are inliers (within {cut:.3g} px, sigma = {sigma:.3g} px)"
     R, t = solution.R, solution.t
@@ -995,61 +992,67 @@ def estimate_relative_orientation(
         threshold_px=float(cut), solution=solution,
         rotation_sigma_deg=solution.rotation_sigma_deg, baseline_sigma_deg=solution.baseline_sigma_deg,
         rms_px=float(solution.rms_px), cheirality=counts, competing_minima=competitors,
+        sigma_scale=np.ones(len(l)) if model is None else model.sigma_scale(res_final),
         diagnostics={
             "samples": samples, "hypotheses": hypotheses, "local_optimisations": lo_runs,
             "inlier_ratio": n_in / len(l), "epipolar_inliers": int(epipolar.sum()), "homography_median_px": solution.info.get("homography_median"),
             "rotation_only_rms_px": rot_rms, "rotation_only_F": rotation_F, "rotation_only_F_limit": rotation_F_limit,
             "median_parallax_deg": parallax, "final_path": final_path, "competitor_search": searched,
             "depth_outliers": depth_dropped[0],
+            "noise_model": None if model is None else model.describe(),
             "timings": timings,
         },
     )
 
 
-def _mixture_deviance(res, behind, sigma0, half_width, iterations=30):
-    """``-2 log`` likelihood of residuals under the fitted Gaussian-plus-uniform mixture.
+_mixture_deviance = noise.mixture_deviance
 
-    The model of :func:`estimate_sigma` with a fixed outlier range ``[-half_width,
-    half_width]`` (the same for every pose compared, so the deviances are comparable), fitted
-    by EM over all pairs; a pair behind a camera (``behind``) cannot be an inlier. For two
-    poses of the same pairs the difference of deviances is the likelihood-ratio statistic:
-    without outliers it is ``N log(cost_1 / cost_0)``, about the chi-square difference.
+
+def _mixture_covariance(solution, model, l, r, jac_l, jac_r, s_l, s_r):
+    """``solution`` with the covariance of the two-scale mixture's own likelihood.
+
+    The weighted solve's covariance treats each pair's weight as known; under the mixture
+    each pair's scale is only inferred from its residual, and the observed information of
+    the mixture likelihood (Louis' identity) subtracts what that inference costs: with the
+    pixel residual ``e``, its gradient ``g`` in the pose parameters and the posterior over the
+    components (outliers: precision 0),
+    ``I = sum_i g g^T (E[1/s^2 | e] - e^2 Var[1/s^2 | e])``. The weights are then not
+    trusted beyond what the residuals tell, and the predicted sigmas cover the errors
+    (``tests/test_noise.py``); no rescaling by the fit's residual variance (the mixture
+    has fitted its own scales). Where that information is not positive definite the
+    solution is returned as it is.
 
     Parameters
     ----------
-    res : (N,) ndarray
-        Sampson distances, pixels.
-    behind : (N,) ndarray of bool
-    sigma0 : float
-        Starting noise scale, pixels.
-    half_width : float
-        Pixels.
-
-    Returns
-    -------
-    float
+    solution : stereo_ro.RelativeOrientation
+    model : stereo_ro.noise.NoiseModel
+        Two scales.
+    l, r : (M, 3) ndarray
+        The inliers' rays.
+    jac_l, jac_r : (M, 3, 2) ndarray or None
+    s_l, s_r : (M,) ndarray
+        Pixels per radian (used without Jacobians).
     """
-    r2 = res * res
-    valid = ~behind & (np.abs(res) < half_width)
-    u0 = 1.0 / (2.0 * half_width)
-    sigma, pi = float(sigma0), 0.9
-    for _ in range(iterations):
-        g = np.where(valid, np.exp(r2 * (-0.5 / (sigma * sigma))), 0.0) * (pi / (np.sqrt(2 * np.pi) * sigma))
-        p = g / (g + (1.0 - pi) * u0)
-        sp = float(p.sum())
-        if sp < 1.0:
-            break
-        new_sigma = max(float(np.sqrt((p @ r2) / sp)), 1e-6 * sigma0)
-        pi = min(max(sp / len(res), 1e-9), 1.0 - 1e-9)
-        converged = abs(new_sigma - sigma) < 1e-5 * sigma  # the deviance to ~1e-4 of a unit
-        sigma = new_sigma
-        if converged:
-            break
-    g = np.where(valid, np.exp(r2 * (-0.5 / (sigma * sigma))), 0.0) * (pi / (np.sqrt(2 * np.pi) * sigma))
-    return float(-2.0 * np.sum(np.log(g + (1.0 - pi) * u0)))
+    import dataclasses
+
+    cov_l = solver._direction_covariances("left", l, None, s_l, jac_l)[0]
+    cov_r = solver._direction_covariances("right", r, None, s_r, jac_r)[0]
+    res, _, _, J = solver.sampson_residuals(l, r, solution.R, -solution.t, np.transpose(cov_l, (2, 0, 1)),
+                                            np.transpose(cov_r, (2, 0, 1)), jacobian=True,
+                                            basis=solution.covariance_basis)
+    precision, spread = model.precision_moments(res)
+    information = (J * (precision - res * res * spread)[:, None]).T @ J
+    eigval, eigvec = np.linalg.eigh(information)
+    if eigval[0] <= eigval[-1] * 1e-12:
+        return solution
+    covariance = (eigvec / eigval) @ eigvec.T
+    return dataclasses.replace(
+        solution, covariance=covariance,
+        rotation_sigma_deg=float(np.rad2deg(np.sqrt(max(np.trace(covariance[:3, :3]), 0.0)))),
+        baseline_sigma_deg=float(np.rad2deg(np.sqrt(max(np.trace(covariance[3:, 3:]), 0.0)))))
 
 
-def _rotation_only_test(lT, rT, R_rot, res_px, inv_l, inv_r):
+def _rotation_only_test(lT, rT, R_rot, res_px, inv_l, inv_r, weights=None):
     """F test of the rotation-only model (``r = R l``) against the general one on the inliers.
 
     Rotation only: each pair's 2-D discrepancy ``r x R l`` (radians) with the noise of both
@@ -1058,7 +1061,8 @@ def _rotation_only_test(lT, rT, R_rot, res_px, inv_l, inv_r):
     a pair once its depth is fitted, 5 parameters: ``N - 5``). Rotation only is the general
     model with every point at infinity, so the excess ``chi2_rot - chi2_gen`` has ``N + 2``
     degrees of freedom under pure rotation, and ``F = (excess / (N + 2)) / (chi2_gen / (N - 5))``
-    follows ``F(N + 2, N - 5)`` whatever the noise scale.
+    follows ``F(N + 2, N - 5)`` whatever the noise scale. ``weights`` (N,), optional: each
+    pair's relative precision where the noise scale varies from pair to pair.
 
     Returns
     -------
@@ -1072,14 +1076,15 @@ def _rotation_only_test(lT, rT, R_rot, res_px, inv_l, inv_r):
     if n < 7:
         return np.inf, 0.0
     c = solver._cross_rows(rT, R_rot @ lT)
-    chi2_rot = float(np.sum(np.einsum("in,in->n", c, c) / (inv_l + inv_r)))
-    chi2_gen = float(res_px @ res_px)
+    w = np.ones(n) if weights is None else np.asarray(weights, dtype=np.float64)
+    chi2_rot = float(np.sum(w * np.einsum("in,in->n", c, c) / (inv_l + inv_r)))
+    chi2_gen = float((w * res_px) @ res_px)
     excess = max(chi2_rot - chi2_gen, 0.0) / (n + 2)
     F = excess / max(chi2_gen / (n - 5), 1e-300) if chi2_gen > 0 else (np.inf if excess > 0 else 0.0)
     return float(F), float(fdtri(n + 2, n - 5, ROTATION_TEST_LEVEL))
 
 
-def _compete(solution, inliers, sigma, cut, refit, rng, lT, rT, inv_l, inv_r, search_cut):
+def _compete(solution, inliers, sigma, cut, refit, rng, lT, rT, inv_l, inv_r, search_cut, components=1):
     """The answer among every minimum of Horn's global search, and the competing minima.
 
     The final stage starts from one basin (the RANSAC model's, or the near-planar
@@ -1109,6 +1114,8 @@ def _compete(solution, inliers, sigma, cut, refit, rng, lT, rT, inv_l, inv_r, se
     search_cut : float
         Pixels: the search runs on the inliers, and on them with the pairs within this of the
         answer.
+    components : {1, 2}
+        The inlier scales of the answer's noise model: every minimum is judged with as many.
 
     Returns
     -------
@@ -1123,7 +1130,7 @@ def _compete(solution, inliers, sigma, cut, refit, rng, lT, rT, inv_l, inv_r, se
     def judge(R, t):
         res = _sampson_pose_px(R, t, lT, rT, inv_l, inv_r)
         behind = geometry.behind_beyond_noise(lT, rT, R, t, noise_l, noise_r)
-        return _mixture_deviance(res, behind, sigma, half_width), res, behind
+        return _mixture_deviance(res, behind, sigma, half_width, components), res, behind
 
     def same(a, b, ref):
         rot = np.rad2deg(geometry.rotation_angle(a[0], b[0]))

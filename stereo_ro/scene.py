@@ -34,12 +34,16 @@ class Scene:
         Scene points in left-camera coordinates.
     pixels_left_true, pixels_right_true : (N, 2) ndarray
     pixels_left, pixels_right : (N, 2) ndarray
-        With Gaussian noise of ``sigma_px`` in each coordinate.
+        With Gaussian noise of ``sigma_px`` in each coordinate (each point's own where
+        ``point_sigma_px`` is given).
     sigma_px : float
+        The noise's RMS over the points, pixels.
     rays_left, rays_right : (N, 3) ndarray
         Unit rays of the noisy pixels.
     ray_jacobian_left, ray_jacobian_right : (N, 3, 2) ndarray
         Derivative of each unit ray with respect to its pixel coordinates (1/px).
+    point_sigma_px : (N,) ndarray
+        Each point's noise, pixels (the same in both images and both coordinates).
     """
 
     kind: str
@@ -59,6 +63,7 @@ class Scene:
     rays_right: np.ndarray
     ray_jacobian_left: np.ndarray
     ray_jacobian_right: np.ndarray
+    point_sigma_px: np.ndarray = None
 
     @property
     def focal_left(self):
@@ -177,8 +182,9 @@ def make_scene(kind="general", n=200, sigma_px=1.0, rng=None):
         (the rotation/translation confusion of narrow fields: :func:`_object_orbit`).
     n : int
         Number of points, all visible in both images.
-    sigma_px : float
-        Standard deviation of the pixel noise in each coordinate.
+    sigma_px : float or (n,) array_like
+        Standard deviation of the pixel noise in each coordinate, pixels: one for every
+        point, or each point's own (real matches mix keypoints of fine and coarse scales).
     rng : int or numpy.random.Generator, optional
 
     Returns
@@ -247,9 +253,18 @@ def _observe(kind, R, t, K_l, K_r, size_l, size_r, points, sigma_px, rng):
     """The :class:`Scene` of ``points`` (left coordinates) seen by both cameras with pixel noise."""
     pl_true = project(K_l, points)
     pr_true = project(K_r, points @ R.T + t)
-    pl = pl_true + sigma_px * rng.standard_normal(pl_true.shape)
-    pr = pr_true + sigma_px * rng.standard_normal(pr_true.shape)
+    sigma = np.asarray(sigma_px, dtype=np.float64)
+    if sigma.ndim == 0:
+        point_sigma = np.full(len(points), float(sigma))
+        rms = float(sigma)
+    elif sigma.shape == (len(points),) and np.all(np.isfinite(sigma)) and np.all(sigma >= 0):
+        point_sigma = sigma.copy()
+        rms = float(np.sqrt(np.mean(sigma * sigma)))
+    else:
+        raise ValueError(f"sigma_px: expected a scalar or {len(points)} non-negative values, got shape {sigma.shape}")
+    pl = pl_true + sigma[..., None] * rng.standard_normal(pl_true.shape)
+    pr = pr_true + sigma[..., None] * rng.standard_normal(pr_true.shape)
     rl, jl = pinhole_rays(K_l, pl)
     rr, jr = pinhole_rays(K_r, pr)
     return Scene(kind, R, t, K_l, K_r, size_l, size_r, points, pl_true, pr_true, pl, pr,
-                 float(sigma_px), rl, rr, jl, jr)
+                 rms, rl, rr, jl, jr, point_sigma)
