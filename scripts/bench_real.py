@@ -523,6 +523,49 @@ def summary_rows(results, extras, methods):
     return rows
 
 
+BOOTSTRAP_DRAWS = 4000
+BOOTSTRAP_SEED = 12345
+
+
+def paired_median_ratio(ours, theirs, draws=BOOTSTRAP_DRAWS, level=0.95):
+    """stereo_ro's median error over a reference's on the same pairs, and its 95 % interval.
+
+    The pairs are resampled with replacement, the same pairs for both methods (paired), and
+    the ratio of the two medians taken in each resample (seeded). Returns ``(ratio, lo, hi)``.
+    """
+    ours, theirs = np.asarray(ours, float), np.asarray(theirs, float)
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    idx = rng.integers(0, len(ours), size=(draws, len(ours)))
+    a, b = np.median(ours[idx], axis=1), np.median(theirs[idx], axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(b > 0, a / b, np.inf)
+    q = (1.0 - level) / 2.0
+    lo, hi = np.quantile(ratio, [q, 1.0 - q])
+    med = np.median(theirs)
+    return (float(np.median(ours) / med) if med > 0 else np.inf), float(lo), float(hi)
+
+
+def comparison_rows(results, methods):
+    """stereo_ro against each reference on the same pairs: the ratio of median errors (rotation,
+    baseline) with its paired-bootstrap interval, the verdict (better: ratio <= 1; tie: the
+    interval contains 1; worse), and the pairs off by more than OFF_DEG of each."""
+    ours = results.get("stereo_ro", [])
+    rows = []
+    for m in methods:
+        theirs = results.get(m, [])
+        if m == "stereo_ro" or not theirs or len(theirs) != len(ours):
+            continue
+        cells, verdicts = [], []
+        for k in (0, 1):
+            r, lo, hi = paired_median_ratio([x[k] for x in ours], [x[k] for x in theirs])
+            cells.append(f"{fmt(r)} [{fmt(lo)}, {fmt(hi)}]")
+            verdicts.append("better" if r <= 1.0 else "tie" if lo <= 1.0 <= hi else "worse")
+        verdict = "worse" if "worse" in verdicts else "tie" if "tie" in verdicts else "better"
+        off = [sum(1 for x in r if x[0] > OFF_DEG or x[1] > OFF_DEG) for r in (ours, theirs)]
+        rows.append([m, len(ours), *cells, verdict, f"{off[0]} / {off[1]}"])
+    return rows
+
+
 METHOD_HEADER = ["method", "estimates", "failed", "rot median (deg)", "rot p90 (deg)", "baseline median (deg)",
                  "baseline p90 (deg)", "time median (ms)"]
 
@@ -634,12 +677,22 @@ def section_methods(name, pairs, settings, methods, args, front):
     if pairs[0].corners is not None:
         lines.append(f"#### {name}: per pair, chessboard corners ({len(pairs)} pairs, 54 corners each)\n")
         lines.append(table(METHOD_HEADER, method_rows(res_corner, methods)) + "\n")
+        rows = comparison_rows(res_corner, methods)
+        if rows:
+            lines.append(table(["reference (corners)", "pairs", "rotation ratio", "baseline ratio", "verdict",
+                                f"off > {OFF_DEG:g} deg: stereo_ro / reference"], rows) + "\n")
     lines.append(f"#### {name}: per pair, {feat_label}\n")
     lines.append(table(METHOD_HEADER, method_rows(res_feat, methods)) + "\n")
     lines.append(f"#### {name}: pairs off by more than {OFF_DEG:g} deg, and stereo_ro's statuses\n")
     lines.append(table(["method", "pairs", f"off > {OFF_DEG:g} deg", "statuses",
                         "determined (baseline sigma < 5 deg), within 3 sigma, failure status"],
                        summary_rows(res_feat, extras, methods)) + "\n")
+    rows = comparison_rows(res_feat, methods)
+    if rows:
+        lines.append(f"#### {name}: stereo_ro against each reference on the same matches (ratio of median errors, "
+                     "95 % paired-bootstrap interval)\n")
+        lines.append(table(["reference", "pairs", "rotation ratio", "baseline ratio", "verdict",
+                            f"off > {OFF_DEG:g} deg: stereo_ro / reference"], rows) + "\n")
     if pairs[0].group.startswith("gap"):  # kitti: one camera, forward motion
         lines.append(f"#### {name}: the epipole against the ground truth's (px; systematic part of the baseline "
                      "error)\n")

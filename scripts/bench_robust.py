@@ -160,7 +160,19 @@ def trial_seed(kind, n, outlier_pct, trial, base=0):
     return int(np.random.SeedSequence(key).generate_state(1)[0])
 
 
-def make_problem(kind, n, outlier_pct, seed):
+def point_sigmas(kind, n, noise_ratio, seed):
+    """Each point's noise, pixels: the kind's sigma, or with ``noise_ratio > 1`` two scales
+    ``noise_ratio`` apart, half the points each, of the same RMS (real matches mix fine and
+    coarse keypoints: the object ring's pairs have 0.17-0.22 and 0.6-1.1 px at their truth)."""
+    sigma = sigma_of(kind)
+    if noise_ratio == 1.0:
+        return sigma
+    fine = np.random.default_rng([seed, 2]).random(n) < 0.5
+    low = sigma * np.sqrt(2.0 / (1.0 + noise_ratio ** 2))
+    return np.where(fine, low, noise_ratio * low)
+
+
+def make_problem(kind, n, outlier_pct, seed, noise_ratio=1.0):
     """A seeded scene of ``n`` pairs of which ``outlier_pct`` % have a random right pixel.
 
     Returns
@@ -172,7 +184,7 @@ def make_problem(kind, n, outlier_pct, seed):
     inliers : (n,) ndarray of bool
         The pairs whose right pixel was kept.
     """
-    scene = make_scene(kind, n=n, sigma_px=sigma_of(kind), rng=seed)
+    scene = make_scene(kind, n=n, sigma_px=point_sigmas(kind, n, noise_ratio, seed), rng=seed)
     rng = np.random.default_rng([seed, 1])
     n_out = n - int(round(n * (1.0 - outlier_pct / 100.0)))
     inliers = np.ones(n, bool)
@@ -260,6 +272,18 @@ def run_ba(scene, pl, pr, inliers, start=None):
     """
     sigma = sigma_of(scene.kind)
     t0 = time.perf_counter()
+    if not np.all(scene.point_sigma_px == scene.point_sigma_px[0]):
+        # Two noise scales: the weighted solve with each true inlier's own sigma, from the truth
+        # (the bundle adjustment takes one sigma for all points).
+        sig = scene.point_sigma_px[inliers]
+        rays_l, jac_l = pinhole_rays(scene.K_left, pl[inliers])
+        rays_r, jac_r = pinhole_rays(scene.K_right, pr[inliers])
+        ml = relative_orientation(rays_l, rays_r, sigma_left=sig, sigma_right=sig, ray_jacobian_left=jac_l,
+                                  ray_jacobian_right=jac_r, initial_pose=(scene.R_right_from_left,
+                                                                          scene.t_right_from_left))
+        elapsed = time.perf_counter() - t0
+        return ml.R, ml.t, {"status": "ok", "cost": ml.cost, "dof": int(inliers.sum()) - 5,
+                            "source": "truth, weighted solve"}, elapsed, elapsed
     ba = two_view_bundle_adjustment(pl[inliers], pr[inliers], scene.K_left, scene.K_right, scene.R_right_from_left,
                                     scene.t_right_from_left, scene.points_left[inliers], sigma_px=sigma)
     elapsed = time.perf_counter() - t0
@@ -369,7 +393,8 @@ def decompose(scene, pl, pr, inliers, est, sigma, seed):
     return out
 
 
-def run_trial(kind, n, outlier_pct, trial, methods, base_seed=0, cv_max_iters=CV_MAX_ITERS, with_decomposition=False):
+def run_trial(kind, n, outlier_pct, trial, methods, base_seed=0, cv_max_iters=CV_MAX_ITERS, with_decomposition=False,
+              noise_ratio=1.0):
     """Every method on one seeded problem.
 
     Returns
@@ -381,7 +406,7 @@ def run_trial(kind, n, outlier_pct, trial, methods, base_seed=0, cv_max_iters=CV
     """
     seed = trial_seed(kind, n, outlier_pct, trial, base_seed)
     tag = f"{kind} n={n} outliers={outlier_pct}% trial={trial} seed={seed}"
-    scene, pl, pr, inliers = make_problem(kind, n, outlier_pct, seed)
+    scene, pl, pr, inliers = make_problem(kind, n, outlier_pct, seed, noise_ratio)
     out = {"seed": seed, "tag": tag, "trial": trial, "n_inliers": int(inliers.sum()), "methods": {}}
     for method in methods:
         rec = {"rot": np.inf, "trans": np.inf, "time": np.nan, "call_time": np.nan, "error": None}
@@ -650,7 +675,9 @@ def report(settings, methods, args, elapsed, problems, convention, environment):
               f"{' '.join(map(str, args.outliers))} %; sigma {SIGMA_PX} px (object_orbit: its own n, outliers "
               f"and sigma, {KIND_SETTINGS['object_orbit']}); {args.trials} trials each"
               f"{' (trial ids ' + ' '.join(map(str, args.trial_ids)) + ')' if args.trial_ids else ''}; base seed "
-              f"{args.seed}; OpenCV maxIters {args.cv_max_iters}.", ""]
+              f"{args.seed}; OpenCV maxIters {args.cv_max_iters}"
+              f"{'' if args.noise_ratio == 1.0 else f'; two noise scales {args.noise_ratio:g}x apart, half the points each (same RMS); the limit (BA column) is the weighted solve with the true sigmas'}.",
+              ""]
     if convention is not None:
         lines += [f"PoseLib convention check (noise-free unequal_cameras scene, seed 1): reading `pose.R, pose.t` as "
                   f"`X_right = R @ X_left + t` gives errors {convention[0]:.2e} / {convention[1]:.2e} deg (rotation / "
@@ -886,6 +913,10 @@ def main(argv=None):
                              "true inliers, to split its error into inlier selection and solver")
     parser.add_argument("--quick", action="store_true",
                         help="smoke run: every kind, n = 200, outliers 0 and 70 %%, 2 trials")
+    parser.add_argument("--noise-ratio", type=float, default=1.0,
+                        help="two noise scales this far apart, half the points each, of the kind's RMS "
+                             "(default 1: one Gaussian scale); the limit is then the weighted solve with "
+                             "each inlier's true sigma")
     args = parser.parse_args(argv)
     explicit = {"sizes": args.sizes is not None, "outliers": args.outliers is not None}
     args.sizes = list(DEFAULT_SIZES) if args.sizes is None else args.sizes
@@ -924,8 +955,8 @@ def main(argv=None):
         for n, outlier_pct in grid(kind):
             if True:
                 t0 = time.perf_counter()
-                results = [run_trial(kind, n, outlier_pct, k, methods, args.seed, args.cv_max_iters, args.decompose)
-                           for k in trial_ids]
+                results = [run_trial(kind, n, outlier_pct, k, methods, args.seed, args.cv_max_iters, args.decompose,
+                                     args.noise_ratio) for k in trial_ids]
                 stats = summarize(results, methods)
                 settings.append({"kind": kind, "n": n, "outliers": outlier_pct, "stats": stats,
                                  "targets": targets(stats)})
