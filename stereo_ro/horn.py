@@ -480,6 +480,7 @@ def iterate(
     abandon_step=1e-3,
     merge_tolerance=None,
     weights_update=None,
+    compiled=True,
 ):
     """Horn's iteration (§2A-B) from a batch of starts.
 
@@ -507,6 +508,11 @@ def iterate(
         ``weights_update(q, d) -> P``: recompute the moment matrix from the current
         estimate before each step (the paper's scheme of weights held constant
         within a step).
+    compiled : bool
+        Without ``weights_update``, run the compiled loop of
+        :mod:`stereo_ro._horn_kernels` (the same iteration, about 8x faster for 16
+        starts: NumPy's per-call overhead is most of this loop's time); False runs
+        the NumPy form.
 
     Returns
     -------
@@ -520,6 +526,18 @@ def iterate(
     X = np.stack([q, d], axis=1)  # the output, (q, d) as rows
     root = _root(P)
     cost = _cost_rows(root, X)
+    if weights_update is None and compiled:
+        # Fixed weights: the compiled loop, the same rules (imported here: numba is for
+        # the processes that solve, not for every one that imports this module).
+        from ._horn_kernels import iterate_fixed
+
+        out = iterate_fixed(root, X, cost, _ALPHAS, _OMEGA_NEG, max_iterations=max_iterations,
+                            step_tolerance=step_tolerance, min_progress=min_progress, patience=patience,
+                            abandon_step=abandon_step, merge_tolerance=merge_tolerance)
+        if out is not None:  # None: a singular step, which the NumPy form below solves by least squares
+            Xk, ck, its, st, into = out
+            return IterationResult(q=Xk[:, 0].copy(), d=Xk[:, 1].copy(), cost=ck, iterations=its, status=st,
+                                   merged_into=into)
     converged = np.zeros(S, bool)  # the merge targets, kept beside the status strings
     iterations = np.zeros(S, int)
     status = np.full(S, "max_iterations", dtype=object)

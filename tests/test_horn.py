@@ -405,6 +405,27 @@ def test_iterate_merged_starts_lie_within_tolerance_of_a_converged_one():
             assert 1 - c < 1e-6
 
 
+@pytest.mark.parametrize("kind, seed", [("general", 3), ("near_planar", 5), ("narrow_field", 7)])
+def test_iterate_compiled_equals_the_numpy_form(kind, seed):
+    """The compiled loop (fixed weights) takes the NumPy form's decisions: every start's status,
+    merge target and iteration count equal, its solution equal to rounding."""
+    s = make_scene(kind, n=300, sigma_px=1.0, rng=seed)
+    P = horn.moment_matrix(horn.coplanarity_matrices(s.rays_left, s.rays_right))
+    P = P / np.trace(P.reshape(16, 16))
+    rng = np.random.default_rng(seed)
+    q0 = horn.random_quaternions(32, rng)
+    d0 = horn.best_fit_d(P, q0)
+    for merge in (1e-6, None):
+        kw = dict(step_tolerance=1e-5, min_progress=0.05, patience=2, merge_tolerance=merge)
+        a = horn.iterate(P, q0, d0, compiled=False, **kw)
+        b = horn.iterate(P, q0, d0, **kw)
+        assert np.array_equal(a.status, b.status) and np.array_equal(a.merged_into, b.merged_into)
+        assert np.array_equal(a.iterations, b.iterations)
+        # the same iterates up to rounding carried through the steps (the costs are ~1e-6 of the trace)
+        assert np.all(1 - np.abs(np.sum(a.q * b.q, 1)) < 1e-12) and np.all(1 - np.abs(np.sum(a.d * b.d, 1)) < 1e-12)
+        assert_allclose(b.cost, a.cost, rtol=1e-8, atol=1e-15)
+
+
 def test_generators_keep_the_constraints_and_the_kernel_fixes_q_and_d():
     rng = np.random.default_rng(130)
     q, d = _orthogonal_pair(rng, 20)
