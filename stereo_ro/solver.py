@@ -475,11 +475,13 @@ def _exp_so3(omega):
     return np.eye(3) + a * K + c * (K @ K)
 
 
-def _refine_exact(data, R, b, max_iterations=50):
+def _refine_exact(data, R, b, max_iterations=50, compiled=True):
     """Levenberg-Marquardt on ``sum e^2 / V(R, b)`` over rotation and baseline direction.
 
     Each trial point is evaluated with its Jacobian, so an accepted step (the usual
-    case) costs one evaluation.
+    case) costs one evaluation. ``compiled``: the same iteration in the numba kernel of
+    :mod:`stereo_ro._refine_kernels` (imported on first use; NumPy's per-call overhead
+    is most of this loop's time on a few hundred pairs), else the NumPy form below.
 
     Returns
     -------
@@ -487,6 +489,10 @@ def _refine_exact(data, R, b, max_iterations=50):
         The last two at the returned ``R, b``; the Jacobian (5, N) in the basis
         ``tangent_basis(b)``.
     """
+    if compiled:
+        from ._refine_kernels import refine
+
+        return refine(data, R, b, max_iterations, STEP_IN_SIGMAS)
     B = geometry.tangent_basis(b)  # of the current b, passed on so each is computed once
     res, _, _, J = _sampson(data, R, b, jacobian=True, basis=B)
     cost = float(res @ res)
