@@ -894,3 +894,31 @@ def test_pose_mahalanobis2_inverts_the_covariance_coordinates():
         d2 = solver.pose_mahalanobis2(ro.R, ro.t, C, ro.covariance_basis, R2, -b2 / np.linalg.norm(b2))
         assert d2 == pytest.approx(float(delta @ np.linalg.solve(C, delta)), rel=1e-6)
     assert solver.pose_mahalanobis2(ro.R, ro.t, C, ro.covariance_basis, ro.R, -ro.t) == np.inf
+
+
+@pytest.mark.parametrize("kind, seed", [("general", 1), ("near_planar", 2), ("unequal_cameras", 3)])
+@pytest.mark.parametrize("isotropic", [True, False])
+def test_refine_exact_compiled_equals_the_numpy_form(kind, seed, isotropic):
+    """The compiled Levenberg-Marquardt takes the NumPy form's steps: the same iteration count, the
+    pose, cost, residuals and Jacobian equal to rounding, from a start a few degrees off."""
+    s = make_scene(kind, n=300, sigma_px=1.0, rng=seed)
+    l, r = s.rays_left, s.rays_right
+    rng = np.random.default_rng(seed)
+    R0 = geometry.exp_so3(rng.normal(size=3) * 0.03) @ s.R_right_from_left
+    b0 = -(s.t_right_from_left + rng.normal(size=3) * 0.05)
+    b0 /= np.linalg.norm(b0)
+    lT, rT = np.ascontiguousarray(l.T), np.ascontiguousarray(r.T)
+    if isotropic:
+        inv_l = np.full(len(l), 1.0 / s.K_left[0, 0] ** 2)
+        data = solver._RayData(lT, rT, None, None, inv_l, 1.3 * inv_l)
+    else:
+        cl = solver._direction_covariances("left", l, 1.0, None, s.ray_jacobian_left)[0]
+        cr = solver._direction_covariances("right", r, 1.0, None, s.ray_jacobian_right)[0]
+        data = solver._RayData(lT, rT, cl, cr)
+    a = solver._refine_exact(data, R0, b0, compiled=False)
+    c = solver._refine_exact(data, R0, b0)
+    assert a[3] == c[3] and a[3] > 1
+    assert rotation_angle(a[0], c[0]) < 1e-12 and direction_angle(a[1], c[1]) < 1e-12
+    assert_allclose(c[2], a[2], rtol=1e-12)
+    assert_allclose(c[4][0], a[4][0], rtol=1e-9, atol=1e-12 * np.abs(a[4][0]).max())
+    assert_allclose(c[4][1], a[4][1], rtol=1e-9, atol=1e-12 * np.abs(a[4][1]).max())
