@@ -363,7 +363,7 @@ def _pose_from_essential(E, l, r):
 # Noise scale
 
 
-def estimate_sigma(residuals, sigma0, iterations=30):
+def estimate_sigma(residuals, sigma0, iterations=30, compiled=True):
     """Noise scale from residuals: EM for a Gaussian (inliers) plus a uniform (outliers).
 
     The inlier residual (a Sampson distance in pixels) is ``N(0, sigma^2)``; outliers are
@@ -374,12 +374,20 @@ def estimate_sigma(residuals, sigma0, iterations=30):
     residuals : (N,) array_like
     sigma0 : float
         Starting scale.
+    compiled : bool
+        Run the iteration in the numba kernel of :mod:`stereo_ro._robust_kernels` (the
+        same rules; NumPy's per-call overhead is most of this loop's time), imported on
+        first use; False runs the NumPy form below.
 
     Returns
     -------
     sigma : float
     inlier_fraction : float
     """
+    if compiled:
+        from ._robust_kernels import em_sigma
+
+        return em_sigma(np.ravel(np.asarray(residuals, dtype=np.float64)), sigma0, iterations)
     r = np.abs(np.asarray(residuals, dtype=np.float64))
     L = 25.0 * sigma0
     r = r[r < L]

@@ -204,6 +204,20 @@ def test_estimate_sigma_on_a_mixture():
     assert abs(frac - 2000 / (2000 + 3000 * 25 / 40)) < 0.04
 
 
+def test_estimate_sigma_compiled_equals_the_numpy_form():
+    """The compiled EM takes the NumPy form's iterations: sigma and fraction equal to rounding on
+    mixtures of every inlier fraction, scale and size, and the degenerate cases alike."""
+    rng = np.random.default_rng(102)
+    for _ in range(100):
+        n = int(rng.integers(3, 1500))
+        inl = rng.random(n) < rng.uniform(0.1, 1.0)
+        res = np.where(inl, rng.uniform(0.3, 3.0) * rng.standard_normal(n), rng.uniform(-80, 80, n))
+        sigma0 = rng.uniform(0.3, 3.0)
+        a = estimate_sigma(res, sigma0, compiled=False)
+        b = estimate_sigma(res, sigma0)
+        assert abs(a[0] - b[0]) <= 1e-12 * a[0] and abs(a[1] - b[1]) <= 1e-12
+
+
 def test_bad_input():
     s = make_scene("general", n=30, sigma_px=1.0, rng=111)
     kw = dict(ray_jacobian_left=s.ray_jacobian_left, ray_jacobian_right=s.ray_jacobian_right)
