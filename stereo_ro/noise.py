@@ -153,7 +153,7 @@ class NoiseModel:
                 "fractions": [float(f) for f in self.fractions], "half_width_px": float(self.half_width)}
 
 
-def estimate_sigma(residuals, sigma0, iterations=30):
+def estimate_sigma(residuals, sigma0, iterations=30, compiled=True):
     """Noise scale from residuals: EM for a Gaussian (inliers) plus a uniform (outliers).
 
     The inlier residual (a Sampson distance in pixels) is ``N(0, sigma^2)``; outliers are
@@ -164,12 +164,20 @@ def estimate_sigma(residuals, sigma0, iterations=30):
     residuals : (N,) array_like
     sigma0 : float
         Starting scale.
+    compiled : bool
+        Run the iteration in the numba kernel of :mod:`stereo_ro._robust_kernels` (the
+        same rules; NumPy's per-call overhead is most of this loop's time), imported on
+        first use; False runs the NumPy form below.
 
     Returns
     -------
     sigma : float
     inlier_fraction : float
     """
+    if compiled:
+        from ._robust_kernels import em_sigma
+
+        return em_sigma(np.ravel(np.asarray(residuals, dtype=np.float64)), sigma0, iterations)
     r = np.abs(np.asarray(residuals, dtype=np.float64))
     L = HALF_WIDTH_SIGMAS * sigma0
     r = r[r < L]
