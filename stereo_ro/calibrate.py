@@ -198,10 +198,10 @@ def _pool(entries, cameras, executor, cfg, seed):
 
         obs = []
         for name, folder, sigma, R, t, _ in entries:
-            from .reduction_tasks import load_pair_sigma_scale, load_pair_rays
+            from .reduction_tasks import load_pair_noise, load_pair_rays
 
             obs.append(PairObservations(name, *load_pair_rays(folder, cameras), sigma, R, t,
-                                        sigma_scale=load_pair_sigma_scale(folder)))
+                                        **load_pair_noise(folder)))
         return pool_pairs(obs, rng=seed, **cfg.pooling, **cfg.solver)
     from .reduction import pool_by_reduction
     from .reduction_tasks import FolderSource

@@ -19,6 +19,7 @@ The math core: numpy only.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,6 +122,22 @@ class NoiseModel:
         precision = np.where(g.sum(axis=0) > 0, precision, 1.0 / max(self.sigmas) ** 2)
         return 1.0 / (self.sigma * np.sqrt(precision))
 
+    def information_scale(self, residuals):
+        """Each pair's share of its weighted-solve information that the mixture keeps, (N,).
+
+        ``(E[1/s^2 | e] - e^2 Var[1/s^2 | e]) / E[1/s^2 | e]`` clipped to ``[0, 1]`` (Louis'
+        identity, pair by pair: what not knowing the pair's scale costs); 1 with one scale.
+        A pooled solve that weights the pair by ``1 / (sigma_px sigma_scale)^2`` takes this
+        share of it into its covariance.
+        """
+        r = np.asarray(residuals, dtype=np.float64)
+        if self.components == 1:
+            return np.ones(r.shape)
+        mean, spread = self.precision_moments(r)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            share = np.where(mean > 0, (mean - r * r * spread) / mean, 1.0)
+        return np.clip(share, 0.0, 1.0)
+
     def precision_moments(self, residuals):
         """The posterior mean and variance of each pair's precision ``1 / s^2``, (N,) each
         (1/px^2 and 1/px^4; an outlier's precision is 0)."""
@@ -138,13 +155,19 @@ class NoiseModel:
             return posterior_cut(self.sigmas[0], self.fractions[0], self.half_width, min_sigmas, max_sigmas)
         s_max = max(self.sigmas)
         lo, hi = min_sigmas * s_max, max_sigmas * s_max
-        if self.posterior([hi])[0] >= 0.5:
+        terms = [(f / (_SQRT_2PI * sg), -0.5 / (sg * sg)) for sg, f in zip(self.sigmas, self.fractions)]
+        u = self._outlier_density()
+
+        def above_half(x):  # the posterior at |residual| = x exceeds 1/2: g > u
+            return sum(c * math.exp(a * x * x) for c, a in terms) > u
+
+        if above_half(hi):
             return float(hi)
-        if self.posterior([lo])[0] <= 0.5:
+        if not above_half(lo):
             return float(lo)
         for _ in range(60):  # the posterior decreases with |residual|: bisection
             mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if self.posterior([mid])[0] > 0.5 else (lo, mid)
+            lo, hi = (mid, hi) if above_half(mid) else (lo, mid)
         return float(0.5 * (lo + hi))
 
     def describe(self):
@@ -237,13 +260,14 @@ def posterior_cut(sigma, fraction, half_width, min_sigmas, max_sigmas):
 
 
 def _scale_mixture_em(r2, sigma, fraction, L, valid_count, total_count, iterations=SCALE_MIXTURE_ITERATIONS,
-                      start=None):
+                      start=None, compiled=True):
     """EM of two zero-mean Gaussians plus a uniform on ``[-L, L]`` over squared residuals.
 
     ``r2`` holds the valid pairs' squares; ``valid_count`` of ``total_count`` pairs can be
     inliers (the others count as outliers). Each variance is the posterior mode under a prior
     of ``PRIOR_PAIRS`` pairs at ``sigma^2`` (the single Gaussian's). ``start``: a two-scale
-    :class:`NoiseModel` to start from (the previous pass's), else a split of ``sigma``. Returns ``(sigmas, fractions)`` of the pairs in
+    :class:`NoiseModel` to start from (the previous pass's), else a split of ``sigma``.
+    ``compiled``: the iteration in :mod:`stereo_ro._noise_kernels` (the same rules), else NumPy. Returns ``(sigmas, fractions)`` of the pairs in
     ``total_count``, or None where a component empties.
     """
     if start is not None and start.components == 2:
@@ -251,6 +275,10 @@ def _scale_mixture_em(r2, sigma, fraction, L, valid_count, total_count, iteratio
     else:
         s = np.array([0.6 * sigma, 1.6 * sigma])
         f = np.array([0.5, 0.5]) * fraction * valid_count / total_count
+    if compiled:
+        from ._noise_kernels import scale_mixture_em
+
+        return scale_mixture_em(r2, sigma, s, f, L, total_count, iterations, SCALE_MIXTURE_TOL, PRIOR_PAIRS)
     u0 = 1.0 / (2.0 * L)
     previous = np.inf
     for _ in range(iterations):

@@ -221,7 +221,7 @@ class _NoEstimate:
         self.rotation_sigma_deg = self.baseline_sigma_deg = np.nan
         self.diagnostics = {}
         self.competing_minima = []  # no search was made
-        self.sigma_scale = None
+        self.sigma_scale = self.information_scale = None
 
 
 def _check_out_dir(out_dir, overwrite):
@@ -391,15 +391,18 @@ def _opencv_record(result, pl, pr, cam_l, cam_r):
                              time_s=result.diagnostics.get("timings", {}).get("total"), status=result.status)
 
 
-def _write_matches(path, pl, pr, inliers, scores, sigma_scale=None):
-    """``matches.npz``: every match, its score, the final inlier mask and each match's noise
-    relative to the pair's sigma (``sigma_scale``, 1 with one noise scale; for pooling and reports)."""
+def _write_matches(path, pl, pr, inliers, scores, sigma_scale=None, information_scale=None):
+    """``matches.npz``: every match, its score, the final inlier mask, each match's noise
+    relative to the pair's sigma and the share of its information the noise model keeps
+    (``sigma_scale``, ``information_scale``: 1 with one noise scale; for pooling and reports)."""
     n = len(pl)
     scores = np.full(n, np.nan) if scores is None else np.asarray(scores, float)
     sigma_scale = np.ones(n) if sigma_scale is None else np.asarray(sigma_scale, float)
+    information_scale = np.ones(n) if information_scale is None else np.asarray(information_scale, float)
     with open(path, "wb") as f:
         np.savez(f, points_left=np.asarray(pl, float), points_right=np.asarray(pr, float),
-                 inliers=np.asarray(inliers, bool), scores=scores, sigma_scale=sigma_scale)
+                 inliers=np.asarray(inliers, bool), scores=scores, sigma_scale=sigma_scale,
+                 information_scale=information_scale)
         f.flush()
         os.fsync(f.fileno())
 
@@ -515,7 +518,8 @@ def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, 
         if write_pose:
             write_extrinsics(tmp / "extrinsics.yml", result, cam_l, cam_r, baseline_mm=baseline_mm)
             record["files"].append("extrinsics.yml")
-        _write_matches(tmp / "matches.npz", pl, pr, result.inliers, scores, result.sigma_scale)
+        _write_matches(tmp / "matches.npz", pl, pr, result.inliers, scores, result.sigma_scale,
+                       result.information_scale)
         record["files"].append("matches.npz")
         if report:
             t2 = time.perf_counter()

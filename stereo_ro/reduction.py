@@ -69,6 +69,10 @@ class PairSums:
         ``sum (sigma_k r)^2``: the same in pixels (1 px covariances).
     n : int
         Rays.
+    H_info : (5, 5) ndarray
+        ``J^T diag(eta) J`` with each ray's ``information_scale`` ``eta``
+        (:class:`stereo_ro.rig.PairObservations`): the information the covariance takes
+        (``H`` where every eta is 1).
     """
 
     H: np.ndarray
@@ -76,6 +80,11 @@ class PairSums:
     cost: float
     cost_px: float
     n: int
+    H_info: np.ndarray = None
+
+    def __post_init__(self):
+        if self.H_info is None:
+            self.H_info = self.H
 
     @classmethod
     def zero(cls):
@@ -83,7 +92,7 @@ class PairSums:
 
     def __add__(self, other):
         return PairSums(self.H + other.H, self.g + other.g, self.cost + other.cost, self.cost_px + other.cost_px,
-                        self.n + other.n)
+                        self.n + other.n, self.H_info + other.H_info)
 
 
 def pair_sums(obs, R, b, basis):
@@ -104,7 +113,10 @@ def pair_sums(obs, R, b, basis):
     cov_l, cov_r = obs.covariances()
     res, _, _, J = sampson_residuals(obs.rays_left, obs.rays_right, R, b, cov_l, cov_r, jacobian=True, basis=basis)
     c = float(res @ res)
-    return PairSums(J.T @ J, J.T @ res, c, c * obs.sigma_px ** 2, len(res))
+    eta = obs.information_scale
+    H = J.T @ J
+    c_px = c * obs.sigma_px ** 2 if obs.sigma_scale is None else float(np.sum(res * res * obs.sigmas_px ** 2))
+    return PairSums(H, J.T @ res, c, c_px, len(res), H if eta is None else J.T @ (J * eta[:, None]))
 
 
 def sum_in_order(parts):
@@ -339,10 +351,11 @@ def solve_by_reduction(source, indices, R0, t0, options=None):
             break
         R, b, B, s = R_new, b_new, B_new, s_new
         mu = max(mu / 10.0, 1e-12)
-    # The covariance at the returned pose, as relative_orientation's.
+    # The covariance at the returned pose, as relative_orientation's (of the information the
+    # rays' noise models keep: PairSums.H_info).
     dof = max(s.n - 5, 1)
     noise2 = s.cost / dof
-    eigval, eigvec = np.linalg.eigh(s.H)
+    eigval, eigvec = np.linalg.eigh(s.H_info)
     floor = eigval[-1] * 1e-15
     covariance = noise2 * ((eigvec / np.where(eigval > floor, eigval, np.inf)) @ eigvec.T)
     t = -b

@@ -23,7 +23,7 @@ import numpy as np
 from .errors import InputError
 from .reduction import CHUNK, PairSource, chunks, pair_sums, sum_in_order
 
-__all__ = ["RAYS_FILE", "FolderSource", "load_pair_sigma_scale", "load_pair_rays"]
+__all__ = ["RAYS_FILE", "FolderSource", "load_pair_noise", "load_pair_rays"]
 
 RAYS_FILE = "inlier_rays.npz"
 # Per worker process: 144 bytes a ray (two rays and two 3x2 Jacobians), ~5000 pairs of 400 rays.
@@ -84,18 +84,22 @@ def load_pair_rays(folder, cameras):
     return _make_rays_file(folder, cameras, stamp)
 
 
-def load_pair_sigma_scale(folder):
-    """Each inlier's noise relative to the pair's sigma, (N,), from ``matches.npz``; None
+def load_pair_noise(folder):
+    """``{"sigma_scale": ..., "information_scale": ...}`` of a pair folder's inliers, (N,) each,
+    from ``matches.npz``: each inlier's noise relative to the pair's sigma and the share of its
+    information the noise model keeps (:class:`stereo_ro.robust.RobustResult`). A key is None
     where the file has none (written before the two-scale noise model) or all are 1."""
     path = Path(folder) / "matches.npz"
+    out = {}
     try:
         with np.load(path) as z:
-            if "sigma_scale" not in z.files:
-                return None
-            scale = np.asarray(z["sigma_scale"], float)[np.asarray(z["inliers"], bool)]
+            inliers = np.asarray(z["inliers"], bool)
+            for key in ("sigma_scale", "information_scale"):
+                v = np.asarray(z[key], float)[inliers] if key in z.files else None
+                out[key] = None if v is None or np.all(v == 1.0) else v
     except (OSError, KeyError, ValueError) as exc:
         raise InputError(f"{path}: cannot read the matches of the pair ({exc})") from None
-    return None if np.all(scale == 1.0) else scale
+    return out
 
 
 def _observations(folder, cameras, sigma_px, cache=True):
@@ -105,7 +109,7 @@ def _observations(folder, cameras, sigma_px, cache=True):
 
     if not cache:
         return PairObservations(Path(folder).name, *load_pair_rays(folder, cameras), sigma_px,
-                                sigma_scale=load_pair_sigma_scale(folder))
+                                **load_pair_noise(folder))
     try:
         stamp = tuple(_stamp(Path(folder) / "matches.npz").tolist())  # a pair solved again is read again
     except OSError:
@@ -117,7 +121,7 @@ def _observations(folder, cameras, sigma_px, cache=True):
             _cache.move_to_end(key)
             return hit[0]
     obs = PairObservations(Path(folder).name, *load_pair_rays(folder, cameras), sigma_px,
-                           sigma_scale=load_pair_sigma_scale(folder))
+                           **load_pair_noise(folder))
     size = 144 * len(obs.rays_left)
     with _lock:
         if key not in _cache and size <= CACHE_BYTES:

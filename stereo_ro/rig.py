@@ -56,6 +56,9 @@ class PairObservations:
     sigma_scale : (N,) ndarray or None
         Each ray's noise relative to ``sigma_px`` (the pair's noise model gives each inlier
         its own where the inliers have two scales: :mod:`stereo_ro.noise`); None: all 1.
+    information_scale : (N,) ndarray or None
+        Each ray's share of its weight's information that the noise model keeps (in
+        ``[0, 1]``; the pooled covariance takes this share: :mod:`stereo_ro.noise`); None: all 1.
     """
 
     name: str
@@ -67,6 +70,7 @@ class PairObservations:
     R: np.ndarray | None = None
     t: np.ndarray | None = None
     sigma_scale: np.ndarray | None = None
+    information_scale: np.ndarray | None = None
 
     def __post_init__(self):
         n = len(self.rays_left)
@@ -87,6 +91,11 @@ class PairObservations:
             if a.shape != (n,) or not np.all(np.isfinite(a)) or np.any(a <= 0):
                 raise InputError(f"{self.name}: sigma_scale: expected {n} positive finite values")
             self.sigma_scale = a
+        if self.information_scale is not None:
+            a = np.asarray(self.information_scale, dtype=np.float64)
+            if a.shape != (n,) or not np.all((a >= 0) & (a <= 1)):
+                raise InputError(f"{self.name}: information_scale: expected {n} values in [0, 1]")
+            self.information_scale = a
 
     @property
     def sigmas_px(self):
@@ -146,8 +155,36 @@ def _stack(obs):
 
 def _solve(obs, initial_pose, rng, solver_options):
     rl, rr, jl, jr, sigma = _stack(obs)
-    return relative_orientation(rl, rr, sigma_left=sigma, sigma_right=sigma, ray_jacobian_left=jl,
-                                ray_jacobian_right=jr, initial_pose=initial_pose, rng=rng, **solver_options)
+    solution = relative_orientation(rl, rr, sigma_left=sigma, sigma_right=sigma, ray_jacobian_left=jl,
+                                    ray_jacobian_right=jr, initial_pose=initial_pose, rng=rng, **solver_options)
+    if all(o.information_scale is None for o in obs):
+        return solution
+    return _kept_information_covariance(solution, obs)
+
+
+def _kept_information_covariance(solution, obs):
+    """``solution`` with the covariance of the information the rays' noise models keep.
+
+    ``noise^2 (J^T diag(eta) J)^-1`` (``eta``: each ray's ``information_scale``) instead of
+    the solver's ``noise^2 (J^T J)^-1``, as :func:`stereo_ro.reduction.pool_by_reduction` does.
+    """
+    import dataclasses
+
+    cov_l = np.concatenate([o.covariances()[0] for o in obs])
+    cov_r = np.concatenate([o.covariances()[1] for o in obs])
+    rl, rr = np.concatenate([o.rays_left for o in obs]), np.concatenate([o.rays_right for o in obs])
+    eta = np.concatenate([np.ones(len(o.rays_left)) if o.information_scale is None else o.information_scale
+                          for o in obs])
+    J = sampson_residuals(rl, rr, solution.R, -solution.t, cov_l, cov_r, jacobian=True,
+                          basis=solution.covariance_basis)[3]
+    eigval, eigvec = np.linalg.eigh(J.T @ (J * eta[:, None]))
+    if eigval[0] <= eigval[-1] * 1e-15:
+        return solution
+    covariance = float(solution.noise_scale) ** 2 * ((eigvec / eigval) @ eigvec.T)
+    return dataclasses.replace(
+        solution, covariance=covariance,
+        rotation_sigma_deg=float(np.rad2deg(np.sqrt(max(np.trace(covariance[:3, :3]), 0.0)))),
+        baseline_sigma_deg=float(np.rad2deg(np.sqrt(max(np.trace(covariance[3:, 3:]), 0.0)))))
 
 
 def _noise_scale2(solution):

@@ -270,6 +270,10 @@ class RobustResult:
         Each pair's noise as an inlier relative to ``sigma_px`` (all 1 with one noise scale;
         with two, :meth:`stereo_ro.noise.NoiseModel.sigma_scale`): a pooled solve weights each
         inlier by ``sigma_px * sigma_scale``. None where the estimate failed.
+    information_scale : (N,) ndarray or None
+        Each pair's share of that weight's information that the noise model keeps
+        (:meth:`stereo_ro.noise.NoiseModel.information_scale`; all 1 with one scale): the
+        pooled solve's covariance takes this share. None where the estimate failed.
     """
 
     status: str
@@ -288,6 +292,7 @@ class RobustResult:
     diagnostics: dict = field(default_factory=dict)
     competing_minima: list = field(default_factory=list)
     sigma_scale: np.ndarray = None
+    information_scale: np.ndarray = None
 
     @property
     def ok(self):
@@ -993,6 +998,7 @@ def estimate_relative_orientation(
         rotation_sigma_deg=solution.rotation_sigma_deg, baseline_sigma_deg=solution.baseline_sigma_deg,
         rms_px=float(solution.rms_px), cheirality=counts, competing_minima=competitors,
         sigma_scale=np.ones(len(l)) if model is None else model.sigma_scale(res_final),
+        information_scale=np.ones(len(l)) if model is None else model.information_scale(res_final),
         diagnostics={
             "samples": samples, "hypotheses": hypotheses, "local_optimisations": lo_runs,
             "inlier_ratio": n_in / len(l), "epipolar_inliers": int(epipolar.sum()), "homography_median_px": solution.info.get("homography_median"),

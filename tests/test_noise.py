@@ -155,3 +155,16 @@ def test_two_scale_sigmas_cover_the_errors():
         z.append((rot / out.rotation_sigma_deg, base / out.baseline_sigma_deg))
     rms = np.sqrt(np.mean(np.square(z), axis=0))
     assert 1 - 3.5 * 0.1 < rms[0] < 1 + 3.5 * 0.1 and 1 - 3.5 * 0.16 < rms[1] < 1 + 3.5 * 0.16, rms
+
+
+def test_compiled_scale_mixture_em_matches_numpy():
+    res = mixture_residuals(500, [0.2, 1.0], [0.5, 0.5], 0.05, 12.0, seed=3)
+    r2 = res[np.abs(res) < 12.5] ** 2
+    a = noise._scale_mixture_em(r2, 0.6, 0.9, 12.5, len(r2), len(res), compiled=True)
+    b = noise._scale_mixture_em(r2, 0.6, 0.9, 12.5, len(r2), len(res), compiled=False)
+    np.testing.assert_allclose(a[0], b[0], rtol=1e-12)
+    np.testing.assert_allclose(a[1], b[1], rtol=1e-12)
+    # A component that empties (its posterior mass below one pair) ends the fit in both forms.
+    lone = np.array([0.01, 0.02, 0.015, 0.012, 9.0]) ** 2
+    for compiled in (True, False):
+        assert noise._scale_mixture_em(lone, 0.05, 1.0, 25.0, 5, 5, compiled=compiled) is None

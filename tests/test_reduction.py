@@ -148,3 +148,35 @@ def test_solve_by_reduction_needs_five_rays():
     o = PairObservations("tiny", s.rays_left, s.rays_right, s.ray_jacobian_left, s.ray_jacobian_right, 1.0)
     with pytest.raises(InputError, match="at least 5"):
         solve_by_reduction(MemorySource([o]), [0], s.R_right_from_left, s.t_right_from_left)
+
+
+def test_per_ray_noise_and_kept_information_in_both_pooled_solves():
+    """Rays of two noise scales (PairObservations.sigma_scale) and a kept share of their
+    information below 1 (information_scale): the reduction and the in-memory solve agree, and
+    the covariance grows as the share of information falls."""
+    rng = np.random.default_rng(5)
+    s = make_scene("general", n=1200, sigma_px=np.where(rng.random(1200) < 0.5, 0.3, 1.2), rng=5)
+    scale = s.point_sigma_px / 0.75
+    eta = np.clip(rng.uniform(0.4, 1.0, 1200), 0, 1)
+    obs, plain = [], []
+    for i, c in enumerate(np.split(np.arange(1200), 6)):
+        own = relative_orientation(s.rays_left[c], s.rays_right[c], ray_jacobian_left=s.ray_jacobian_left[c],
+                                   ray_jacobian_right=s.ray_jacobian_right[c], sigma_left=s.point_sigma_px[c],
+                                   sigma_right=s.point_sigma_px[c], rng=i)
+        args = (f"p{i}", s.rays_left[c], s.rays_right[c], s.ray_jacobian_left[c], s.ray_jacobian_right[c], 0.75,
+                own.R, own.t)
+        obs.append(PairObservations(*args, sigma_scale=scale[c], information_scale=eta[c]))
+        plain.append(PairObservations(*args, sigma_scale=scale[c]))
+    ref = pool_pairs(obs, rng=0)
+    red = pool_by_reduction(MemorySource(obs), [o.name for o in obs], [200] * 6, [0.75] * 6,
+                            [(o.R, o.t) for o in obs])
+    assert rotation_angle(red.solution.R, ref.solution.R) < 1e-2 * np.deg2rad(ref.solution.rotation_sigma_deg)
+    assert red.solution.rotation_sigma_deg == pytest.approx(ref.solution.rotation_sigma_deg, rel=1e-3)
+    assert red.solution.baseline_sigma_deg == pytest.approx(ref.solution.baseline_sigma_deg, rel=1e-3)
+    full = pool_pairs(plain, rng=0)
+    # The same weights (the pose is the same), less information: every sigma larger, by at
+    # most 1 / sqrt(min eta) and at least 1 / sqrt(max eta).
+    assert rotation_angle(full.solution.R, ref.solution.R) < 1e-9
+    for key in ("rotation_sigma_deg", "baseline_sigma_deg"):
+        ratio = getattr(ref.solution, key) / getattr(full.solution, key)
+        assert 1 / np.sqrt(eta.max()) <= ratio <= 1 / np.sqrt(eta.min())
