@@ -93,6 +93,21 @@ PREEMPTIVE_CHUNK = 64
 # 0.113): the first batches' models at 50-70 % outliers (2-11 % inliers, measured) are
 # not the answer, and their optimisation cost ~1 ms each.
 LO_MIN_PROMISE = 100
+# PROSAC (Chum & Matas 2005) when each pair has a quality score (``scores``: the ratio test's
+# distance ratio, smaller is better): sample t draws the t-th growth set's newest pair and four
+# others of the better ones, the set growing as uniform sampling would reach it over
+# PROSAC_GROWTH_SAMPLES samples (the paper's and OpenCV's T_N). The search stops at the
+# uniform bound on all pairs or, earlier, at the same confidence for one of the best-n sets
+# from which enough samples were drawn: ``log(1 - confidence) / log(1 - w_n^5)`` samples
+# with ``w_n`` the best model's inlier fraction among the best n pairs, where its inliers
+# there are more than a wrong model's would be (at most PROSAC_WRONG_INLIER_RATIO of the
+# pairs within the threshold by chance, binomial at PROSAC_RANDOMNESS) and n is at least
+# PROSAC_MIN_SET. Measured (scripts/score_quality.py) on stereo_ro's SIFT matches, the score
+# ranks an inlier before an outlier with probability 0.89 (kitti) and 0.75 (chessboard_rig).
+PROSAC_GROWTH_SAMPLES = 200000
+PROSAC_WRONG_INLIER_RATIO = 0.1
+PROSAC_RANDOMNESS = 0.05
+PROSAC_MIN_SET = 20
 # The set of Horn's global search: |Sampson residual| below this many estimated sigmas
 # (99.7 % of a Gaussian).
 INLIER_SIGMAS = 3.0
@@ -629,6 +644,7 @@ def estimate_relative_orientation(
     min_samples=FIRST_BATCH,
     max_samples=5000,
     noise_components=NOISE_COMPONENTS,
+    scores=None,
     rng=None,
 ):
     """Relative orientation from ray pairs with outliers and unknown noise.
@@ -653,6 +669,11 @@ def estimate_relative_orientation(
         Inlier noise scales (:mod:`stereo_ro.noise`): one Gaussian, a mixture of two (real
         matches of fine and coarse keypoints), or ``"auto"``: two where their maximum
         likelihood beats one's by the Bayesian information criterion's penalty.
+    scores : (N,) array_like, optional
+        A quality of each pair, smaller is better (the ratio test's distance ratio of
+        :func:`stereo_ro.features.detect_and_match`): the samples are then drawn by PROSAC,
+        the better pairs first (``PROSAC_GROWTH_SAMPLES``), at the same ``confidence`` for
+        the set of the better pairs they were drawn from. Without it, uniform samples.
     rng : int or numpy.random.Generator, optional
 
     Returns
@@ -705,6 +726,7 @@ def estimate_relative_orientation(
     rng = np.random.default_rng(rng)
     T = 3.0 if threshold_px is None else float(threshold_px)
     T2 = T * T
+    prosac = None if scores is None else _Prosac(_check_scores(scores, n), confidence)
 
     subset = rng.choice(n, min(n, PREEMPTIVE_PAIRS), replace=False)
     lT_sub, rT_sub = np.ascontiguousarray(lT[:, subset]), np.ascontiguousarray(rT[:, subset])
@@ -722,7 +744,7 @@ def estimate_relative_orientation(
         # A batch stops at the bound (it is checked between batches): no samples past it.
         target = max(min(needed, max_samples), min_samples)
         size = FIRST_BATCH if samples == 0 else int(min(BATCH, target - samples))
-        idx = _draw_samples(rng, n, size)
+        idx = _draw_samples(rng, n, size) if prosac is None else prosac.draw(rng, samples, size)
         samples += size
         # Preemptive scoring, in the compiled call: every hypothesis of each PREEMPTIVE_CHUNK
         # samples on a fixed random subset of the pairs, the few best of the chunk on all of
@@ -736,6 +758,8 @@ def estimate_relative_orientation(
         res = sampson_px(E_k[None], lT, rT, inv_l, inv_r)[0]
         inl = np.abs(res) < T
         needed = _samples_needed(np.mean(inl), confidence)
+        if prosac is not None:
+            needed = min(needed, prosac.needed(inl))
         if needed > LO_MIN_PROMISE * max_samples:
             continue  # a model this poor is not worth its local optimisation
         # Local optimisation: the weighted least-squares pose on this model's inliers.
@@ -749,8 +773,10 @@ def estimate_relative_orientation(
             if cost1 < best_cost:
                 best_cost, best_E = cost1, E1
         t_lo += time.perf_counter() - t_start_lo
-        w = np.mean(np.abs(sampson_px(best_E[None], lT, rT, inv_l, inv_r)[0]) < T)
-        needed = _samples_needed(w, confidence)
+        inl = np.abs(sampson_px(best_E[None], lT, rT, inv_l, inv_r)[0]) < T
+        needed = _samples_needed(np.mean(inl), confidence)
+        if prosac is not None:
+            needed = min(needed, prosac.needed(inl))
     timings["ransac"] = time.perf_counter() - t0 - t_lo
     timings["local_optimisation"] = t_lo
 
@@ -995,6 +1021,7 @@ def estimate_relative_orientation(
         sigma_scale=np.ones(len(l)) if model is None else model.sigma_scale(res_final),
         diagnostics={
             "samples": samples, "hypotheses": hypotheses, "local_optimisations": lo_runs,
+            "sampling": "uniform" if prosac is None else "prosac",
             "inlier_ratio": n_in / len(l), "epipolar_inliers": int(epipolar.sum()), "homography_median_px": solution.info.get("homography_median"),
             "rotation_only_rms_px": rot_rms, "rotation_only_F": rotation_F, "rotation_only_F_limit": rotation_F_limit,
             "median_parallax_deg": parallax, "final_path": final_path, "competitor_search": searched,
@@ -1484,6 +1511,81 @@ def _draw_samples(rng, n, count, m=5):
         got += len(parts[-1])
     out = parts[0] if len(parts) == 1 else np.concatenate(parts)
     return out[:count]
+
+
+def _check_scores(scores, n):
+    """``scores`` as a finite (n,) float array, or InputError."""
+    try:
+        q = np.asarray(scores, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError("scores must be numbers, one per pair") from None
+    if q.shape != (n,):
+        raise InputError(f"scores must have one value per pair ({n}), got shape {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise InputError(f"scores must be finite ({int(np.sum(~np.isfinite(q)))} are not)")
+    return q
+
+
+class _Prosac:
+    """PROSAC's progressive sampling and its stopping bound (Chum & Matas, CVPR 2005).
+
+    The pairs in order of their scores (stable: ties keep their order). Sample ``t`` (from
+    1) is drawn from the best ``n(t)`` pairs, the smallest ``n >= m`` with ``T'_n >= t``:
+    their ``n(t)``-th and ``m - 1`` others of the ``n(t) - 1`` before it, uniformly. ``T'_n``
+    grows as the number of uniform samples of ``PROSAC_GROWTH_SAMPLES`` that fall within the
+    best ``n`` (``T_n = T_N C(n, m) / C(N, m)``, ``T'_{n+1} = T'_n + ceil(T_{n+1} - T_n)``).
+    The first ``T'_n`` samples lie within the best ``n`` pairs.
+    """
+
+    def __init__(self, scores, confidence, m=5):
+        from scipy.stats import binom  # the binomial quantiles of the non-randomness test, once
+
+        N = len(scores)
+        self.order = np.argsort(scores, kind="stable")
+        self.m, self.confidence = m, confidence
+        sizes = np.arange(m, N + 1)
+        # T_n / T_N = prod_i (n - i) / (N - i), in logarithms (no overflow at large N)
+        log_frac = np.zeros(len(sizes))
+        for i in range(m):
+            log_frac += np.log(np.maximum(sizes - i, 1)) - np.log(N - i)
+        T_n = PROSAC_GROWTH_SAMPLES * np.exp(log_frac)
+        T_prime = np.ones(len(sizes))
+        T_prime[1:] = 1 + np.cumsum(np.maximum(np.ceil(np.diff(T_n)), 0))
+        self.sizes, self.T_prime = sizes, T_prime
+        # the fewest inliers among the best n that a wrong model reaches with probability
+        # below PROSAC_RANDOMNESS (the sample's own m pairs aside)
+        chance = binom.isf(PROSAC_RANDOMNESS, np.maximum(sizes - m, 0), PROSAC_WRONG_INLIER_RATIO)
+        self.min_inliers = m + chance + 1
+
+    def draw(self, rng, done, count):
+        """Samples ``done + 1 .. done + count`` as (count, m) indices into the pairs."""
+        m = self.m
+        t = np.arange(done + 1, done + count + 1)
+        n_t = self.sizes[np.minimum(np.searchsorted(self.T_prime, t, side="left"), len(self.sizes) - 1)]
+        pos = np.empty((count, m), np.int64)
+        pos[:, 0] = n_t - 1
+        todo = np.arange(count)
+        while len(todo):
+            k = n_t[todo] - 1  # the others come from the best n(t) - 1
+            cand = (rng.random((len(todo), m - 1)) * k[:, None]).astype(np.int64)
+            s = np.sort(cand, axis=1)
+            ok = np.all(s[:, 1:] != s[:, :-1], axis=1)
+            pos[todo[ok], 1:] = cand[ok]
+            todo = todo[~ok]
+        return self.order[pos]
+
+    def needed(self, inliers):
+        """Samples after which the best ``n`` pairs of some size hold an all-inlier sample at
+        ``confidence`` (inf if none can): the least ``k_n`` over the sizes whose inliers pass the
+        non-randomness test and from which ``k_n`` samples will have been drawn (``T'_n >= k_n``)."""
+        counts = np.cumsum(inliers[self.order])[self.sizes - 1]
+        w = counts / self.sizes
+        with np.errstate(divide="ignore"):
+            p = w ** self.m
+            k = np.where(p >= 1, 1.0, np.ceil(np.log(1.0 - self.confidence) / np.log1p(-np.minimum(p, 1 - 1e-16))))
+        k = np.where(p > 0, k, np.inf)
+        ok = (counts >= self.min_inliers) & (self.sizes >= PROSAC_MIN_SET) & (self.T_prime >= k)
+        return float(np.min(k[ok])) if np.any(ok) else np.inf
 
 
 def _samples_needed(inlier_ratio, confidence, m=5):

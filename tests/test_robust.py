@@ -737,3 +737,75 @@ def test_result_json_carries_the_competing_minima(tmp_path):
         assert np.asarray(c["R"]).shape == (3, 3) and len(c["t"]) == 3 and len(c["q"]) == 4
         assert c["delta_chi2"] > 0 and c["inliers"] == c["behind"] + c["in_front"]
         assert isinstance(c["physical"], bool) and isinstance(c["distinct"], bool)
+
+
+# ---------------------------------------------------------------------------
+# PROSAC: samples ordered by each pair's score
+
+
+def ratio_scores(truth, seed, informative=True):
+    """Scores like the ratio test's: inliers mostly lower (better) than outliers, or no information."""
+    rng = np.random.default_rng(seed)
+    if not informative:
+        return rng.uniform(0.0, 0.8, len(truth))
+    return np.where(truth, rng.uniform(0.0, 0.6, len(truth)), rng.uniform(0.3, 0.8, len(truth)))
+
+
+@pytest.mark.parametrize("fraction", [0.5, 0.7])
+def test_prosac_with_informative_scores_draws_fewer_samples_for_the_same_answer(fraction):
+    s = make_scene("general", n=400, sigma_px=1.0, rng=21)
+    rays_r, jac_r, truth = contaminate(s, fraction, seed=22)
+    kw = dict(ray_jacobian_left=s.ray_jacobian_left, ray_jacobian_right=jac_r, rng=0)
+    plain = estimate_relative_orientation(s.rays_left, rays_r, **kw)
+    out = estimate_relative_orientation(s.rays_left, rays_r, scores=ratio_scores(truth, 23), **kw)
+    assert plain.diagnostics["sampling"] == "uniform" and out.diagnostics["sampling"] == "prosac"
+    assert out.status == plain.status == "ok", out.message
+    # the uniform bound at these inlier ratios: 0.9999 confidence needs hundreds to thousands of samples
+    assert out.diagnostics["samples"] < plain.diagnostics["samples"] / 4
+    # the same final inliers up to a few borderline pairs, the error within the predicted sigmas
+    assert np.sum(out.inliers != plain.inliers) <= 0.01 * len(truth) + 2
+    assert np.rad2deg(geometry.rotation_angle(out.R, s.R_right_from_left)) < 5 * out.rotation_sigma_deg
+    assert np.rad2deg(geometry.direction_angle(out.t, s.t_right_from_left)) < 5 * out.baseline_sigma_deg
+
+
+def test_prosac_with_uninformative_scores_still_finds_the_answer():
+    s = make_scene("general", n=400, sigma_px=1.0, rng=31)
+    rays_r, jac_r, truth = contaminate(s, 0.7, seed=32)
+    out = estimate_relative_orientation(s.rays_left, rays_r, ray_jacobian_left=s.ray_jacobian_left,
+                                        ray_jacobian_right=jac_r, rng=0,
+                                        scores=ratio_scores(truth, 33, informative=False))
+    assert out.status == "ok", out.message
+    assert np.rad2deg(geometry.rotation_angle(out.R, s.R_right_from_left)) < 5 * out.rotation_sigma_deg
+    assert np.rad2deg(geometry.direction_angle(out.t, s.t_right_from_left)) < 5 * out.baseline_sigma_deg
+
+
+def test_prosac_draws_the_first_samples_from_the_best_pairs():
+    n = 300
+    scores = np.random.default_rng(0).uniform(size=n)
+    p = robust._Prosac(scores, 0.9999)
+    rng = np.random.default_rng(1)
+    idx = np.concatenate([p.draw(rng, done, 256) for done in range(0, 2048, 256)])
+    rank = np.empty(n, int)
+    rank[p.order] = np.arange(n)
+    r = rank[idx]
+    assert np.all(np.sort(r, axis=1)[:, 1:] != np.sort(r, axis=1)[:, :-1])  # five distinct pairs each
+    # sample t lies within the best n(t) pairs and holds the n(t)-th of them
+    t = np.arange(1, len(idx) + 1)
+    n_t = p.sizes[np.searchsorted(p.T_prime, t)]
+    assert np.all(r.max(axis=1) == n_t - 1) and np.all(r[:, 0] == n_t - 1)
+    assert np.all(np.diff(n_t) >= 0) and n_t[0] == 5 and n_t[-1] < n
+    # with every pair an inlier the bound is met at once (one sample), on the smallest allowed set
+    assert p.needed(np.ones(n, bool)) == 1
+    # no inlier among the best pairs: no PROSAC bound
+    assert p.needed(np.zeros(n, bool)) == np.inf
+
+
+def test_scores_must_be_one_finite_value_per_pair():
+    s = make_scene("general", n=50, sigma_px=1.0, rng=0)
+    kw = dict(pixel_scale_left=s.focal_left, pixel_scale_right=s.focal_right)
+    with pytest.raises(InputError, match="one value per pair"):
+        estimate_relative_orientation(s.rays_left, s.rays_right, scores=np.zeros(49), **kw)
+    bad = np.zeros(50)
+    bad[3] = np.nan
+    with pytest.raises(InputError, match="finite"):
+        estimate_relative_orientation(s.rays_left, s.rays_right, scores=bad, **kw)
