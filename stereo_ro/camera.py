@@ -765,7 +765,7 @@ def _check_points(name, value, dim=2):
     return a
 
 
-def estimate_from_pixels(points_left, points_right, camera_left, camera_right, **options):
+def estimate_from_pixels(points_left, points_right, camera_left, camera_right, *, scores=None, **options):
     """Robust relative orientation from matched pixels and the two cameras.
 
     Each view is undistorted with its own camera; thresholds and residuals are in the
@@ -777,6 +777,9 @@ def estimate_from_pixels(points_left, points_right, camera_left, camera_right, *
     points_left, points_right : (N, 2) array_like
         Matched pixel coordinates.
     camera_left, camera_right : Camera
+    scores : (N,) array_like, optional
+        Each match's quality, smaller is better (``Matches.scores``): PROSAC's order of the
+        samples (:func:`stereo_ro.robust.estimate_relative_orientation`).
 
     Returns
     -------
@@ -812,6 +815,11 @@ def estimate_from_pixels(points_left, points_right, camera_left, camera_right, *
     valid = valid_l & valid_r
     if valid.sum() < 5:
         raise InputError(f"only {int(valid.sum())} of {len(pl)} pairs can be turned into rays (need 5)")
+    if scores is not None:
+        scores = np.asarray(scores, dtype=np.float64)
+        if scores.shape != (len(pl),):
+            raise InputError(f"scores must have one value per match ({len(pl)}), got shape {scores.shape}")
+        options["scores"] = scores[valid]
     out = estimate_relative_orientation(rays_l[valid], rays_r[valid], ray_jacobian_left=jac_l[valid],
                                         ray_jacobian_right=jac_r[valid], **options)
     inliers = np.zeros(len(pl), bool)

@@ -460,6 +460,8 @@ def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, 
                         "the sigmas without adding information)")
     options = dict(robust or {})
     options.setdefault("rng", rng)
+    if scores is not None and "scores" not in options and np.all(np.isfinite(scores)):
+        options["scores"] = scores  # the matches' ratio scores order PROSAC's samples
     same, p95 = identical_views(pl, pr) if few_matches is None else (False, None)
     if few_matches is not None:
         result = _NoEstimate("too_few_matches", few_matches, len(pl))
