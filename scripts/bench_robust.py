@@ -194,6 +194,30 @@ def make_problem(kind, n, outlier_pct, seed, noise_ratio=1.0):
     return scene, np.ascontiguousarray(scene.pixels_left), pr, inliers
 
 
+# The ratio scores of real matches (stereo_ro's SIFT front end, defaults), as quantiles 0, 0.1, ..., 1 of
+# the inliers' and the outliers' scores, labelled by the true epipolar geometry (3 px):
+# `scripts/score_quality.py` on ../shared/data. The score ranks an inlier before an outlier with
+# probability (AUC) 0.890 on kitti (51 pairs, 34 935 matches) and 0.747 on chessboard_rig (25 pairs, 2 032).
+SCORE_QUANTILES = {
+    "kitti": ([0.049, 0.212, 0.274, 0.328, 0.383, 0.440, 0.502, 0.567, 0.635, 0.712, 0.800],
+              [0.131, 0.595, 0.677, 0.711, 0.733, 0.749, 0.763, 0.773, 0.783, 0.792, 0.800]),
+    "chessboard": ([0.086, 0.232, 0.299, 0.357, 0.411, 0.473, 0.527, 0.588, 0.663, 0.731, 0.799],
+                   [0.119, 0.424, 0.520, 0.586, 0.635, 0.675, 0.706, 0.733, 0.757, 0.777, 0.800]),
+}
+
+
+def match_scores(model, inliers, seed):
+    """Ratio scores for the pairs of a problem: each drawn from the measured distribution of
+    real inliers' or outliers' scores (``SCORE_QUANTILES[model]``, linear between quantiles),
+    from its own seeded stream (the problem itself is unchanged); None for ``model="none"``."""
+    if model == "none":
+        return None
+    q_in, q_out = (np.asarray(q) for q in SCORE_QUANTILES[model])
+    levels = np.linspace(0.0, 1.0, len(q_in))
+    u = np.random.default_rng([seed, 2]).uniform(size=len(inliers))
+    return np.where(inliers, np.interp(u, levels, q_in), np.interp(u, levels, q_out))
+
+
 _CAMERAS = {}
 
 
@@ -216,11 +240,13 @@ def poselib_camera(K, size):
 # Methods: each returns (R, t or None, extra dict) and its time in seconds
 
 
-def run_stereo_ro(scene, pl, pr, seed):
+def run_stereo_ro(scene, pl, pr, seed, scores=None):
     t0 = time.perf_counter()
     rays_l, jac_l = pinhole_rays(scene.K_left, pl)
     rays_r, jac_r = pinhole_rays(scene.K_right, pr)
-    res = estimate_relative_orientation(rays_l, rays_r, ray_jacobian_left=jac_l, ray_jacobian_right=jac_r, rng=seed)
+    kw = {} if scores is None else {"scores": scores}
+    res = estimate_relative_orientation(rays_l, rays_r, ray_jacobian_left=jac_l, ray_jacobian_right=jac_r, rng=seed,
+                                        **kw)
     elapsed = time.perf_counter() - t0
     extra = {"status": res.status, "message": res.message, "sigma_px": float(res.sigma_px),
              "threshold_px": float(res.threshold_px),
@@ -394,7 +420,7 @@ def decompose(scene, pl, pr, inliers, est, sigma, seed):
 
 
 def run_trial(kind, n, outlier_pct, trial, methods, base_seed=0, cv_max_iters=CV_MAX_ITERS, with_decomposition=False,
-              noise_ratio=1.0):
+              noise_ratio=1.0, score_model="none"):
     """Every method on one seeded problem.
 
     Returns
@@ -407,12 +433,13 @@ def run_trial(kind, n, outlier_pct, trial, methods, base_seed=0, cv_max_iters=CV
     seed = trial_seed(kind, n, outlier_pct, trial, base_seed)
     tag = f"{kind} n={n} outliers={outlier_pct}% trial={trial} seed={seed}"
     scene, pl, pr, inliers = make_problem(kind, n, outlier_pct, seed, noise_ratio)
+    scores = match_scores(score_model, inliers, seed)
     out = {"seed": seed, "tag": tag, "trial": trial, "n_inliers": int(inliers.sum()), "methods": {}}
     for method in methods:
         rec = {"rot": np.inf, "trans": np.inf, "time": np.nan, "call_time": np.nan, "error": None}
         try:
             if method == "stereo_ro":
-                R, t, extra, tm, call = run_stereo_ro(scene, pl, pr, seed)
+                R, t, extra, tm, call = run_stereo_ro(scene, pl, pr, seed, scores)
             elif method in OPENCV_METHODS:
                 R, t, extra, tm, call = run_opencv(method, scene, pl, pr, seed, cv_max_iters)
             elif method == "PoseLib":
@@ -676,7 +703,8 @@ def report(settings, methods, args, elapsed, problems, convention, environment):
               f"and sigma, {KIND_SETTINGS['object_orbit']}); {args.trials} trials each"
               f"{' (trial ids ' + ' '.join(map(str, args.trial_ids)) + ')' if args.trial_ids else ''}; base seed "
               f"{args.seed}; OpenCV maxIters {args.cv_max_iters}"
-              f"{'' if args.noise_ratio == 1.0 else f'; two noise scales {args.noise_ratio:g}x apart, half the points each (same RMS); the limit (BA column) is the weighted solve with the true sigmas'}.",
+              f"{'' if args.noise_ratio == 1.0 else f'; two noise scales {args.noise_ratio:g}x apart, half the points each (same RMS); the limit (BA column) is the weighted solve with the true sigmas'}"
+              f"{'' if args.scores == 'none' else f'; stereo_ro gets ratio scores of the {args.scores} model (SCORE_QUANTILES: PROSAC sampling), the other methods none'}.",
               ""]
     if convention is not None:
         lines += [f"PoseLib convention check (noise-free unequal_cameras scene, seed 1): reading `pose.R, pose.t` as "
@@ -917,6 +945,10 @@ def main(argv=None):
                         help="two noise scales this far apart, half the points each, of the kind's RMS "
                              "(default 1: one Gaussian scale); the limit is then the weighted solve with "
                              "each inlier's true sigma")
+    parser.add_argument("--scores", choices=["none", *SCORE_QUANTILES], default="none",
+                        help="give stereo_ro each pair's ratio score, drawn from the real matches' measured "
+                             "distribution for inliers and outliers (SCORE_QUANTILES): PROSAC sampling; the "
+                             "other methods get none (default: none, uniform sampling)")
     args = parser.parse_args(argv)
     explicit = {"sizes": args.sizes is not None, "outliers": args.outliers is not None}
     args.sizes = list(DEFAULT_SIZES) if args.sizes is None else args.sizes
@@ -956,7 +988,7 @@ def main(argv=None):
             if True:
                 t0 = time.perf_counter()
                 results = [run_trial(kind, n, outlier_pct, k, methods, args.seed, args.cv_max_iters, args.decompose,
-                                     args.noise_ratio) for k in trial_ids]
+                                     args.noise_ratio, args.scores) for k in trial_ids]
                 stats = summarize(results, methods)
                 settings.append({"kind": kind, "n": n, "outliers": outlier_pct, "stats": stats,
                                  "targets": targets(stats)})
