@@ -9,7 +9,8 @@ Stages
 ------
 1. Hypotheses: random five-pair samples, all of their essential matrices and their
    preemptive scores in one compiled call per batch (:mod:`stereo_ro.hypotheses`,
-   Nister's five-point route), in batches of 64 after a first batch of 8.
+   Nister's five-point route), in batches of 64 after a first batch of 8. With a quality
+   score per pair (``scores``: the ratio test's), PROSAC's order: the better pairs first.
 2. Scoring: MSAC (truncated quadratic) on the Sampson distance in pixels of each
    image, with the per-ray pixel scales: ``e / sqrt(V)`` with ``V`` the variance of the
    epipolar error under 1 px of noise in each image (the solver's error model);
@@ -17,7 +18,8 @@ Stages
 3. Local optimisation: each new best hypothesis is refined on its inliers with the
    solver's image-plane weighted Levenberg-Marquardt and re-scored.
 4. Stopping: the usual bound ``log(1 - confidence) / log(1 - w^5)`` on the best inlier
-   ratio ``w``, between ``min_samples`` and ``max_samples``.
+   ratio ``w``, between ``min_samples`` and ``max_samples``; with PROSAC also the same bound
+   on the best ``n`` pairs the samples were drawn from (:class:`_Prosac`).
 5. Noise scale: a mixture (Gaussian inliers, uniform outliers) fitted by EM to the
    residuals of the best model. A fixed 1 px threshold at sigma = 1 px would drop a
    third of the inliers. Where the data ask for it (:mod:`stereo_ro.noise`: the Bayesian
@@ -1538,8 +1540,6 @@ class _Prosac:
     """
 
     def __init__(self, scores, confidence, m=5):
-        from scipy.stats import binom  # the binomial quantiles of the non-randomness test, once
-
         N = len(scores)
         self.order = np.argsort(scores, kind="stable")
         self.m, self.confidence = m, confidence
@@ -1552,10 +1552,6 @@ class _Prosac:
         T_prime = np.ones(len(sizes))
         T_prime[1:] = 1 + np.cumsum(np.maximum(np.ceil(np.diff(T_n)), 0))
         self.sizes, self.T_prime = sizes, T_prime
-        # the fewest inliers among the best n that a wrong model reaches with probability
-        # below PROSAC_RANDOMNESS (the sample's own m pairs aside)
-        chance = binom.isf(PROSAC_RANDOMNESS, np.maximum(sizes - m, 0), PROSAC_WRONG_INLIER_RATIO)
-        self.min_inliers = m + chance + 1
 
     def draw(self, rng, done, count):
         """Samples ``done + 1 .. done + count`` as (count, m) indices into the pairs."""
@@ -1578,13 +1574,19 @@ class _Prosac:
         """Samples after which the best ``n`` pairs of some size hold an all-inlier sample at
         ``confidence`` (inf if none can): the least ``k_n`` over the sizes whose inliers pass the
         non-randomness test and from which ``k_n`` samples will have been drawn (``T'_n >= k_n``)."""
+        from scipy.special import bdtrc  # the binomial tail, a ufunc
+
+        m = self.m
         counts = np.cumsum(inliers[self.order])[self.sizes - 1]
         w = counts / self.sizes
         with np.errstate(divide="ignore"):
-            p = w ** self.m
+            p = w**m
             k = np.where(p >= 1, 1.0, np.ceil(np.log(1.0 - self.confidence) / np.log1p(-np.minimum(p, 1 - 1e-16))))
         k = np.where(p > 0, k, np.inf)
-        ok = (counts >= self.min_inliers) & (self.sizes >= PROSAC_MIN_SET) & (self.T_prime >= k)
+        # Non-random: a wrong model has the best n's inliers beyond its sample's m pairs
+        # (at least counts - m of the other n - m) with probability at most PROSAC_RANDOMNESS.
+        chance = bdtrc(np.maximum(counts - m - 1, 0), self.sizes - m, PROSAC_WRONG_INLIER_RATIO)
+        ok = (counts > m) & (chance <= PROSAC_RANDOMNESS) & (self.sizes >= PROSAC_MIN_SET) & (self.T_prime >= k)
         return float(np.min(k[ok])) if np.any(ok) else np.inf
 
 
