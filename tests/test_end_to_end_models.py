@@ -121,6 +121,7 @@ def test_cli_solve_with_a_ds_calibration_file(tmp_path):
     assert r.exit_code == 0, (r.output, r.stderr)
     record = json.loads((tmp_path / "o" / "result.json").read_text())
     check_pose(record)
+    assert record["diagnostics"]["sampling"] == "uniform"  # a matches file's scores are not used
 
 
 def test_report_epipolar_curves_of_a_wide_camera_reach_past_90_degrees():
@@ -156,6 +157,7 @@ def test_cli_pair_on_rendered_fisheye_images(tmp_path):
     assert r.exit_code == 0, (r.output, r.stderr)
     record = json.loads((tmp_path / "o" / "result.json").read_text())
     assert record["status"] == "ok", record["message"]
+    assert record["diagnostics"]["sampling"] == "prosac"  # the front end's ratio scores order the samples
     R_true, t_true = scene.relative_pose(0, 1)
     rot = np.rad2deg(rotation_angle(np.asarray(record["R"]), R_true))
     base = np.rad2deg(direction_angle(np.asarray(record["t"]), t_true))

@@ -809,3 +809,17 @@ def test_scores_must_be_one_finite_value_per_pair():
     bad[3] = np.nan
     with pytest.raises(InputError, match="finite"):
         estimate_relative_orientation(s.rays_left, s.rays_right, scores=bad, **kw)
+
+
+def test_estimate_from_pixels_passes_each_valid_pairs_score():
+    from stereo_ro.camera import Camera, estimate_from_pixels
+
+    s = make_scene("general", n=200, sigma_px=0.5, rng=3)
+    cam_l = Camera(s.K_left, np.zeros(5), s.size_left)
+    cam_r = Camera(s.K_right, np.zeros(5), s.size_right)
+    scores = np.linspace(0.1, 0.8, 200)
+    out = estimate_from_pixels(s.pixels_left, s.pixels_right, cam_l, cam_r, rng=0, scores=scores)
+    assert out.diagnostics["sampling"] == "prosac" and out.status == "ok"
+    assert estimate_from_pixels(s.pixels_left, s.pixels_right, cam_l, cam_r, rng=0).diagnostics["sampling"] == "uniform"
+    with pytest.raises(InputError, match="one value per match"):
+        estimate_from_pixels(s.pixels_left, s.pixels_right, cam_l, cam_r, scores=scores[:-1])
