@@ -142,6 +142,18 @@ def run_one(n, kind, address, out, seed=0, light="full", max_flagged_fraction=0.
     (out / "pairs").mkdir(parents=True, exist_ok=True)
     start_mib = _peak_mib()
     ex = LocalExecutor(2) if kind == "local" else DaskExecutor(address)
+    # The round trips of the pooled solve: executor.map calls (one per evaluation or round of
+    # tests) and the tasks they send.
+    trips = {"map_calls": 0, "map_tasks": 0}
+    inner_map = ex.map
+
+    def counting_map(fn, tasks, **kw):
+        tasks = list(tasks)
+        trips["map_calls"] += 1
+        trips["map_tasks"] += len(tasks)
+        return inner_map(fn, tasks, **kw)
+
+    ex.map = counting_map
     names = [f"pair_{k:06d}" for k in range(n)]
     Rs = np.full((n, 3, 3), np.nan)
     ts = np.full((n, 3), np.nan)
@@ -159,7 +171,8 @@ def run_one(n, kind, address, out, seed=0, light="full", max_flagged_fraction=0.
         t0 = time.perf_counter()
         task = synthetic_pair if light == "full" else light_pair
         extra = (light == "light",) if light != "full" else ()
-        ex.run_tasks(task, ((names[k], k, str(out / "pairs" / names[k]), seed) + extra for k in range(n)), finish)
+        ex.run_tasks(task, ((names[k], k, str(out / "pairs" / names[k]), seed) + extra for k in range(n)), finish,
+                     total=n)
         t1 = time.perf_counter()
         use = np.flatnonzero(ok)
         source = FolderSource(ex, [(str(out / "pairs" / names[k]), sig[k]) for k in use], (_camera(), _camera()))
@@ -167,14 +180,18 @@ def run_one(n, kind, address, out, seed=0, light="full", max_flagged_fraction=0.
                                    [(Rs[k], ts[k]) for k in use], max_flagged_fraction=max_flagged_fraction)
         t2 = time.perf_counter()
     s = pooled.solution
-    return {"n": n, "executor": kind, "pairs_s": t1 - t0, "pool_s": t2 - t1, "usable": int(ok.sum()),
+    from stereo_ro.executors import batch_size
+
+    pair_tasks = n if kind == "local" else -(-n // batch_size(n, ex.workers))
+    return {"n": n, "executor": kind, "pair_tasks": pair_tasks, **trips, "pairs_s": t1 - t0, "pool_s": t2 - t1, "usable": int(ok.sum()),
             "flagged": len(pooled.flagged), "evaluations": pooled.info["evaluations"], "rounds": pooled.info["rounds"],
             "R": [float(x).hex() for x in s.R.ravel()], "t": [float(x).hex() for x in s.t],
             "rotation_sigma_deg": s.rotation_sigma_deg, "start_mib": start_mib, "peak_mib": _peak_mib()}
 
 
-def reference(out, names):
-    """The in-memory pooled solve on the same pairs (every pair's inlier rays in this process)."""
+def reference(out, max_flagged_fraction=0.5):
+    """The in-memory pooled solve on the same pairs (every pair's inlier rays in this process), with
+    the run's flagging rule (else the two solves may pool different pairs)."""
     sys.path.insert(0, str(ROOT / "tests"))
     from test_reduction import in_memory_converged  # the test's converged reference
 
@@ -191,7 +208,7 @@ def reference(out, names):
         obs.append(PairObservations(r["name"], *rays, rec["sigma_px"], np.asarray(rec["R"]), np.asarray(rec["t"])))
     obs.sort(key=lambda o: o.name)
     t0 = time.perf_counter()
-    ref = pool_pairs(obs, rng=0)
+    ref = pool_pairs(obs, rng=0, max_flagged_fraction=max_flagged_fraction)
     seconds = time.perf_counter() - t0
     R, t = in_memory_converged([o for o in obs if o.name in set(ref.used)], ref.solution.R, ref.solution.t)
     return ref, R, t, seconds
@@ -318,6 +335,7 @@ def main():
                 rows.append(r)
                 print(f"N={n:6d} {kind:8s} pairs {r['pairs_s']:8.1f} s ({r['pairs_s'] / n * 1e3:6.1f} ms/pair)  "
                       f"pool {r['pool_s']:6.1f} s ({r['evaluations']} reductions, {r['rounds']} rounds)  "
+                      f"tasks {r['pair_tasks']} + {r['map_tasks']} in {r['map_calls']} maps  "
                       f"client peak {r['peak_mib']:6.1f} MiB (at start {r['start_mib']:.1f})  "
                       f"usable {r['usable']}, flagged {r['flagged']}", flush=True)
             if not results:
@@ -334,7 +352,7 @@ def main():
                 r = results[kind]
                 R = np.array([float.fromhex(x) for x in r["R"]]).reshape(3, 3)
                 t = np.array([float.fromhex(x) for x in r["t"]])
-                ref, Rc, tc, seconds = reference(work / f"{kind}_{n}", None)
+                ref, Rc, tc, seconds = reference(work / f"{kind}_{n}", args.max_flagged_fraction)
                 print(f"N={n:6d} reduction vs in-memory converged: rotation {rotation_angle(R, Rc):.2e} rad, "
                       f"baseline {direction_angle(t, tc):.2e} rad; vs pool_pairs as it stops: "
                       f"{rotation_angle(R, ref.solution.R):.2e} / {direction_angle(t, ref.solution.t):.2e} rad "

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from .errors import InputError, RunCutShort
 
 __all__ = ["SCHEDULER_ENV", "Executor", "LocalExecutor", "DaskExecutor", "make_executor", "resolve_scheduler",
-           "parse_scheduler"]
+           "parse_scheduler", "batch_size"]
 
 SCHEDULER_ENV = "STEREO_RO_SCHEDULER"
 _LOCAL = re.compile(r"local:(\d+)")
@@ -103,15 +103,17 @@ class Executor:
 
     kind = "abstract"
 
-    def run_tasks(self, fn, tasks, finish):
+    def run_tasks(self, fn, tasks, finish, total=None):
         """Run ``fn(*args)`` for every ``args`` of ``tasks``; ``finish(result)`` in completion order.
 
         ``fn`` must be a module-level function (it is pickled) that never raises for a
         problem of its own input (it returns it). An interrupt stops handing out tasks.
+        ``total`` is the number of tasks when ``tasks`` is an iterable without a length
+        (it sizes the batches of :class:`DaskExecutor`).
         """
         raise NotImplementedError
 
-    def stream_tasks(self, fn, tasks, finish, window=512):
+    def stream_tasks(self, fn, tasks, finish, window=512, total=None):
         """:meth:`run_tasks` on an iterable read as tasks finish, at most ``window`` out at once.
 
         For jobs whose task list must not be held at once (:mod:`stereo_ro.stream`).
@@ -169,17 +171,18 @@ class LocalExecutor(Executor):
             raise InputError(f"jobs: expected a positive integer, got {jobs!r}")
         self.jobs = jobs
         self._pool = None
+        self._pinned = None
 
     @property
     def workers(self):
         return self.jobs
 
-    def run_tasks(self, fn, tasks, finish):
+    def run_tasks(self, fn, tasks, finish, total=None):
         from .batch import _solve_all
 
         _solve_all(list(tasks), fn, self.jobs, lambda *result: finish(result))
 
-    def stream_tasks(self, fn, tasks, finish, window=512):
+    def stream_tasks(self, fn, tasks, finish, window=512, total=None):
         import itertools
         from concurrent.futures import FIRST_COMPLETED, wait
         from concurrent.futures.process import BrokenProcessPool
@@ -221,15 +224,36 @@ class LocalExecutor(Executor):
                 list(self._pool.map(_noop, range(self.jobs)))
         return self._pool
 
+    def _get_pinned(self):
+        """``jobs`` pools of one process each: a task's position picks its process (:meth:`map`'s affinity)."""
+        if self._pinned is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            from .batch import _single_threaded_environment
+
+            with _single_threaded_environment():
+                self._pinned = [ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                                    initializer=_init_process, initargs=(os.getpid(),))
+                                for _ in range(self.jobs)]
+                for f in [p.submit(_noop, 0) for p in self._pinned]:
+                    f.result()
+        return self._pinned
+
     def map(self, fn, tasks, *, affinity=True):
         tasks = list(tasks)
         if self.jobs == 1 or len(tasks) <= 1:
             return [fn(*a) for a in tasks]
         from concurrent.futures.process import BrokenProcessPool
 
-        pool = self._get_pool()
         try:
-            return [f.result() for f in [pool.submit(fn, *a) for a in tasks]]
+            if affinity:
+                pools = self._get_pinned()
+                futures = [pools[i % len(pools)].submit(fn, *a) for i, a in enumerate(tasks)]
+            else:
+                pool = self._get_pool()
+                futures = [pool.submit(fn, *a) for a in tasks]
+            return [f.result() for f in futures]
         except BrokenProcessPool:
             self.close()
             raise RunCutShort("a worker process of the pooled solve ended abruptly (killed, e.g. out of "
@@ -241,9 +265,10 @@ class LocalExecutor(Executor):
         return {"kind": "local", "workers": self.jobs, "client_version": __version__}
 
     def close(self):
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+        pools = ([self._pool] if self._pool is not None else []) + (self._pinned or [])
+        self._pool = self._pinned = None
+        for pool in pools:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _noop(x):
@@ -285,6 +310,59 @@ def _one_opencv_thread():
             _cv_done = True
 
 
+def batch_size(total, workers, per_worker=32, most=256):
+    """Tasks of :meth:`DaskExecutor.run_tasks` run as one Dask task: ``ceil(total / (per_worker * workers))``.
+
+    The scheduler costs about a millisecond a task on an idle node and 10-20 ms on a loaded one,
+    as much as a light pair's work: batching makes that cost a batch's, not a pair's. About
+    ``per_worker`` batches a worker keep the load balanced (the last wave is at most that
+    fraction of a worker's share) and the progress regular; ``most`` bounds the work lost with
+    a worker (its batch runs again, its committed pairs are read back, not solved again) and
+    the tasks' arguments held by the client. An unknown ``total`` gives batches of one.
+
+    Parameters
+    ----------
+    total : int or None
+        Tasks of the job.
+    workers : int
+    per_worker, most : int
+
+    Returns
+    -------
+    int
+        At least 1.
+    """
+    if not total:
+        return 1
+    return max(1, min(most, -(-int(total) // (per_worker * max(1, int(workers))))))
+
+
+def _current_task_cancelled():
+    """True when the Dask task running in this thread has been cancelled by its client (an interrupt)."""
+    try:
+        import distributed
+
+        worker = distributed.get_worker()
+        ts = worker.state.tasks.get(worker.get_current_task())
+        return ts is None or ts.state in ("cancelled", "released", "forgotten")
+    except Exception:  # noqa: BLE001  (not on a worker, or another distributed: run on)
+        return False
+
+
+def _run_batch(fn, batch):
+    """``[fn(*args) for args in batch]`` on a worker; stops early once its client cancelled it.
+
+    Each task of a batch is whole on its own (a pair commits its folder): stopping between
+    two of them after an interrupt leaves nothing partial, and the client has gone.
+    """
+    results = []
+    for args in batch:
+        if results and _current_task_cancelled():
+            break
+        results.append(fn(*args))
+    return results
+
+
 @dataclass(frozen=True)
 class DaskOptions:
     """How the Dask executor connects.
@@ -300,14 +378,18 @@ class DaskOptions:
         Of the ``distributed`` loggers in this process (default WARNING: Dask's start-up
         and shutdown messages are not the run's; ``-v`` keeps them).
     window : int
-        Tasks submitted and not yet finished, at most: enough to keep many workers busy,
-        few enough that the client's (and the scheduler's) memory is bounded.
+        Tasks submitted and not yet finished, at most (in batches, :func:`batch_size`; at
+        least two batches a worker): enough to keep many workers busy, few enough that the
+        client's (and the scheduler's) memory is bounded.
+    batch : int, optional
+        Tasks of :meth:`DaskExecutor.run_tasks` a Dask task; default :func:`batch_size`'s rule.
     """
 
     timeout_s: float | None = None
     processes: bool = True
     log_level: int = 30
     window: int = 2000
+    batch: int | None = None
 
 
 class DaskExecutor(Executor):
@@ -394,48 +476,60 @@ class DaskExecutor(Executor):
                            f"scheduler retries it (distributed.scheduler.allowed-failures), with {done} tasks "
                            f"finished; the finished pairs are kept (--resume completes the run)")
 
-    def run_tasks(self, fn, tasks, finish):
-        """As :meth:`Executor.run_tasks`; at most :attr:`DaskOptions.window` tasks are out at once.
+    def run_tasks(self, fn, tasks, finish, total=None):
+        """As :meth:`Executor.run_tasks`, in batches of :func:`batch_size` tasks a Dask task.
 
-        ``tasks`` may be any iterable (a generator: it is read as tasks finish), so the
-        client's memory does not grow with the job.
+        ``tasks`` may be any iterable (a generator: it is read as batches finish), so the
+        client's memory does not grow with the job; at most :attr:`DaskOptions.window` tasks
+        (and at least two batches a worker) are out at once. ``finish`` is called for each
+        task of a batch as the batch returns. A batch lost with its worker is run again
+        whole: ``fn`` must give a task run twice its first answer (the pairs' committed-result
+        check, :func:`stereo_ro.batch._solve_one`).
         """
         import itertools
         import uuid
 
         import distributed
 
+        if total is None and hasattr(tasks, "__len__"):
+            total = len(tasks)
+        size = self.options.batch or batch_size(total, self.workers)
         token = uuid.uuid4().hex[:8]
-        source = iter(enumerate(tasks))
-        window = max(1, self.options.window)
+        source = iter(tasks)
+        out_at_once = max(2 * self.workers, -(-max(1, self.options.window) // size))
         pending = distributed.as_completed()
         futures = set()
+        index = itertools.count()
 
         def submit(count):
-            for i, a in itertools.islice(source, count):
-                f = self._submit(fn, a, f"stereo_ro-{token}-{i}")
+            for _ in range(count):
+                batch = list(itertools.islice(source, size))
+                if not batch:
+                    return
+                f = self._submit(_run_batch, (fn, batch), f"stereo_ro-{token}-{next(index)}")
                 futures.add(f)
                 pending.add(f)
 
         done = 0
         try:
-            submit(window)
+            submit(out_at_once)
             for f in pending:
                 try:
-                    result = f.result()
+                    results = f.result()
                 except distributed.KilledWorker:
-                    raise self._lost(done, done + len(futures)) from None
+                    raise self._lost(done, done + len(futures) * size) from None
                 futures.discard(f)
-                f.release()  # the result lives in the caller's records, not on the cluster
-                done += 1
-                finish(result)
-                submit(1)
+                f.release()  # the results live in the caller's records, not on the cluster
+                submit(1)  # before the callbacks: the workers are not kept waiting on them
+                for result in results:
+                    done += 1
+                    finish(result)
         except BaseException:
             self.client.cancel(list(futures))
             raise
 
-    def stream_tasks(self, fn, tasks, finish, window=512):
-        self.run_tasks(fn, tasks, finish)  # already lazy and windowed (DaskOptions.window)
+    def stream_tasks(self, fn, tasks, finish, window=512, total=None):
+        self.run_tasks(fn, tasks, finish, total)  # already lazy and windowed (DaskOptions.window)
 
     def map(self, fn, tasks, *, affinity=True):
         import uuid

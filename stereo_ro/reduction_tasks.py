@@ -4,9 +4,10 @@ A pair's inlier rays and their Jacobians live in ``pairs/<name>/inlier_rays.npz`
 ``matches.npz``: made by the first task that needs them (from ``matches.npz`` and the
 cameras), written atomically, stamped with the size and modification time of the
 ``matches.npz`` they came from (a stale file is made again). A worker process keeps the pairs it
-reduced in memory (:data:`CACHE_BYTES` at most, least recently used out), so the
-iterations of the pooled solve read each pair once per worker; tasks run in the parent
-itself (one local job) read the files each time instead. Nothing of the rays goes
+reduced in memory (:data:`CACHE_BYTES` at most, least recently used out), and each
+evaluation sends a worker the same share of the pairs (:meth:`FolderSource.groups`), so the
+iterations of the pooled solve read each pair once; tasks run in the parent itself (one
+local job) read the files each time instead. Nothing of the rays goes
 back to the parent: a task answers with the sums of :mod:`stereo_ro.reduction`.
 """
 
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .reduction import CHUNK, PairSource, chunks, pair_sums, sum_in_order
+from .reduction import PairSource, chunks, pair_sums, sum_in_order
 
 __all__ = ["RAYS_FILE", "FolderSource", "load_pair_rays"]
 
@@ -118,6 +119,15 @@ def chunk_sums(entries, cameras, R, b, basis, cache=True):
     return sum_in_order(pair_sums(_observations(f, cameras, s, cache), R, b, basis) for f, s in entries)
 
 
+def group_sums(chunk_entries, cameras, R, b, basis, cache=True):
+    """:func:`chunk_sums` of each chunk of ``chunk_entries``: one task a worker, one sum a chunk.
+
+    The chunks' sums come back separately: the parent adds them in the chunks' order, so the
+    total does not depend on how the chunks were grouped into tasks.
+    """
+    return [chunk_sums(entries, cameras, R, b, basis, cache) for entries in chunk_entries]
+
+
 def chunk_tests(entries, cameras, R, t, cache=True):
     """:func:`stereo_ro.rig._pair_test` of each of ``entries`` at ``(R, t)``."""
     from .rig import _pair_test
@@ -127,6 +137,11 @@ def chunk_tests(entries, cameras, R, t, cache=True):
 
 class FolderSource(PairSource):
     """Pairs in their folders, reduced by an executor's workers (:mod:`stereo_ro.executors`).
+
+    Each evaluation is one task a worker (:meth:`groups`): worker ``j`` always gets the pairs
+    of the ``j``-th contiguous share of ``entries``, whichever pairs are still in the solve,
+    so its cache holds its share and the scheduler sees a few tasks per iteration whatever
+    the number of pairs.
 
     Parameters
     ----------
@@ -139,14 +154,33 @@ class FolderSource(PairSource):
         self.executor = executor
         self.entries = [(str(f), float(s)) for f, s in entries]
         self.cameras = tuple(cameras)
-        # Tasks run in this process (one local job, or a single chunk, which the local pool
+
+    def groups(self, indices):
+        """The fixed chunks of ``indices`` (:func:`~stereo_ro.reduction.chunks`), grouped by worker.
+
+        A chunk goes to the worker whose share of ``entries`` holds its first pair; empty
+        groups are dropped (a worker with no pair left gets no task).
+        """
+        workers = max(1, self.executor.workers)
+        total = max(1, len(self.entries))
+        groups = [[] for _ in range(workers)]
+        for c in chunks(indices):
+            groups[min(workers - 1, c[0] * workers // total)].append(c)
+        return [g for g in groups if g]
+
+    def _cache(self, tasks):
+        # Tasks run in this process (one local job, or a single task, which the local pool
         # runs in place) read the pairs' files each time: the parent holds no rays.
-        self.cache = not (executor.kind == "local" and (executor.workers == 1 or len(self.entries) <= CHUNK))
+        return not (self.executor.kind == "local" and (self.executor.workers == 1 or tasks <= 1))
 
     def sums(self, indices, R, b, basis):
-        tasks = [([self.entries[k] for k in c], self.cameras, R, b, basis, self.cache) for c in chunks(indices)]
-        return sum_in_order(self.executor.map(chunk_sums, tasks))
+        groups = self.groups(indices)
+        cache = self._cache(len(groups))
+        tasks = [([[self.entries[k] for k in c] for c in g], self.cameras, R, b, basis, cache) for g in groups]
+        return sum_in_order(s for part in self.executor.map(group_sums, tasks) for s in part)
 
     def tests(self, indices, R, t):
-        tasks = [([self.entries[k] for k in c], self.cameras, R, t, self.cache) for c in chunks(indices)]
+        groups = self.groups(indices)
+        cache = self._cache(len(groups))
+        tasks = [([self.entries[k] for c in g for k in c], self.cameras, R, t, cache) for g in groups]
         return [x for part in self.executor.map(chunk_tests, tasks) for x in part]

@@ -194,7 +194,7 @@ def solve_sequence_stream(folder, calibration, out_dir, *, step=1, features=None
             index, p = names.pop(name)
             record(index, PairOutcome(name, root / name, rec, error, left=str(p.left), right=str(p.right)))
 
-        executor.stream_tasks(_solve_one, tasks(), finish, opts.window)
+        executor.stream_tasks(_solve_one, tasks(), finish, opts.window, total=total)
         if pending or next_row[0] != total:
             raise RuntimeError(f"stream: {next_row[0]} of {total} rows written")  # a bug, never input
         json_file.write("\n]}\n")

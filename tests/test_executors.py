@@ -217,3 +217,62 @@ def test_a_pair_task_run_again_after_its_commit_returns_the_committed_result(tmp
     other = pair_fingerprint(p, (cam_l, cam_r), None, None, None, 1, "calibrate")  # another seed
     _, none, refused = _solve_one(*args[:-2], 1, False, other)
     assert none is None and "already holds results" in refused
+
+
+def test_batch_size_makes_scheduler_tasks_few_and_bounded():
+    from stereo_ro.executors import batch_size
+
+    assert batch_size(None, 2) == 1 and batch_size(0, 2) == 1
+    assert batch_size(3, 2) == 1  # the sample rig: one pair a task
+    assert batch_size(100, 2) == 2 and batch_size(10_000, 2) == 157
+    assert batch_size(10 ** 6, 100) == 256  # bounded: the work lost with a worker
+
+
+def _task_key(k):
+    return k, distributed.get_worker().get_current_task()
+
+
+def test_dask_run_tasks_batches_every_task_once_in_few_scheduler_tasks():
+    got = []
+    with DaskExecutor("local:2", DaskOptions(processes=False)) as ex:
+        ex.run_tasks(_task_key, ((k,) for k in range(100)), got.append, total=100)
+    assert sorted(k for k, _ in got) == list(range(100))
+    keys = {key for _, key in got}
+    assert len(keys) == 50 and all(key.startswith("stereo_ro-") for key in keys)  # batches of 2 (batch_size)
+    assert all(len([k for k, key in got if key == kk]) == 2 for kk in keys)
+
+
+def _slow_marker(folder, k):
+    import time
+
+    (folder / f"{k}").touch()
+    time.sleep(0.3)
+    return k
+
+
+def test_a_cancelled_batch_stops_between_its_tasks(tmp_path):
+    import time
+
+    from stereo_ro.executors import _dask_task, _run_batch
+
+    with DaskExecutor("local:1", DaskOptions(processes=False)) as ex:
+        f = ex.client.submit(_dask_task, _run_batch, (_slow_marker, [(tmp_path, k) for k in range(10)]), ex.version,
+                             key="stereo_ro-cancel-0", pure=False)
+        deadline = time.monotonic() + 30
+        while not (tmp_path / "1").exists() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        ex.client.cancel([f])
+        time.sleep(1.5)  # five more tasks' time, had the batch gone on
+    started = len(list(tmp_path.iterdir()))
+    assert 2 <= started <= 3  # the running task finishes; none starts after the cancel
+
+
+def _pid(_):
+    return os.getpid()
+
+
+def test_local_executor_map_sends_a_position_to_the_same_process():
+    with LocalExecutor(2) as ex:
+        first = ex.map(_pid, [(k,) for k in range(4)])
+        assert ex.map(_pid, [(k,) for k in range(4)]) == first
+        assert first[0] == first[2] != first[1] == first[3] and os.getpid() not in first
