@@ -29,7 +29,8 @@ against the differences of ``2 g``, and the pooled pose against :func:`~stereo_r
 The start is a robust average of the pairs' own poses (the geometric median on SO(3) and on
 the sphere, by Weiszfeld's iteration), which lies in the pooled minimum's basin whenever most
 pairs are right; the per-pair consistency test and the flagging rounds are those of
-:func:`~stereo_ro.rig.pool_pairs` (each pair refit from the pooled pose, where its rays are).
+:func:`~stereo_ro.rig.pool_pairs` (each pair refit from the pooled pose, where its rays are;
+:class:`~stereo_ro.rig.FlagRounds`).
 
 Pure NumPy/SciPy (math core): no files, no OpenCV.
 """
@@ -43,7 +44,7 @@ from scipy.special import gammaincc, gammainccinv
 
 from .errors import InputError
 from .geometry import direction_angle, exp_so3, rotation_angle, tangent_basis
-from .rig import DOF, PooledResult, _pair_test, check_pooling_options
+from .rig import DOF, FlagRounds, PooledResult, _pair_test, check_pooling_options
 
 __all__ = ["PairSums", "PooledSolution", "PairSource", "MemorySource", "pair_sums", "robust_average_pose",
            "solve_by_reduction", "pool_by_reduction", "LMOptions"]
@@ -398,25 +399,20 @@ def pool_by_reduction(source, names, rays, sigmas, poses, *, flag_probability=0.
     R0, t0 = robust_average_pose(Rs, ts, weights=np.asarray(rays, float))
     used = list(range(len(names)))
     flagged = {}
+    flagging = FlagRounds(threshold, max_flagged, rays)
     solution = solve_by_reduction(source, used, R0, t0, lm)
     rounds = 1
     while True:
         scale2 = max(1.0, solution.noise_scale ** 2)
-        tests = {k: (d / scale2, rms) for k, (d, rms) in zip(used, source.tests(used, solution.R, solution.t))}
-        worst = max(used, key=lambda k: tests[k][0])
-        if len(used) == 1 or len(flagged) >= max_flagged or tests[worst][0] <= threshold:
+        tested = sorted(used + list(flagged))  # one request for all: each worker its share
+        tests = {k: (d / scale2, rms) for k, (d, rms) in zip(tested, source.tests(tested, solution.R, solution.t))}
+        step = flagging.next(tests, used, flagged)
+        if step is None:
             break
-        remaining = [k for k in used if k != worst]
-        if sum(rays[k] for k in remaining) < 5:
-            break
-        flagged[worst] = tests[worst][0]
-        used = remaining
+        used, flagged = step
         solution = solve_by_reduction(source, used, solution.R, solution.t, lm)
         rounds += 1
 
-    left_out = [k for k in range(len(names)) if k not in set(used)]
-    for k, (d, rms) in zip(left_out, source.tests(left_out, solution.R, solution.t) if left_out else []):
-        tests[k] = (d / scale2, rms)
     pairs, flagged_list = [], []
     for k, name in enumerate(names):
         d, rms = tests[k]

@@ -17,7 +17,9 @@ flagged, and a strong pair is flagged for a hundredth of a degree. The statistic
 pooled fit's residual variance (in units of the pairs' sigmas, when above 1), so noise that
 every pair shares (an imperfect lens model) does not flag them all. The worst pair beyond
 the ``flag_probability`` quantile is left out and the pose solved again, until none is
-left or ``max_flagged_fraction`` of the pairs is out.
+left or ``max_flagged_fraction`` of the pairs is out; with the worst go the next ones beyond
+the quantile while together they are a small part of the rays (:class:`FlagRounds`), so that
+the chance flags of a large job take a round, not a round each.
 
 Pure NumPy/SciPy (math core): rays in, no files, no OpenCV.
 """
@@ -160,6 +162,81 @@ def _pair_test(o, R, t):
     return max(0.0, chi_pooled - float(own.cost)), rms_px
 
 
+# Pairs left out together in one flagging round hold at most this fraction of the rays in use
+# (the round's worst pair is always left out): leaving them out moves the pooled pose by about
+# that fraction of their disagreement, too little to make a good pair fail (swamping), while the
+# ~0.1% of consistent pairs beyond the 0.999 quantile by chance go in one round at any size.
+ROUND_RAYS_FRACTION = 0.01
+
+
+@dataclass
+class FlagRounds:
+    """The rounds of the flagging of :func:`pool_pairs` (and of its reduction): who is in use next.
+
+    Each round leaves out the worst pair in use beyond ``threshold`` (the one-at-a-time rule)
+    and with it the next ones beyond it, worst first, while together they hold at most
+    :data:`ROUND_RAYS_FRACTION` of the rays in use; a pair left out alongside another's that
+    passes at the next pose comes back. Below ~100 pairs of equal size no pair is small enough
+    to go along, and the rounds are exactly one pair each; at 10^4 pairs the ~10 chance flags
+    take one round instead of ten, each round a refit of every pair.
+
+    Why not every pair beyond the threshold at once: a bad pair pulls the pose, and at a few
+    pairs the good ones then fail too (swamping); let back when they pass without it, a good
+    pair can still stay out, because it is tested against a pose it is no longer part of
+    (a larger statistic than in use): the one-at-a-time verdicts would change.
+
+    Attributes
+    ----------
+    threshold : float
+    max_flagged : int
+    rays : list of int
+        Rays of every pair (a round that would leave fewer than 5 is not taken).
+    seen : set
+        The sets of pairs in use so far: a round back to one of them is not taken.
+    along : set
+        The pairs left out alongside a round's worst (they may come back).
+    """
+
+    threshold: float
+    max_flagged: int
+    rays: list
+    seen: set = field(default_factory=set)
+    along: set = field(default_factory=set)
+
+    def next(self, tests, used, flagged):
+        """``(used, flagged)`` of the next round, or None once the verdicts are settled.
+
+        Parameters
+        ----------
+        tests : dict
+            ``k -> (delta_chi2, rms_px)`` at the current pose, of every pair in use and left
+            out (``delta_chi2`` divided by the noise scale).
+        used : list of int
+        flagged : dict
+            ``k -> delta_chi2`` when the pair was left out.
+        """
+        self.seen.add(frozenset(used))
+        back = [k for k in flagged if k in self.along and tests[k][0] <= self.threshold]
+        budget = min(self.max_flagged - (len(flagged) - len(back)), len(used) + len(back) - 1)
+        beyond = sorted((k for k in used if tests[k][0] > self.threshold), key=lambda k: (-tests[k][0], k))
+        out, out_rays = [], 0
+        room = ROUND_RAYS_FRACTION * sum(self.rays[k] for k in used)
+        for k in beyond[:max(0, budget)]:
+            if out and out_rays + self.rays[k] > room:
+                break
+            out.append(k)
+            out_rays += self.rays[k]
+        if not out and not back:
+            return None
+        new_used = sorted([k for k in used if k not in set(out)] + back)
+        if frozenset(new_used) in self.seen or sum(self.rays[k] for k in new_used) < 5:
+            return None
+        self.along = (self.along - set(back)) | set(out[1:])
+        new_flagged = {k: d for k, d in flagged.items() if k not in set(back)}
+        new_flagged.update({k: tests[k][0] for k in out})
+        return new_used, new_flagged
+
+
 def check_pooling_options(names, flag_probability, max_flagged_fraction):
     """InputError unless the pair names are unique and the flagging options in their ranges."""
     if len(set(names)) != len(names):
@@ -220,29 +297,23 @@ def pool_pairs(observations, *, flag_probability=0.999, max_flagged_fraction=0.5
 
     used = list(range(len(obs)))
     flagged = {}
+    flagging = FlagRounds(threshold, max_flagged, [len(o.rays_left) for o in obs])
     solution = _solve(obs, None, rng, solver_options)
     rounds = 1
     while True:
         scale2 = _noise_scale2(solution)
-        tests = {k: (lambda d, rms: (d / scale2, rms))(*_pair_test(obs[k], solution.R, solution.t)) for k in used}
-        worst = max(used, key=lambda k: tests[k][0])
-        if len(used) == 1 or len(flagged) >= max_flagged or tests[worst][0] <= threshold:
+        tests = {k: (lambda d, rms: (d / scale2, rms))(*_pair_test(obs[k], solution.R, solution.t))
+                 for k in used + sorted(flagged)}
+        step = flagging.next(tests, used, flagged)
+        if step is None:
             break
-        remaining = [k for k in used if k != worst]
-        if sum(len(obs[k].rays_left) for k in remaining) < 5:
-            break
-        flagged[worst] = tests[worst][0]
-        used = remaining
+        used, flagged = step
         solution = _solve([obs[k] for k in used], (solution.R, solution.t), None, solver_options)
         rounds += 1
 
     pairs, flagged_list = [], []
     for k, o in enumerate(obs):
-        if k in used:
-            d, rms = tests[k]
-        else:
-            d, rms = _pair_test(o, solution.R, solution.t)
-            d /= scale2
+        d, rms = tests[k]
         entry = {"name": o.name, "rays": len(o.rays_left), "used": k in used, "delta_chi2": d,
                  "p_value": float(gammaincc(DOF / 2, d / 2)), "rms_px": rms, "sigma_px": o.sigma_px,
                  "rotation_deg": None, "baseline_deg": None}

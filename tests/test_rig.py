@@ -108,3 +108,41 @@ def test_observation_checks():
     with pytest.raises(InputError, match="4 inlier rays in all"):
         pool_pairs([PairObservations("p", s.rays_left[:4], s.rays_right[:4], s.ray_jacobian_left[:4],
                                      s.ray_jacobian_right[:4], 1.0)])
+
+
+def test_a_round_leaves_out_the_worst_alone_when_pairs_are_few():
+    """Six pairs, one of another rig with five times the rays: its pull makes good pairs fail too
+    (swamping). Left out alone (one pair a round below ~100 pairs), it is the only one flagged; all
+    beyond the threshold at once would also leave out p3 (tested against a pose it is no longer in)."""
+    s = make_scene("general", n=6 * 80, sigma_px=SIGMA, rng=2)
+    chunks = np.split(np.arange(6 * 80), 6)
+    obs = [PairObservations(f"p{k}", s.rays_left[c], s.rays_right[c], s.ray_jacobian_left[c],
+                            s.ray_jacobian_right[c], SIGMA) for k, c in enumerate(chunks)]
+    bad = make_scene("general", n=400, sigma_px=SIGMA, rng=1002)
+    obs[0] = PairObservations("p0", bad.rays_left, bad.rays_right, bad.ray_jacobian_left, bad.ray_jacobian_right,
+                              SIGMA)
+    pooled = pool_pairs(obs, rng=0)
+    first = {p["name"]: p for p in pool_pairs(obs, rng=0, max_flagged_fraction=0).pairs}  # the first pose's tests
+    assert sum(p["delta_chi2"] > pooled.threshold for p in first.values()) >= 3  # swamped at the first pose
+    assert [f["name"] for f in pooled.flagged] == ["p0"] and pooled.info["rounds"] == 2
+
+
+def test_many_pairs_leave_out_every_bad_pair_in_one_round():
+    """400 pairs of 30 rays, three of another rig: one flagging round (each pair holds 0.25% of the
+    rays, ROUND_RAYS_FRACTION 1%), not three; the reduction's rounds are the same."""
+    from stereo_ro.reduction import MemorySource, pool_by_reduction
+
+    s, obs = rig_pairs(n_pairs=400, n=30, seed=5)
+    bad = make_scene("general", n=90, sigma_px=SIGMA, rng=77)
+    for j, k in enumerate((5, 150, 333)):
+        c = slice(30 * j, 30 * (j + 1))
+        obs[k] = PairObservations(f"p{k}", bad.rays_left[c], bad.rays_right[c], bad.ray_jacobian_left[c],
+                                  bad.ray_jacobian_right[c], SIGMA)
+    pooled = pool_pairs(obs, rng=0)
+    assert {"p5", "p150", "p333"} <= {f["name"] for f in pooled.flagged}
+    assert pooled.info["rounds"] == 2  # the round that leaves them out, and the one that finds no more
+    assert all(p["delta_chi2"] <= pooled.threshold for p in pooled.pairs if p["used"])
+    assert all(p["delta_chi2"] > pooled.threshold for p in pooled.pairs if not p["used"])
+    start = (pooled.solution.R, pooled.solution.t)  # every pair's own pose is not needed for the rounds
+    red = pool_by_reduction(MemorySource(obs), [o.name for o in obs], [30] * 400, [SIGMA] * 400, [start] * 400)
+    assert red.used == pooled.used and red.info["rounds"] == pooled.info["rounds"]
