@@ -657,7 +657,10 @@ def solve_sequence(folder, calibration, out_dir, *, step=1, features=None, robus
 
     opts = options or SequenceOptions()
     if count_pairs(folder, step) > opts.embed_max:
-        load_cameras(calibration, two_views=False)  # bad input before a cluster is reached
+        from .stream import _frames
+
+        # Bad input before a cluster is reached (the size from the first frame, as embedded).
+        load_cameras(calibration, (image_size(_frames(folder, step)[0]), None), two_views=False)
         with _open_executor(executor, scheduler, None, jobs) as ex:
             return solve_sequence_stream(folder, calibration, out_dir, step=step, features=features, robust=robust,
                                          seed=seed, executor=ex, resume=resume, overwrite=overwrite,

@@ -101,12 +101,69 @@ def solve_sequence_stream(folder, calibration, out_dir, *, step=1, features=None
     dict
         The contents of ``result.json``: ``status``, ``summary`` (not ``rows``), plus ``out_dir``.
     """
-    from .batch import PAIRS_FOLDER, PairOutcome, _read_existing, _solve_one
+    from .calibrate import SEQUENCE_FILES, _check_out, check_resume_top, remove_if_empty, run_fingerprint
+    from .inputs import image_size, load_cameras
+    from .pipeline import plain
+    from .runstate import OutputLock
+
+    opts = options or SequenceOptions()
+    t0 = time.perf_counter()
+    frames = _frames(folder, step)
+    total = len(frames) - step
+    # One moving camera: the left camera of a two-camera file; the size from the frames (as embedded).
+    first = next(iter_sequence_pairs(frames, step))
+    cams = load_cameras(calibration, (image_size(first.left), None), two_views=False)
+    cam, source = cams.left, cams.source
+    out = _check_out(out_dir, overwrite, resume, SEQUENCE_FILES)
+    with OutputLock(out) as lock:  # a second run on this folder refuses at once
+        out = _check_out(out, overwrite, resume, SEQUENCE_FILES)  # under the lock
+        fp = run_fingerprint("sequence", iter_sequence_pairs(frames, step), (cam, cam),
+                             {"features": features or {}, "robust": robust or {}, "seed": seed, "step": step})
+        check_resume_top(out, "stereo_ro.sequence_result", fp, resume, overwrite)
+        created = not out.exists()
+        out.mkdir(exist_ok=True)
+        try:
+            rec = _run_stream(folder, frames, total, step, cam, source, out, fp, features, robust, seed, executor,
+                              resume, overwrite, progress, opts, t0, lock)
+        except BaseException:
+            remove_if_empty(out, created)
+            raise
+    result = plain(rec)
+    result["out_dir"] = str(out)
+    return result
+
+
+def _resumable(root, pairs, prints, overwrite):
+    """Before a resumed stream: which pairs are finished with this run's fingerprint (a bool a pair).
+
+    Refuses (InputError, :func:`stereo_ro.batch.check_resumable`) finished pairs of other inputs or
+    options (unless ``overwrite``: they are solved again) and, without ``overwrite``, pair folders
+    that are not this run's. Only the pairs with a ``result.json`` have their images read here.
+    """
+    from .batch import _read_existing, check_resumable, foreign_pairs
+    from .runstate import differences
+
+    done, mismatched, names = [], [], set()
+    for p in pairs:
+        names.add(p.name)
+        existing = _read_existing(root / p.name)
+        diff = None if existing is None else differences(existing.get("fingerprint"), prints(p))
+        if diff and not overwrite:
+            mismatched.append((p.name, diff))
+        done.append(existing is not None and not diff)
+    check_resumable(root, mismatched, foreign_pairs(root, names) if not overwrite else ())
+    return np.array(done, dtype=bool)
+
+
+def _run_stream(folder, frames, total, step, cam, source, out, fp, features, robust, seed, executor, resume,
+                overwrite, progress, opts, t0, lock):
+    """The locked part of :func:`solve_sequence_stream`: the pairs, the tables, the commit; the record."""
+    from .batch import PAIRS_FOLDER, PairOutcome, _read_existing, _solve_one, pair_fingerprint
     from .calibrate import (
         SEQUENCE_COLUMNS,
         SEQUENCE_FILES,
-        _check_out,
         _csv_value,
+        _drop_stale_pairs,
         _sequence_row,
         _start_over,
         _write_json,
@@ -114,23 +171,19 @@ def solve_sequence_stream(folder, calibration, out_dir, *, step=1, features=None
     from .pipeline import (
         USABLE_STATUSES,
         commit_folder,
-        load_calibration,
         make_temporary_folder,
         plain,
         remove_temporaries,
         versions,
     )
 
-    opts = options or SequenceOptions()
-    t0 = time.perf_counter()
-    cam, _, source = load_calibration(calibration)
-    out = _check_out(out_dir, overwrite, resume, SEQUENCE_FILES)
-    frames = _frames(folder, step)
-    total = len(frames) - step
-    out.mkdir(exist_ok=True)
+    def prints(p):
+        return pair_fingerprint(p, (cam, cam), features, robust, None, seed, "sequence")
+
     _start_over(out, overwrite, resume)
     root = out / PAIRS_FOLDER
     root.mkdir(exist_ok=True)
+    finished = _resumable(root, iter_sequence_pairs(frames, step), prints, overwrite) if resume else None
     remove_temporaries(out)
     tmp = make_temporary_folder(out)
     rot = np.full(total, np.nan, dtype=np.float32)
@@ -179,7 +232,7 @@ def solve_sequence_stream(folder, calibration, out_dir, *, step=1, features=None
             for index, p in enumerate(iter_sequence_pairs(frames, step)):
                 names[p.name] = (index, p)
                 folder_p = root / p.name
-                existing = _read_existing(folder_p) if resume else None
+                existing = _read_existing(folder_p) if finished is not None and finished[index] else None
                 if existing is not None:
                     record(index, PairOutcome(p.name, folder_p, existing, resumed=True, left=str(p.left),
                                               right=str(p.right)))
@@ -187,7 +240,7 @@ def solve_sequence_stream(folder, calibration, out_dir, *, step=1, features=None
                     continue
                 remove_temporaries(folder_p)
                 yield (p.name, str(p.left), str(p.right), (cam, cam), str(folder_p), features, robust, None, seed,
-                       overwrite or resume)
+                       overwrite or resume, prints(p))
 
         def finish(result):
             name, rec, error = result
@@ -219,7 +272,7 @@ def solve_sequence_stream(folder, calibration, out_dir, *, step=1, features=None
                            f"{bad} of {total} frame pairs degenerate or failed (see sequence.csv)"),
                "summary": summary, "warnings": [f"pair {w['pair']}: {w['status']}: {w['message']}"
                                                 for w in worst_rows if w["status"] not in USABLE_STATUSES],
-               "versions": versions(), "executor": executor.describe()}
+               "versions": versions(), "fingerprint": fp, "executor": executor.describe()}
         page = ("<!doctype html><html><head><meta charset='utf-8'><title>stereo_ro sequence</title></head><body>"
                 f"<h1>stereo_ro sequence: {html.escape(str(folder))} (step {step})</h1>"
                 f"<p>{html.escape(rec['message'])}; by status: {html.escape(json.dumps(counts))}</p>"
@@ -236,6 +289,9 @@ def solve_sequence_stream(folder, calibration, out_dir, *, step=1, features=None
         rec["files"] = ["sequence.csv", "sequence.json", "report.html", "result.json"]
         rec["timings"] = {"total_s": time.perf_counter() - t0}
         _write_json(tmp / "result.json", rec)
+        if overwrite:
+            _drop_stale_pairs(out, iter_sequence_pairs(frames, step))
+        lock.check()  # still this run's folder
         commit_folder(tmp, out, names=SEQUENCE_FILES)
     except OSError as exc:
         raise InputError(f"{out}: cannot write the results ({exc.strerror or exc})") from None
@@ -246,9 +302,8 @@ def solve_sequence_stream(folder, calibration, out_dir, *, step=1, features=None
             import shutil
 
             shutil.rmtree(tmp, ignore_errors=True)
-    result = plain(rec)
-    result["out_dir"] = str(out)
-    return result
+    return rec
+
 
 
 def _f(x):

@@ -43,3 +43,72 @@ def test_a_streamed_sequence_writes_the_same_table(tmp_path):
                            options=SequenceOptions(embed_max=0))
     assert again["summary"]["by_status"] == s["by_status"]
     assert (a / "sequence.csv").read_text() == (b / "sequence.csv").read_text()
+
+
+STREAM = SequenceOptions(embed_max=0)  # the sample's two frame pairs, streamed
+
+
+def _intrinsics(d, left_size):
+    """The sample's intrinsics with the left camera's size lines replaced (None: removed)."""
+    text = (SAMPLE / "intrinsics.yml").read_text()
+    assert "image_width1: 640\nimage_height1: 480\n" in text
+    size = "" if left_size is None else f"image_width1: {left_size[0]}\nimage_height1: {left_size[1]}\n"
+    (d / "intrinsics.yml").write_text(text.replace("image_width1: 640\nimage_height1: 480\n", size))
+    return d / "intrinsics.yml"
+
+
+def test_a_streamed_sequence_takes_the_image_size_from_the_frames(tmp_path):
+    import pytest
+
+    from stereo_ro.errors import InputError
+
+    calib = _intrinsics(tmp_path, None)  # the camera's size: the frames'
+    whole = solve_sequence(SAMPLE / "left", calib, tmp_path / "whole")
+    streamed = solve_sequence(SAMPLE / "left", calib, tmp_path / "stream", options=STREAM)
+    assert streamed["streamed"] and streamed["status"] == whole["status"]
+    assert (tmp_path / "whole" / "sequence.csv").read_text() == (tmp_path / "stream" / "sequence.csv").read_text()
+    calib = _intrinsics(tmp_path, (800, 600))  # checked against the frames, as embedded
+    for options, out in ((None, "a"), (STREAM, "b")):
+        with pytest.raises(InputError, match="calibrated for 800x600 images, but the images are 640x480"):
+            solve_sequence(SAMPLE / "left", calib, tmp_path / out, options=options)
+        assert not (tmp_path / out).exists()
+
+
+def test_a_streamed_sequence_refuses_a_folder_in_use(tmp_path):
+    import pytest
+
+    from stereo_ro.errors import InputError
+    from stereo_ro.runstate import OutputLock
+
+    out = tmp_path / "seq"
+    with OutputLock(out, what="another sequence"):
+        with pytest.raises(InputError, match="in use by another run .*another sequence"):
+            solve_sequence(SAMPLE / "left", SAMPLE / "intrinsics.yml", out, options=STREAM)
+    assert not out.exists()
+
+
+def test_a_streamed_resume_checks_the_fingerprints_as_the_batch_does(tmp_path):
+    import pytest
+
+    from stereo_ro.errors import InputError
+
+    out = tmp_path / "seq"
+    first = solve_sequence(SAMPLE / "left", SAMPLE / "intrinsics.yml", out, options=STREAM)
+    assert first["fingerprint"]["options"]["seed"] == 0
+    pair = json.loads((out / "pairs" / first["summary"]["worst"][0]["pair"] / "result.json").read_text())
+    assert pair["fingerprint"]["command"] == "sequence"
+    # A finished run of other options: refused at the top, redone with --overwrite.
+    with pytest.raises(InputError, match=r"--resume refused: .*options\.seed"):
+        solve_sequence(SAMPLE / "left", SAMPLE / "intrinsics.yml", out, resume=True, seed=1, options=STREAM)
+    # An interrupted run (no result.json): its pairs of other options are refused one by one.
+    (out / "result.json").unlink()
+    with pytest.raises(InputError, match=r"--resume refused: 2 finished pair\(s\) .*options\.seed"):
+        solve_sequence(SAMPLE / "left", SAMPLE / "intrinsics.yml", out, resume=True, seed=1, options=STREAM)
+    (out / "pairs" / "not_a_frame_pair").mkdir()
+    with pytest.raises(InputError, match=r"not pairs of this run \(not_a_frame_pair"):
+        solve_sequence(SAMPLE / "left", SAMPLE / "intrinsics.yml", out, resume=True, options=STREAM)
+    again = solve_sequence(SAMPLE / "left", SAMPLE / "intrinsics.yml", out, resume=True, overwrite=True, seed=1,
+                           options=STREAM)
+    assert again["fingerprint"]["options"]["seed"] == 1 and not (out / "pairs" / "not_a_frame_pair").exists()
+    for p in (out / "pairs").iterdir():
+        assert json.loads((p / "result.json").read_text())["fingerprint"]["options"]["seed"] == 1
