@@ -120,11 +120,13 @@ class Executor:
         """
         raise NotImplementedError
 
-    def map(self, fn, tasks, *, affinity=True):
+    def map(self, fn, tasks, *, affinity=True, owners=None):
         """``[fn(*args) for args in tasks]``, run by the workers, in the order of ``tasks``.
 
-        With ``affinity``, the same position of ``tasks`` goes to the same worker on every
-        call while that worker lives (its caches stay useful: the pooled solve's iterations).
+        With ``affinity``, task ``i`` goes to worker ``owners[i] % workers`` (default ``i``) on
+        every call while that worker lives (its caches stay useful: the pooled solve's
+        iterations); on Dask a preference, not a restriction (a lost or busy worker's share
+        goes elsewhere).
         """
         raise NotImplementedError
 
@@ -240,16 +242,17 @@ class LocalExecutor(Executor):
                     f.result()
         return self._pinned
 
-    def map(self, fn, tasks, *, affinity=True):
+    def map(self, fn, tasks, *, affinity=True, owners=None):
         tasks = list(tasks)
         if self.jobs == 1 or len(tasks) <= 1:
             return [fn(*a) for a in tasks]
         from concurrent.futures.process import BrokenProcessPool
 
+        owners = range(len(tasks)) if owners is None else owners
         try:
             if affinity:
                 pools = self._get_pinned()
-                futures = [pools[i % len(pools)].submit(fn, *a) for i, a in enumerate(tasks)]
+                futures = [pools[j % len(pools)].submit(fn, *a) for j, a in zip(owners, tasks)]
             else:
                 pool = self._get_pool()
                 futures = [pool.submit(fn, *a) for a in tasks]
@@ -531,18 +534,20 @@ class DaskExecutor(Executor):
     def stream_tasks(self, fn, tasks, finish, window=512, total=None):
         self.run_tasks(fn, tasks, finish, total)  # already lazy and windowed (DaskOptions.window)
 
-    def map(self, fn, tasks, *, affinity=True):
+    def map(self, fn, tasks, *, affinity=True, owners=None):
         import uuid
 
         import distributed
 
         tasks = list(tasks)
+        owners = range(len(tasks)) if owners is None else owners
         token = uuid.uuid4().hex[:8]
         workers = self.good
         futures = []
-        for i, a in enumerate(tasks):
-            # A preference, not a restriction: a lost worker's share goes elsewhere.
-            pin = [workers[i % len(workers)]] if affinity and workers else None
+        for i, (j, a) in enumerate(zip(owners, tasks)):
+            # A preference, not a restriction: a lost worker's share goes elsewhere (and a busy
+            # one's may be stolen by an idle worker).
+            pin = [workers[j % len(workers)]] if affinity and workers else None
             futures.append(self._submit(fn, a, f"stereo_ro-map-{token}-{i}", workers=pin))
         try:
             return self.client.gather(futures)

@@ -29,6 +29,8 @@ __all__ = ["RAYS_FILE", "FolderSource", "load_pair_rays"]
 RAYS_FILE = "inlier_rays.npz"
 # Per worker process: 144 bytes a ray (two rays and two 3x2 Jacobians), ~5000 pairs of 400 rays.
 CACHE_BYTES = 256 * 2 ** 20
+# Tasks a worker for a round of the pairs' tests (one for the sums of an evaluation).
+TEST_PARTS = 4
 
 _cache = OrderedDict()  # folder -> (stamp, PairObservations, bytes)
 _cache_bytes = 0
@@ -155,18 +157,23 @@ class FolderSource(PairSource):
         self.entries = [(str(f), float(s)) for f, s in entries]
         self.cameras = tuple(cameras)
 
-    def groups(self, indices):
-        """The fixed chunks of ``indices`` (:func:`~stereo_ro.reduction.chunks`), grouped by worker.
+    def groups(self, indices, parts=1):
+        """The fixed chunks of ``indices`` (:func:`~stereo_ro.reduction.chunks`) grouped by worker.
 
-        A chunk goes to the worker whose share of ``entries`` holds its first pair; empty
-        groups are dropped (a worker with no pair left gets no task).
+        A chunk goes to the worker whose share of ``entries`` holds its first pair; each
+        worker's chunks are cut into ``parts`` runs. Returns ``[(worker, chunks)]`` in the
+        chunks' order, without empty runs.
         """
         workers = max(1, self.executor.workers)
         total = max(1, len(self.entries))
-        groups = [[] for _ in range(workers)]
+        shares = [[] for _ in range(workers)]
         for c in chunks(indices):
-            groups[min(workers - 1, c[0] * workers // total)].append(c)
-        return [g for g in groups if g]
+            shares[min(workers - 1, c[0] * workers // total)].append(c)
+        out = []
+        for j, share in enumerate(shares):
+            for part in np.array_split(np.arange(len(share)), min(parts, len(share))) if share else []:
+                out.append((j, [share[i] for i in part]))
+        return out
 
     def _cache(self, tasks):
         # Tasks run in this process (one local job, or a single task, which the local pool
@@ -176,11 +183,15 @@ class FolderSource(PairSource):
     def sums(self, indices, R, b, basis):
         groups = self.groups(indices)
         cache = self._cache(len(groups))
-        tasks = [([[self.entries[k] for k in c] for c in g], self.cameras, R, b, basis, cache) for g in groups]
-        return sum_in_order(s for part in self.executor.map(group_sums, tasks) for s in part)
+        tasks = [([[self.entries[k] for k in c] for c in g], self.cameras, R, b, basis, cache) for _, g in groups]
+        parts = self.executor.map(group_sums, tasks, owners=[j for j, _ in groups])
+        return sum_in_order(s for part in parts for s in part)
 
     def tests(self, indices, R, t):
-        groups = self.groups(indices)
+        # A pair's test (its own refit) costs ~10^3 times its sums: several tasks a worker, so
+        # that an idle worker can take over a busy one's (Dask's work stealing).
+        groups = self.groups(indices, TEST_PARTS)
         cache = self._cache(len(groups))
-        tasks = [([self.entries[k] for c in g for k in c], self.cameras, R, t, cache) for g in groups]
-        return [x for part in self.executor.map(chunk_tests, tasks) for x in part]
+        tasks = [([self.entries[k] for c in g for k in c], self.cameras, R, t, cache) for _, g in groups]
+        parts = self.executor.map(chunk_tests, tasks, owners=[j for j, _ in groups])
+        return [x for part in parts for x in part]

@@ -148,3 +148,56 @@ def test_solve_by_reduction_needs_five_rays():
     o = PairObservations("tiny", s.rays_left, s.rays_right, s.ray_jacobian_left, s.ray_jacobian_right, 1.0)
     with pytest.raises(InputError, match="at least 5"):
         solve_by_reduction(MemorySource([o]), [0], s.R_right_from_left, s.t_right_from_left)
+
+
+def _pair_folders(root, k=150, m=24, bad=(7, 90)):
+    """``k`` pair folders of ``m`` pixel matches each (``matches.npz``) of one pinhole rig, the
+    pairs ``bad`` of another pose; their cameras, sigma (0.5 px) and the rig's pose."""
+    from stereo_ro.camera import Camera
+    from stereo_ro.pipeline import _write_matches
+    from stereo_ro.scene import project
+
+    K = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])
+    cam = Camera(K, [], (640, 480))
+    rng = np.random.default_rng(3)
+    pose = (exp_so3(np.array([0.02, -0.03, 0.01])), np.array([-1.0, 0.02, 0.04]) / np.linalg.norm([-1.0, 0.02, 0.04]))
+    other = (exp_so3(np.array([0.05, 0.04, -0.02])), np.array([-1.0, 0.2, 0.0]) / np.linalg.norm([-1.0, 0.2, 0.0]))
+    entries = []
+    for i in range(k):
+        R, t = other if i in bad else pose
+        pl = rng.uniform([40, 40], [600, 440], size=(m, 2))
+        X = rng.uniform(3.0, 8.0, size=m)[:, None] * (np.c_[pl, np.ones(m)] @ np.linalg.inv(K).T)
+        pr = project(K, X @ R.T + t)
+        folder = root / f"p{i:04d}"
+        folder.mkdir()
+        _write_matches(folder / "matches.npz", pl + 0.5 * rng.standard_normal(pl.shape),
+                       pr + 0.5 * rng.standard_normal(pr.shape), np.ones(m, bool), None)
+        entries.append((str(folder), 0.5))
+    return entries, (cam, cam), pose
+
+
+@pytest.mark.parametrize("executor", ["local", "dask"])
+def test_the_reduction_over_folders_is_bit_identical_to_the_in_memory_sums(tmp_path, executor):
+    """150 pair folders (3 chunks of 64, two of another pose) on two workers, one task a worker
+    an evaluation: the same pose to the last bit, the same rounds and flags as MemorySource."""
+    from stereo_ro.executors import DaskExecutor, DaskOptions, LocalExecutor
+    from stereo_ro.reduction_tasks import FolderSource, load_pair_rays
+
+    entries, cameras, (R, t) = _pair_folders(tmp_path)
+    names = [f"p{i:04d}" for i in range(len(entries))]
+    obs = [PairObservations(n, *load_pair_rays(f, cameras), s) for n, (f, s) in zip(names, entries)]
+    args = (names, [24] * len(names), [0.5] * len(names), [(R, t)] * len(names))
+    ref = pool_by_reduction(MemorySource(obs), *args)
+    assert [f["name"] for f in ref.flagged] == ["p0007", "p0090"]
+    if executor == "dask":
+        pytest.importorskip("distributed")
+        ex = DaskExecutor("local:2", DaskOptions(processes=False))
+    else:
+        ex = LocalExecutor(2)
+    with ex:
+        source = FolderSource(ex, entries, cameras)
+        assert [j for j, _ in source.groups(range(len(entries)))] == [0, 1]
+        got = pool_by_reduction(source, *args)
+    assert np.array_equal(got.solution.R, ref.solution.R) and np.array_equal(got.solution.t, ref.solution.t)
+    assert got.used == ref.used and got.info["rounds"] == ref.info["rounds"]
+    assert [p["delta_chi2"] for p in got.pairs] == [p["delta_chi2"] for p in ref.pairs]
