@@ -346,7 +346,10 @@ def _current_task_cancelled():
         import distributed
 
         worker = distributed.get_worker()
-        ts = worker.state.tasks.get(worker.get_current_task())
+        key = worker.get_current_task()
+        if key is None:  # not in a task's thread
+            return False
+        ts = worker.state.tasks.get(key)
         return ts is None or ts.state in ("cancelled", "released", "forgotten")
     except Exception:  # noqa: BLE001  (not on a worker, or another distributed: run on)
         return False
