@@ -308,7 +308,8 @@ def run_ba(scene, pl, pr, inliers, start=None):
                                   ray_jacobian_right=jac_r, initial_pose=(scene.R_right_from_left,
                                                                           scene.t_right_from_left))
         elapsed = time.perf_counter() - t0
-        return ml.R, ml.t, {"status": "ok", "cost": ml.cost, "dof": int(inliers.sum()) - 5,
+        # status 1: converged, as least_squares reports it for the bundle adjustment
+        return ml.R, ml.t, {"status": 1, "cost": ml.cost, "dof": int(inliers.sum()) - 5,
                             "source": "truth, weighted solve"}, elapsed, elapsed
     ba = two_view_bundle_adjustment(pl[inliers], pr[inliers], scene.K_left, scene.K_right, scene.R_right_from_left,
                                     scene.t_right_from_left, scene.points_left[inliers], sigma_px=sigma)
