@@ -148,8 +148,11 @@ SCALE_MIXTURE_PASSES = 12
 # line) that of a random point along the line; the likelihood ratio of the two multiplies
 # each pair's posterior odds (every pass, with that pass's residual odds). Kernel estimates
 # over DEPTH_NODES weighted quantiles, settled in at most DEPTH_ROUNDS EM rounds at the first
-# pass's pose; not used with less than DEPTH_MIN_PAIRS of weight on either side (neither
-# density could be estimated). Each node's kernel is Silverman's bandwidth or, where wider,
+# pass's pose; not used with less than DEPTH_MIN_PAIRS of inlier weight. With less than
+# DEPTH_MIN_PAIRS of outlier weight their density cannot be estimated and is taken as uniform
+# over the inverse depths the pairs span (a random match near its line lies anywhere along
+# it): a narrow field's compact object with a few outliers still has its depth test; below
+# DEPTH_MIN_OUTLIER_PAIRS (next to no outliers) the test is not made. Each node's kernel is Silverman's bandwidth or, where wider,
 # DEPTH_SPACING_WIDTH times the spacing of its neighbours (the standard deviation of its
 # quantile cell: a sparse tail of real structure keeps its density). 32 nodes: a cluster
 # needs 1/32 of the weight to hold a node of its own at the extremes, so that a few outliers
@@ -163,6 +166,7 @@ SCALE_MIXTURE_PASSES = 12
 # the per-trial ratios 0.95-1.02); +0.5-1 ms at n = 1000, +2 ms at n = 4000.
 DEPTH_PRIOR = True
 DEPTH_MIN_PAIRS = 30
+DEPTH_MIN_OUTLIER_PAIRS = 5
 DEPTH_NODES = 32
 DEPTH_ROUNDS = 4
 DEPTH_SPACING_WIDTH = 12 ** -0.5
@@ -507,7 +511,9 @@ def depth_likelihood_ratio(lT, rT, R, t, weights, noise_left, noise_right, at):
     -------
     (M,) ndarray or None
         The ratio at the ``M`` pairs of ``at`` (where it exceeds 1, a lower bound of it);
-        None when either side has less than ``DEPTH_MIN_PAIRS`` of weight.
+        None with less than ``DEPTH_MIN_PAIRS`` of inlier weight or ``DEPTH_MIN_OUTLIER_PAIRS``
+        of outlier weight (between that and ``DEPTH_MIN_PAIRS`` of outlier weight, their
+        density is uniform over the span of the inverse depths).
     """
     rho, sigma_rho = _scene_inverse_depths(lT, rT, R, t, weights, noise_left, noise_right)
     return _depth_ratio(rho, sigma_rho, np.argsort(rho), weights, at)
@@ -530,12 +536,17 @@ def _scene_inverse_depths(lT, rT, R, t, weights, noise_left, noise_right):
 def _depth_ratio(rho, sigma_rho, order, weights, at):
     """:func:`depth_likelihood_ratio` from the inverse depths and their sorting ``order``."""
     w_out = 1.0 - weights
-    if weights.sum() < DEPTH_MIN_PAIRS or w_out.sum() < DEPTH_MIN_PAIRS:
+    if weights.sum() < DEPTH_MIN_PAIRS or w_out.sum() < DEPTH_MIN_OUTLIER_PAIRS:
         return None
     nodes_in = _weighted_nodes(rho, order, weights, DEPTH_NODES)
-    nodes_out = _weighted_nodes(rho, order, w_out, DEPTH_NODES)
     x, sx = rho[at], sigma_rho[at]
     f_in = _kde(x, sx, nodes_in, _node_widths(nodes_in, weights.sum()))
+    if w_out.sum() < DEPTH_MIN_PAIRS:
+        # Too few outliers to estimate their density: a random match near its epipolar line
+        # lies anywhere along it, uniform over the inverse depths the pairs span.
+        span = float(rho[order[-1]] - rho[order[0]])
+        return f_in * span if span > 0 else None
+    nodes_out = _weighted_nodes(rho, order, w_out, DEPTH_NODES)
     h_out = _node_widths(nodes_out, w_out.sum())
     peak_out = _kde_peak(nodes_out, h_out)
     # Where the inliers' density exceeds the outliers' peak the ratio is above 1 and the pair
@@ -570,7 +581,7 @@ def _depth_ratios(lT, rT, pose, res, sigma, weights, inv_l, inv_r):
         among them (beyond a Poisson fluctuation): the densities then misdescribe the scene
         (a structure their kernels miss) and would cost true inliers.
     """
-    if weights.sum() < DEPTH_MIN_PAIRS or len(weights) - weights.sum() < DEPTH_MIN_PAIRS:
+    if weights.sum() < DEPTH_MIN_PAIRS or len(weights) - weights.sum() < DEPTH_MIN_OUTLIER_PAIRS:
         return None  # (without outliers: not even the inverse depths)
     near = np.abs(res) < MAX_CUT_SIGMAS * sigma
     noise_l, noise_r = sigma * np.sqrt(inv_l), sigma * np.sqrt(inv_r)

@@ -474,9 +474,21 @@ def test_depth_likelihood_ratio_favours_the_scene_depths():
     assert np.median(ratio[:200]) > 1
     far_off = (rho < lo - 0.5 * (hi - lo)) | (rho > hi + 0.5 * (hi - lo))
     assert far_off.sum() > 20 and np.all(ratio[far_off] < 1)
-    # Too few outliers (by weight) to estimate their density: no ratio.
-    w_few = np.r_[np.full(400 - DEPTH_MIN_PAIRS + 1, 1.0), np.zeros(DEPTH_MIN_PAIRS - 1)]
-    assert depth_likelihood_ratio(lT, rT, R, t, w_few, noise, noise, every) is None
+    # Too few outliers (by weight) to estimate their density: uniform over the inverse depths
+    # the pairs span. The scene's 200 pairs and 10 of the far-off outliers (outlier weight 12):
+    # the scene's depths still favoured, the far-off ones not; with outlier weight below
+    # DEPTH_MIN_OUTLIER_PAIRS no ratio at all.
+    from stereo_ro.robust import DEPTH_MIN_OUTLIER_PAIRS
+
+    some = np.r_[np.arange(200), np.flatnonzero(far_off)[:10]]
+    lT_s, rT_s = lT[:, some].copy(), rT[:, some].copy()
+    w_some = np.r_[np.full(200, 0.99), np.zeros(10)]
+    few = depth_likelihood_ratio(lT_s, rT_s, R, t, w_some, noise[some], noise[some], every[some])
+    assert np.median(few[:200]) > 1 and np.all(few[200:] < 1)
+    w_none = np.r_[np.ones(200), np.zeros(DEPTH_MIN_OUTLIER_PAIRS - 1)]
+    some = some[:200 + DEPTH_MIN_OUTLIER_PAIRS - 1]
+    assert depth_likelihood_ratio(lT[:, some].copy(), rT[:, some].copy(), R, t, w_none, noise[some], noise[some],
+                                  every[some]) is None
 
 
 def _plant_on_epipolar_lines(s, rays_r, jac_r, which, count, inverse_depth_ratio, rng, noise_px=0.0):
@@ -680,9 +692,9 @@ def test_object_ring_pairs_are_not_taken_for_a_rotation(pair, seed):
     # Within 3 predicted sigmas of a truth that is itself measured (the data set's calibration).
     assert rot < 3 * out.rotation_sigma_deg and base < 3 * out.baseline_sigma_deg, (rot, base)
     assert out.diagnostics["competitor_search"]
-    # Every competing minimum (R ~ I among them where the search finds it) is far worse.
-    assert out.competing_minima
-    assert min(c["delta_chi2"] for c in out.competing_minima) > robust.AMBIGUITY_CHI2
+    # Every distinct competing minimum (R ~ I among them where the search finds it) is far worse.
+    distinct = [c for c in out.competing_minima if c["distinct"]]
+    assert distinct and min(c["delta_chi2"] for c in distinct) > robust.AMBIGUITY_CHI2
 
 
 @pytest.mark.parametrize("n, seed", [(60, 1), (60, 6), (60, 7), (150, 4), (150, 9)])
@@ -823,3 +835,23 @@ def test_estimate_from_pixels_passes_each_valid_pairs_score():
     assert estimate_from_pixels(s.pixels_left, s.pixels_right, cam_l, cam_r, rng=0).diagnostics["sampling"] == "uniform"
     with pytest.raises(InputError, match="one value per match"):
         estimate_from_pixels(s.pixels_left, s.pixels_right, cam_l, cam_r, scores=scores[:-1])
+
+
+def test_few_outliers_still_meet_the_depth_test():
+    # A compact object in a narrow field (object_orbit) with 20 % outliers at n = 150: about 30
+    # outliers, most far from their epipolar lines, so less than DEPTH_MIN_PAIRS of outlier
+    # weight to estimate the outliers' depth density from. An outlier that happens to lie near
+    # its epipolar line triangulates off the object (there: 1 in 6 seeds) and pulls the
+    # baseline by degrees; the outliers' density is then taken as uniform along the line.
+    far, lost = 0, 0
+    for seed in range(30):
+        s = make_scene("object_orbit", n=150, sigma_px=0.4, rng=seed)
+        rays_r, jac_r, truth = contaminate(s, 0.2, seed=1000 + seed)
+        out = solve(s, rays_r, jac_r, rng=seed)
+        _, depth, _ = geometry.triangulate_midpoint(s.rays_left, rays_r, out.R, out.t)
+        lo, hi = depth[truth].min(), depth[truth].max()
+        accepted = out.inliers & ~truth
+        far += int(np.sum(accepted & ((depth < lo - 0.5) | (depth > hi + 0.5))))
+        lost += int(np.sum(truth & ~out.inliers))
+    assert far == 0
+    assert lost <= 0.01 * 30 * 120  # the depth test costs (almost) no true inlier
