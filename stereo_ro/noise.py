@@ -14,7 +14,7 @@ scale mixture). The second component is kept only where the data ask for it, by 
 Bayesian information criterion: on Gaussian residuals the model stays the single Gaussian
 and every result is what it was (:func:`fit_noise`).
 
-The math core: numpy only.
+The math core: NumPy, and the numba kernel of :mod:`stereo_ro._noise_kernels` on first use.
 """
 
 from __future__ import annotations
@@ -117,9 +117,10 @@ class NoiseModel:
         if self.components == 1:
             return np.ones(r.shape)
         g = self._densities(r)
-        precision = (g / np.square(np.asarray(self.sigmas))[:, None]).sum(axis=0) / np.maximum(g.sum(axis=0), 1e-300)
+        mass = g.sum(axis=0)
+        precision = (g / np.square(np.asarray(self.sigmas))[:, None]).sum(axis=0) / np.maximum(mass, 1e-300)
         # Far in the tails every density underflows: the broad scale's precision.
-        precision = np.where(g.sum(axis=0) > 0, precision, 1.0 / max(self.sigmas) ** 2)
+        precision = np.where(mass > 0, precision, 1.0 / max(self.sigmas) ** 2)
         return 1.0 / (self.sigma * np.sqrt(precision))
 
     def information_scale(self, residuals):
@@ -267,8 +268,9 @@ def _scale_mixture_em(r2, sigma, fraction, L, valid_count, total_count, iteratio
     inliers (the others count as outliers). Each variance is the posterior mode under a prior
     of ``PRIOR_PAIRS`` pairs at ``sigma^2`` (the single Gaussian's). ``start``: a two-scale
     :class:`NoiseModel` to start from (the previous pass's), else a split of ``sigma``.
-    ``compiled``: the iteration in :mod:`stereo_ro._noise_kernels` (the same rules), else NumPy. Returns ``(sigmas, fractions)`` of the pairs in
-    ``total_count``, or None where a component empties.
+    ``compiled``: the iteration in :mod:`stereo_ro._noise_kernels` (the same rules), else
+    NumPy. Returns ``(sigmas, fractions)`` of the pairs in ``total_count``, or None where a
+    component empties.
     """
     if start is not None and start.components == 2:
         s, f = np.array(start.sigmas, dtype=np.float64), np.array(start.fractions, dtype=np.float64)

@@ -152,9 +152,10 @@ SCALE_MIXTURE_PASSES = 12
 # DEPTH_MIN_PAIRS of outlier weight their density cannot be estimated and is taken as uniform
 # over the inverse depths the pairs span (a random match near its line lies anywhere along
 # it): a narrow field's compact object with a few outliers still has its depth test; below
-# DEPTH_MIN_OUTLIER_PAIRS (next to no outliers) the test is not made. Each node's kernel is Silverman's bandwidth or, where wider,
-# DEPTH_SPACING_WIDTH times the spacing of its neighbours (the standard deviation of its
-# quantile cell: a sparse tail of real structure keeps its density). 32 nodes: a cluster
+# DEPTH_MIN_OUTLIER_PAIRS (next to no outliers) the test is not made. Each node's kernel is
+# Silverman's bandwidth or, where wider, DEPTH_SPACING_WIDTH times the spacing of its
+# neighbours (the standard deviation of its quantile cell: a sparse tail of real structure
+# keeps its density). 32 nodes: a cluster
 # needs 1/32 of the weight to hold a node of its own at the extremes, so that a few outliers
 # at one depth do not vouch for themselves. Ratios that would drop far more pairs than the
 # residuals' mixture expects outliers are not used. With DEPTH_DETREND the inverse depths are
@@ -249,7 +250,8 @@ class RobustResult:
         Pairs with posterior inlier probability above 1/2 (``|Sampson| < threshold_px``),
         in front of both cameras, without an outlying parallax.
     sigma_px : float
-        Estimated noise, pixels per coordinate (from the mixture fit).
+        Estimated noise, pixels per coordinate (from the mixture fit; with two inlier
+        scales their RMS, the scales in ``diagnostics["noise_model"]``).
     threshold_px : float
         The final inlier cut on the Sampson distance, pixels: where the posterior is 1/2,
         between ``MIN_CUT_SIGMAS`` and ``MAX_CUT_SIGMAS`` times ``sigma_px`` (about 3.5
