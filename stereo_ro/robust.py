@@ -914,10 +914,14 @@ def estimate_relative_orientation(
         res_one = _sampson_pose_px(one[0].R, one[0].t, lT, rT, inv_l, inv_r)
         if not noise.may_have_two_scales(res_one, sigma):
             return one
-        two = soft((one[0].R, one[0].t), one[1], sigma, None, homography, 2)
-        res_two = _sampson_pose_px(two[0].R, two[0].t, lT, rT, inv_l, inv_r)
-        if noise.two_scale_gain(res_one, res_two, sigma) > noise.two_scale_penalty(res_one, sigma):
-            return two
+        try:
+            two = soft((one[0].R, one[0].t), one[1], sigma, None, homography, 2)
+        except InputError:  # two scales leave too few pairs to solve on: one scale stands
+            two = None
+        if two is not None:
+            res_two = _sampson_pose_px(two[0].R, two[0].t, lT, rT, inv_l, inv_r)
+            if noise.two_scale_gain(res_one, res_two, sigma) > noise.two_scale_penalty(res_one, sigma):
+                return two
         depth_dropped[0], noise_fit[0] = kept
         return one
 
