@@ -12,7 +12,7 @@ Layout (``configs/rig.example.yaml``, ``configs/README.md``)::
     images:    {left: FOLDER|GLOB, right: FOLDER|GLOB, pairing: auto|same_names|subfolders|frame_number|suffix}
     features:  {preset: sift|orb|akaze, detector (or chessboard), max_features, ratio, mutual, matcher,
                 pattern_size: [COLUMNS, ROWS] (chessboard)}
-    robust:    {threshold_px, confidence, max_samples, seed}
+    robust:    {threshold_px, confidence, max_samples, noise_components, seed}
     solver:    {starts, max_starts, start_strategy: random|group|hemisphere, weighting: exact|paper|none}
     pooling:   {flag_probability: (0, 1), max_flagged_fraction: [0, 1)}
     output:    {extrinsics: PATH.yml, header: "1.0"|"1.2", formats: [opencv, ros, kalibr, json, orbslam3, mrcal, colmap, basalt]}
@@ -86,6 +86,11 @@ def _number(lo=None, hi=None, lo_open=True, hi_open=False, integer=False):
 def _short(v, limit=40):
     """``repr(v)``, shortened for one error line (never the whole of a huge value)."""
     return short(v, limit)
+
+
+def _noise_components(v):
+    ok = v == "auto" or (isinstance(v, int) and not isinstance(v, bool) and v in (1, 2))
+    return None if ok else f"expected 'auto', 1 or 2, got {_short(v)}"
 
 
 def _bool(v):
@@ -180,6 +185,7 @@ SCHEMA = {
                  "pattern_size": (_pattern, False)},
     "robust": {"threshold_px": (_number(0.0), False), "confidence": (_number(0.0, 1.0, hi_open=True), False),
                "max_samples": (_number(0, integer=True), False),
+               "noise_components": (_noise_components, False),
                "seed": (_number(0, 2**32 - 1, lo_open=False, integer=True), False)},
     "solver": {"starts": (_number(0, integer=True), False), "max_starts": (_number(0, integer=True), False),
                "start_strategy": (_choice("random", "group", "hemisphere"), False),

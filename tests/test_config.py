@@ -72,6 +72,9 @@ def test_good_config_with_overrides(tmp_path):
     ("  preset: orb", "  preset: surf3", 6, r"features\.preset: expected one of"),
     ("  preset: orb", "  detector: nosuch", 6, r"features\.detector: expected a detector of this OpenCV"),
     ("  seed: 3", "  seed: three", 9, r"robust\.seed: expected an integer, got 'three'"),
+    ("  seed: 3", "  seed: 3\n  noise_components: true", 10,
+     r"robust\.noise_components: expected 'auto', 1 or 2, got True"),
+    ("  seed: 3", "  seed: 3\n  noise_components: 3", 10, r"robust\.noise_components: expected 'auto', 1 or 2, got 3"),
     ("  extrinsics: out/extrinsics.yml", "  extrinsics: out/extrinsics.txt", 11, r"expected a \.yml or \.yaml path"),
     ("output:\n  extrinsics: out/extrinsics.yml\n  header: \"1.2\"\n", "output: [1]\n", 10,
      r"output: expected a mapping"),
@@ -148,3 +151,9 @@ def test_solver_section(tmp_path):
     bad = _write(tmp_path, "version: 1\nrig: {calibration: c.yml}\nsolver: {weighting: fast}\n")
     with pytest.raises(InputError, match=r"rig\.yaml:3: solver\.weighting: expected one of"):
         load_rig_config(bad)
+
+
+@pytest.mark.parametrize("value, expected", [("auto", "auto"), ("1", 1), ("2", 2)])
+def test_robust_noise_components_is_read(tmp_path, value, expected):
+    c = load_rig_config(_write(tmp_path, GOOD.replace("  seed: 3", f"  seed: 3\n  noise_components: {value}")))
+    assert c.robust["noise_components"] == expected
