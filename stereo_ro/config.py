@@ -37,6 +37,7 @@ from .io import bounded_yaml
 from .io._common import read_text
 from .io.strict import image_size, numeric_array, short
 from .pairing import PAIRINGS
+from .urls import is_url
 
 __all__ = ["RigConfig", "load_rig_config", "PRESETS", "SCHEMA", "PAIRINGS"]
 
@@ -373,9 +374,11 @@ def load_rig_config(path):
     images = values.get("images")
     if images is not None:
         images = {"pairing": "auto", **images}
-        images["left"] = str(base / images["left"])
-        if "right" in images:
-            images["right"] = str(base / images["right"])
+        # URLs (memory://, s3://...: stereo_ro.urls) are kept as written; local paths are
+        # relative to the configuration's folder.
+        for side in ("left", "right"):
+            if side in images and not is_url(images[side]):
+                images[side] = str(base / images[side])
     feats = dict(PRESETS[values.get("features", {}).get("preset", "sift")])
     feats.update({k: v for k, v in values.get("features", {}).items() if k != "preset"})
     if feats.get("detector") == "chessboard":

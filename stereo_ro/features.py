@@ -266,9 +266,12 @@ def load_image(path, name="image"):
     ``name`` prefixes the message (the argument it came from); None leaves just the file.
     Empty, truncated (PNG, JPEG) and undecodable files are refused; what the decoder says
     goes into the one line of the error, not onto stderr. The file is read by Python and
-    decoded by ``cv2.imdecode``, so any name the file system takes works (spaces, non-ASCII).
+    decoded by ``cv2.imdecode``, so any name the file system takes works (spaces, non-ASCII), and
+    an fsspec URL (:mod:`stereo_ro.urls`) is read the same way.
     """
-    p = Path(path)
+    from .urls import as_path
+
+    p = as_path(path)
     where = f"{p}" if name is None else f"{name}: {p}"
     if p.is_dir():
         raise InputError(f"{where}: a folder, not an image file")

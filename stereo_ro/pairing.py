@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import InputError
+from .urls import as_path, glob_files, is_url
 
 __all__ = ["IMAGE_SUFFIXES", "PAIRINGS", "ImagePair", "Pairing", "pair_images", "sequence_frames"]
 
@@ -95,10 +96,10 @@ def _images(spec, what):
     """Image files of a folder or a glob, in natural order; InputError when there are none."""
     text = str(spec)
     if glob.has_magic(text):
-        files = [Path(p) for p in glob.glob(text)]
+        files = glob_files(text) if is_url(text) else [Path(p) for p in glob.glob(text)]
         where = f"{text}: no image files match"
     else:
-        folder = Path(text)
+        folder = as_path(text)
         if not folder.exists():
             raise InputError(f"{folder}: no such folder ({what})")
         if not folder.is_dir():
@@ -226,7 +227,7 @@ def pair_images(left, right=None, pairing="auto"):
     if pairing in ("same_names", "frame_number") and right is None:
         raise InputError(f"{left}: pairing {pairing} needs a right folder or glob")
     if pairing == "subfolders":
-        folder = Path(left)
+        folder = as_path(left)
         found = _subfolders(folder) if folder.is_dir() else None
         if found is None:
             raise InputError(f"{folder}: no left/ and right/ (or cam0/ and cam1/) subfolders")
@@ -251,7 +252,7 @@ def pair_images(left, right=None, pairing="auto"):
 
 def _auto_rule(left, right):
     if right is None:
-        folder = Path(left)
+        folder = as_path(left)
         if folder.is_dir() and _subfolders(folder) is not None:
             return "subfolders"
         return "suffix"

@@ -119,10 +119,13 @@ def _read_holder(fd):
 
 
 def file_digest(path, chunk=1 << 20):
-    """SHA-256 of a file's bytes (hex), read in chunks."""
+    """SHA-256 of a file's bytes (hex), read in chunks; an fsspec URL (:mod:`stereo_ro.urls`) too."""
+    from .urls import UrlPath, as_path
+
     h = hashlib.sha256()
+    p = as_path(path)
     try:
-        with open(path, "rb") as f:
+        with (p.open("rb") if isinstance(p, UrlPath) else open(path, "rb")) as f:
             while True:
                 block = f.read(chunk)
                 if not block:

@@ -50,7 +50,11 @@ def pair(left, right, intrinsics, out_dir, baseline_mm, detector, max_features, 
     """
     from ..pipeline import solve_pair
 
-    out = out_dir if out_dir is not None else str(Path(left).with_suffix("")) + "_ro"
+    from ..urls import as_path, is_url
+
+    # Outputs are local: a URL left image gives <its stem>_ro in the current folder.
+    default = as_path(left).stem + "_ro" if is_url(left) else str(Path(left).with_suffix("")) + "_ro"
+    out = out_dir if out_dir is not None else default
     files = intrinsics_files(intrinsics)
     run_pipeline(lambda: solve_pair(left, right, files, out_dir=out, detector=detector,
                                     max_features=max_features, baseline_mm=baseline_mm, rng=seed,

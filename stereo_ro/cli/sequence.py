@@ -68,7 +68,11 @@ def sequence(folder, intrinsics, step, out_dir, detector, max_features, jobs, sc
     """
     from ..calibrate import solve_sequence
 
-    out = out_dir if out_dir is not None else str(Path(folder.rstrip("/"))) + "_ro"
+    from ..urls import as_path, is_url
+
+    # Outputs are local: a URL folder gives <its name>_ro in the current folder.
+    default = as_path(folder).name + "_ro" if is_url(folder) else str(Path(folder.rstrip("/"))) + "_ro"
+    out = out_dir if out_dir is not None else default
     features = {"detector": detector, "max_features": max_features}
     files = intrinsics_files(intrinsics, at_most=1)
     with ProgressBar(verbosity, "frame pairs") as bar:
