@@ -15,23 +15,15 @@ the processes that solve.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
+
+from ._jit import jit as _jit
 
 __all__ = ["iterate_fixed"]
 
 # status codes of the kernel, in the order of :data:`STATUS_NAMES`
 MAX_ITERATIONS, CONVERGED, MERGED, ABANDONED = 0, 1, 2, 3
 STATUS_NAMES = np.array(["max_iterations", "converged", "merged", "abandoned"], dtype=object)
-
-
-def _jit(fn):
-    """``numba.njit(cache=True, nogil=True)``, without the on-disk cache when there is nowhere to write it
-    (as :func:`stereo_ro.hypotheses._jit`)."""
-    try:
-        return numba.njit(cache=True, nogil=True)(fn)
-    except RuntimeError:
-        return numba.njit(cache=False, nogil=True)(fn)
 
 
 @_jit

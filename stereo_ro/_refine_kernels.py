@@ -12,18 +12,11 @@ Imported only by :func:`stereo_ro.solver._refine_exact`, on first use.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
+from ._jit import jit as _jit
+
 __all__ = ["refine"]
-
-
-def _jit(fn):
-    """``numba.njit(cache=True, nogil=True)``, without the on-disk cache when there is nowhere to write it."""
-    try:
-        return numba.njit(cache=True, nogil=True)(fn)
-    except RuntimeError:
-        return numba.njit(cache=False, nogil=True)(fn)
 
 
 @_jit

@@ -50,9 +50,10 @@ from __future__ import annotations
 
 import itertools
 
-import numba
 import numpy as np
 
+from ._jit import jit as _jit
+from ._jit import jit_reduction as _jit_reduction
 from .minimal import RANK_TOL
 
 __all__ = ["five_point", "hypothesise", "best_of_batch", "truncated_costs", "MAX_ROOTS"]
@@ -114,28 +115,6 @@ def _tables():
 
 
 _LIN_LIN, _QUAD_LIN = _tables()
-
-
-def _jit(fn):
-    """``numba.njit(cache=True, nogil=True)``, without the on-disk cache when there is nowhere to write it.
-
-    numba caches next to this file, else in a user cache directory; with neither writable
-    it raises at decoration. Then every process compiles once (a few seconds) instead.
-    """
-    try:
-        return numba.njit(cache=True, nogil=True)(fn)
-    except RuntimeError:
-        return numba.njit(cache=False, nogil=True)(fn)
-
-
-def _jit_reduction(fn):
-    """:func:`_jit` that may reassociate sums and contract to FMAs (a vectorised reduction;
-    the result moves by a few units of rounding). Finite inputs only: no ``nnan``/``ninf``."""
-    flags = {"reassoc", "contract"}
-    try:
-        return numba.njit(cache=True, nogil=True, fastmath=flags)(fn)
-    except RuntimeError:
-        return numba.njit(cache=False, nogil=True, fastmath=flags)(fn)
 
 
 # ---------------------------------------------------------------------------

@@ -8,7 +8,7 @@ import pytest
 import stereo_ro
 
 CORE = ["statuses", "quaternion", "horn", "solver", "minimal", "robust", "geometry", "scene", "bundle", "rig", "reduction", "pairing",
-        "errors", "noise", "_noise_kernels", "_robust_kernels", "_horn_kernels", "_refine_kernels"]
+        "errors", "noise", "_noise_kernels", "_robust_kernels", "_horn_kernels", "_refine_kernels", "_jit", "urls"]
 FORBIDDEN = {"cv2", "click", "yaml"}
 
 
