@@ -79,9 +79,10 @@ def _solve_one(name, left, right, cameras, out_dir, features, robust, baseline_m
             # had committed the pair's folder. That committed result is this pair's answer.
             return name, existing, None
     try:
+        # The batch removed its pair folders' stale temporaries at once (run_pairs, the stream).
         record = solve_pair(left, right, cameras, out_dir=out_dir, features=features, robust=robust,
                             baseline_mm=baseline_mm, rng=seed, overwrite=overwrite, report=False, name=name,
-                            fingerprint=fingerprint)
+                            fingerprint=fingerprint, clean_stale=False)
         return name, record, None
     except InputError as exc:
         return name, None, " ".join(str(exc).split())
@@ -269,10 +270,9 @@ def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_m
         if progress is not None:
             progress(outcomes[name], len(outcomes), len(pairs))
 
-    from .pipeline import remove_temporaries
+    from .pipeline import remove_temporaries_within
 
-    for p in todo:
-        remove_temporaries(root / p.name)  # of a killed run: --resume starts the pair afresh
+    remove_temporaries_within(root)  # of a killed run: --resume starts its pairs afresh
     try:
         if executor is None:
             from .executors import LocalExecutor
@@ -281,9 +281,7 @@ def run_pairs(pairs, cameras, out_dir, *, features=None, robust=None, baseline_m
         executor.run_tasks(_solve_one, [args[p.name] for p in todo], lambda result: finish(*result))
     except BaseException as exc:
         # Interrupted: the finished pairs stay (whole), the others leave nothing behind.
-        for p in todo:
-            if p.name not in outcomes:
-                remove_temporaries(root / p.name)
+        remove_temporaries_within(root)  # a finished pair's folder is committed: only the others' remain
         if isinstance(exc, BrokenProcessPool):
             raise RunCutShort(f"{root}: a worker process ended abruptly (killed, e.g. out of memory) with "
                               f"{len(pairs) - len(outcomes)} of {len(pairs)} pairs unfinished; the finished "

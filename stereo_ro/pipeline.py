@@ -50,6 +50,7 @@ __all__ = [
     "load_run_matches",
     "make_temporary_folder",
     "remove_temporaries",
+    "remove_temporaries_within",
     "match_images",
     "opencv_comparison",
     "plain",
@@ -373,6 +374,23 @@ def remove_temporaries(out):
         shutil.rmtree(p, ignore_errors=True)
 
 
+def remove_temporaries_within(folder):
+    """:func:`remove_temporaries` of every folder in ``folder`` at once, with one listing.
+
+    A batch of pair folders cleans them this way before it starts, and its pairs skip their
+    own clean-up (``clean_stale=False``): a listing a pair would make the run quadratic in its
+    number of pairs.
+    """
+    folder = Path(folder)
+    try:
+        found = [p for p in folder.iterdir()
+                 if p.name.startswith(".") and ".tmp-" in p.name and p.is_dir() and not p.is_symlink()]
+    except OSError:
+        return
+    for p in found:
+        shutil.rmtree(p, ignore_errors=True)
+
+
 def make_temporary_folder(out):
     """An empty folder beside ``out`` (same file system, so a rename moves it), mode as mkdir's."""
     out_parent = out.parent if str(out.parent) else Path(".")
@@ -444,7 +462,7 @@ def _pair_report(tmp, record, pl, pr, inliers, cam_l, cam_r, images):
 
 def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, timings, extra=None,
          robust=None, scores=None, report=True, images=(None, None), cameras=None, few_matches=None,
-         write_unusable=False):
+         write_unusable=False, clean_stale=True):
     """Estimate and write one run. ``few_matches``: the message of a valid pair of images with
     fewer than MIN_MATCHES matches (a ``too_few_matches`` result, exit 3, instead of an InputError)."""
     from .inputs import CameraInputs, resolve_baseline
@@ -514,7 +532,8 @@ def _run(pl, pr, cam_l, cam_r, *, out_dir, baseline_mm, rng, overwrite, inputs, 
     if extra:
         record.update(extra)
 
-    remove_temporaries(out)
+    if clean_stale:
+        remove_temporaries(out)
     tmp = make_temporary_folder(out)
     try:
         if write_pose:
@@ -716,7 +735,7 @@ def _few_matches_message(m, image_left, image_right):
 
 def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift", max_features=8000, ratio=0.8,
                features=None, robust=None, baseline_mm=None, rng=0, overwrite=False, report=True, name=None,
-               write_unusable=False, fingerprint=None):
+               write_unusable=False, fingerprint=None, clean_stale=True):
     """Match two images (:func:`match_images`) and solve as :func:`solve_matches`.
 
     Parameters
@@ -739,6 +758,9 @@ def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift"
         As for :func:`solve_matches`.
     fingerprint : dict, optional
         What the result depends on (:mod:`stereo_ro.runstate`), recorded in ``result.json``.
+    clean_stale : bool
+        Remove the temporary folders a killed run left beside ``out_dir`` first (one listing
+        of its parent); a batch that cleaned its pair folders at once passes False.
 
     Returns
     -------
@@ -792,7 +814,7 @@ def solve_pair(image_left, image_right, calibration, *, out_dir, detector="sift"
         return _run(m.points_left, m.points_right, cam_l, cam_r, out_dir=out_dir, baseline_mm=baseline_mm, rng=rng,
                     overwrite=overwrite, inputs=inputs, timings=timings, extra=extra, robust=robust,
                     scores=m.scores, report=report, images=images, cameras=cams, few_matches=few,
-                    write_unusable=write_unusable)
+                    write_unusable=write_unusable, clean_stale=clean_stale)
     except InputError as exc:
         text = str(exc)
         if text.startswith(str(Path(out_dir))):

@@ -174,6 +174,7 @@ def _run_stream(folder, frames, total, step, cam, source, out, fp, features, rob
         make_temporary_folder,
         plain,
         remove_temporaries,
+        remove_temporaries_within,
         versions,
     )
 
@@ -183,6 +184,7 @@ def _run_stream(folder, frames, total, step, cam, source, out, fp, features, rob
     _start_over(out, overwrite, resume)
     root = out / PAIRS_FOLDER
     root.mkdir(exist_ok=True)
+    remove_temporaries_within(root)  # a killed run's, at once (the pairs skip their own clean-up)
     finished = _resumable(root, iter_sequence_pairs(frames, step), prints, overwrite) if resume else None
     remove_temporaries(out)
     tmp = make_temporary_folder(out)
@@ -238,7 +240,6 @@ def _run_stream(folder, frames, total, step, cam, source, out, fp, features, rob
                                               right=str(p.right)))
                     names.pop(p.name)
                     continue
-                remove_temporaries(folder_p)
                 yield (p.name, str(p.left), str(p.right), (cam, cam), str(folder_p), features, robust, None, seed,
                        overwrite or resume, prints(p))
 
