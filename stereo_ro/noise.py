@@ -101,10 +101,7 @@ class NoiseModel:
         """
         if self.components == 1:
             return self.posterior(residuals)
-        g = self._densities(residuals)
-        total = np.maximum(g.sum(axis=0) + self._outlier_density(), 1e-300)
-        rel = (self.sigma / np.asarray(self.sigmas)) ** 2
-        return (rel[:, None] * g).sum(axis=0) / total
+        return self.sigma ** 2 * self.precision_moments(residuals)[0]
 
     def sigma_scale(self, residuals):
         """Each pair's noise, given that it is an inlier, relative to :attr:`sigma`, (N,).

@@ -361,11 +361,13 @@ def solve_by_reduction(source, indices, R0, t0, options=None):
     covariance = noise2 * ((eigvec / np.where(eigval > floor, eigval, np.inf)) @ eigvec.T)
     t = -b
     q, d = _horn_from_pose(R, t)
+    from .solver import covariance_sigmas_deg
+
+    sigmas_deg = covariance_sigmas_deg(covariance)
     return PooledSolution(
         R=R, t=t, q=q, d=d, baseline=b, cost=float(s.cost), rms_px=float(np.sqrt(s.cost_px / s.n)),
         covariance=covariance, covariance_basis=B,
-        rotation_sigma_deg=float(np.rad2deg(np.sqrt(max(np.trace(covariance[:3, :3]), 0.0)))),
-        baseline_sigma_deg=float(np.rad2deg(np.sqrt(max(np.trace(covariance[3:, 3:]), 0.0)))),
+        rotation_sigma_deg=sigmas_deg[0], baseline_sigma_deg=sigmas_deg[1],
         noise_scale=float(np.sqrt(noise2)), inliers=int(s.n), iterations=it,
         info={"evaluations": evaluations, "converged": converged,
               "condition": float(eigval[-1] / eigval[0]) if eigval[0] > 0 else float("inf")})

@@ -33,7 +33,7 @@ from scipy.special import gammaincc, gammainccinv  # scipy.stats costs a second 
 
 from .errors import InputError
 from .geometry import direction_angle, rotation_angle
-from .solver import relative_orientation, sampson_residuals
+from .solver import relative_orientation, sampson_residuals, with_information
 
 __all__ = ["PairObservations", "PooledResult", "pool_pairs"]
 
@@ -170,8 +170,6 @@ def _kept_information_covariance(solution, obs):
     ``noise^2 (J^T diag(eta) J)^-1`` (``eta``: each ray's ``information_scale``) instead of
     the solver's ``noise^2 (J^T J)^-1``, as :func:`stereo_ro.reduction.pool_by_reduction` does.
     """
-    import dataclasses
-
     cov_l = np.concatenate([o.covariances()[0] for o in obs])
     cov_r = np.concatenate([o.covariances()[1] for o in obs])
     rl, rr = np.concatenate([o.rays_left for o in obs]), np.concatenate([o.rays_right for o in obs])
@@ -179,14 +177,7 @@ def _kept_information_covariance(solution, obs):
                           for o in obs])
     J = sampson_residuals(rl, rr, solution.R, -solution.t, cov_l, cov_r, jacobian=True,
                           basis=solution.covariance_basis)[3]
-    eigval, eigvec = np.linalg.eigh(J.T @ (J * eta[:, None]))
-    if eigval[0] <= eigval[-1] * 1e-15:
-        return solution
-    covariance = float(solution.noise_scale) ** 2 * ((eigvec / eigval) @ eigvec.T)
-    return dataclasses.replace(
-        solution, covariance=covariance,
-        rotation_sigma_deg=float(np.rad2deg(np.sqrt(max(np.trace(covariance[:3, :3]), 0.0)))),
-        baseline_sigma_deg=float(np.rad2deg(np.sqrt(max(np.trace(covariance[3:, 3:]), 0.0)))))
+    return with_information(solution, J.T @ (J * eta[:, None]), float(solution.noise_scale) ** 2)
 
 
 def _noise_scale2(solution):

@@ -1085,8 +1085,6 @@ def _mixture_covariance(solution, model, l, r, jac_l, jac_r, s_l, s_r):
     s_l, s_r : (M,) ndarray
         Pixels per radian (used without Jacobians).
     """
-    import dataclasses
-
     cov_l = solver._direction_covariances("left", l, None, s_l, jac_l)[0]
     cov_r = solver._direction_covariances("right", r, None, s_r, jac_r)[0]
     res, _, _, J = solver.sampson_residuals(l, r, solution.R, -solution.t, np.transpose(cov_l, (2, 0, 1)),
@@ -1094,14 +1092,7 @@ def _mixture_covariance(solution, model, l, r, jac_l, jac_r, s_l, s_r):
                                             basis=solution.covariance_basis)
     precision, spread = model.precision_moments(res)
     information = (J * (precision - res * res * spread)[:, None]).T @ J
-    eigval, eigvec = np.linalg.eigh(information)
-    if eigval[0] <= eigval[-1] * 1e-12:
-        return solution
-    covariance = (eigvec / eigval) @ eigvec.T
-    return dataclasses.replace(
-        solution, covariance=covariance,
-        rotation_sigma_deg=float(np.rad2deg(np.sqrt(max(np.trace(covariance[:3, :3]), 0.0)))),
-        baseline_sigma_deg=float(np.rad2deg(np.sqrt(max(np.trace(covariance[3:, 3:]), 0.0)))))
+    return solver.with_information(solution, information, floor=1e-12)
 
 
 def _rotation_only_test(lT, rT, R_rot, res_px, inv_l, inv_r, weights=None):

@@ -784,6 +784,31 @@ def _family_cheirality(lT, rT, R, t):
     return counts, np.stack([R, R, R_twisted, R_twisted]), np.stack([t, -t, -t, t])
 
 
+def covariance_sigmas_deg(covariance):
+    """``(rotation, baseline)`` 1-sigma of a (5, 5) pose covariance, degrees: the square roots of
+    the traces of its rotation and baseline blocks (as :class:`RelativeOrientation` states them)."""
+    return (float(np.rad2deg(np.sqrt(max(np.trace(covariance[:3, :3]), 0.0)))),
+            float(np.rad2deg(np.sqrt(max(np.trace(covariance[3:, 3:]), 0.0)))))
+
+
+def with_information(solution, information, noise2=1.0, floor=1e-15):
+    """``solution`` with the covariance ``noise2 * information^-1`` and the sigmas it gives.
+
+    ``information`` (5, 5) is in the coordinates of ``solution.covariance``; where it is not
+    positive definite (its smallest eigenvalue at most ``floor`` times the largest) the
+    solution is returned as it is.
+    """
+    import dataclasses
+
+    eigval, eigvec = np.linalg.eigh(information)
+    if eigval[0] <= eigval[-1] * floor:
+        return solution
+    covariance = noise2 * ((eigvec / eigval) @ eigvec.T)
+    rotation_deg, baseline_deg = covariance_sigmas_deg(covariance)
+    return dataclasses.replace(solution, covariance=covariance, rotation_sigma_deg=rotation_deg,
+                               baseline_sigma_deg=baseline_deg)
+
+
 def pose_mahalanobis2(R, t, covariance, basis, R_other, t_other):
     """Squared Mahalanobis distance of the pose ``(R_other, t_other)`` from ``(R, t)`` under ``covariance``.
 
